@@ -1,0 +1,443 @@
+"""The two-robot carry environment, as pure functions (gymnax 1.0 signature).
+
+Two robots on a lattice carry one object to a target while staying close to each other
+and away from two obstacles (paper Sec. II and IV; every number in ``../shared/SPEC.md``).
+
+Positions live on the lattice: robot ``i`` is at integer cell ``cells[i] = (cx, cy)`` and
+at position ``cell * cells[i]`` in map units. Every geometric test (reach, separation,
+collision, bounds) is done exactly on integers: distances are compared squared, in cell
+units, against integer thresholds computed once from the radii with exact rationals.
+The midpoint of the two robots may fall on a half cell, so reach is tested on the doubled
+midpoint ``c1 + c2`` against the doubled target ``2 * target``.
+
+    params = env.EnvParams.create(task="easy")
+    obs, state = env.reset(key, params)
+    obs, state, reward, terminated, truncated, info = env.step(key, state, action, params)
+
+``EnvParams`` is passed, never stored, so a curriculum is just another ``EnvParams``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from fractions import Fraction
+from typing import Any
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+# Moves in cell units, paper order: UP, DOWN, LEFT, RIGHT, STOP.
+# numpy, not jnp: importing carryjax must not start a JAX backend before XLA_FLAGS is set.
+MOVES = np.array([[0, 1], [0, -1], [-1, 0], [1, 0], [0, 0]], dtype=np.int32)  # (5, 2)
+MOVE_NAMES = ("UP", "DOWN", "LEFT", "RIGHT", "STOP")
+N_MOVES = 5
+ACTION_SETS = ("joint", "reduced")
+BOUNDS = ("clamp", "penalty")
+
+# The paper's two tasks (Sec. IV-D): start positions in map units and the step limit.
+TASKS: dict[str, dict[str, Any]] = {
+    "easy": {"start": ((2.0, 5.0), (3.0, 6.0)), "max_steps": 2_000},
+    "hard": {"start": ((2.0, 4.0), (2.0, 5.0)), "max_steps": 10_000},
+}
+
+
+def _to_cells(value: float, cell: float, what: str) -> int:
+    """Exact conversion of a map coordinate to a lattice index, or a clear error."""
+    ratio = Fraction(repr(float(value))) / Fraction(repr(float(cell)))
+    if ratio.denominator != 1:
+        raise ValueError(f"{what}={value} is not on the lattice of spacing cell={cell}")
+    return int(ratio)
+
+
+def _squared_threshold(radius: float, cell: float, scale: int = 1) -> int:
+    """Largest integer ``q`` with ``q <= (scale * radius / cell) ** 2``, exactly.
+
+    ``dist2 <= q`` for an integer ``dist2`` is then the same test as
+    ``sqrt(dist2) <= scale * radius / cell`` on the reals, with no float comparison.
+    """
+    ratio = Fraction(repr(float(radius))) * scale / Fraction(repr(float(cell)))
+    return math.floor(ratio * ratio)
+
+
+@struct.dataclass
+class EnvParams:
+    """Everything that defines the task. Build it with ``EnvParams.create``.
+
+    Static fields (``pytree_node=False``) change the program's shape; every other field
+    is a traced leaf, so it can vary across a vmapped grid of runs.
+    """
+
+    # static: lattice shape and modes
+    nx: int = struct.field(pytree_node=False, default=15)  # cells along x
+    ny: int = struct.field(pytree_node=False, default=15)  # cells along y
+    bounds: str = struct.field(pytree_node=False, default="clamp")  # "clamp" | "penalty"
+    action_set: str = struct.field(pytree_node=False, default="joint")  # "joint" | "reduced"
+    scale_obs: bool = struct.field(pytree_node=False, default=True)  # positions / map size
+    # traced: geometry in cell units
+    cell: jax.Array | float = 0.5  # () map units per cell
+    width: jax.Array | float = 7.0  # () map units
+    height: jax.Array | float = 7.0  # () map units
+    target: jax.Array = struct.field(default_factory=lambda: np.array([12, 12], np.int32))  # (2,) cells
+    obstacles: jax.Array = struct.field(  # (K, 2) cells
+        default_factory=lambda: np.array([[8, 10], [6, 6]], np.int32)
+    )
+    start: jax.Array = struct.field(  # (2, 2) cells [robot, (x, y)]
+        default_factory=lambda: np.array([[4, 10], [6, 12]], np.int32)
+    )
+    reach_q: jax.Array | int = 4  # () |c1 + c2 - 2 target|^2 <= reach_q: success
+    sep_q: jax.Array | int = 16  # () |c1 - c2|^2 > sep_q: separation penalty
+    obstacle_q: jax.Array | int = 1  # () |c_i - o_j|^2 <= obstacle_q: obstacle penalty
+    reach_radius: jax.Array | float = 0.5  # () map units, clips the shaping potential
+    # traced: rewards
+    success_reward: jax.Array | float = 1000.0
+    shaping_scale: jax.Array | float = 100.0
+    separation_scale: jax.Array | float = 2.0
+    obstacle_penalty: jax.Array | float = 1.0
+    out_of_map_penalty: jax.Array | float = 50.0
+    # traced: dynamics and episode
+    slip: jax.Array | float = 0.0  # () probability the executed action is uniform
+    discount: jax.Array | float = 0.98
+    max_steps: jax.Array | int = 2_000
+
+    @property
+    def n_actions(self) -> int:
+        return N_MOVES * N_MOVES if self.action_set == "joint" else 2 * N_MOVES
+
+    @property
+    def lattice_shape(self) -> tuple[int, int, int, int]:
+        """Shape of a value table over clamped states, ``[cx1, cy1, cx2, cy2]``."""
+        return (self.nx, self.ny, self.nx, self.ny)
+
+    @classmethod
+    def create(
+        cls,
+        task: str | None = None,
+        *,
+        width: float = 7.0,
+        height: float = 7.0,
+        cell: float = 0.5,
+        target: Sequence[float] = (6.0, 6.0),
+        obstacles: Sequence[Sequence[float]] = ((4.0, 5.0), (3.0, 3.0)),
+        start: Sequence[Sequence[float]] | None = None,
+        max_steps: int | None = None,
+        reach_radius: float = 0.5,
+        max_separation: float = 2.0,
+        obstacle_radius: float = 0.5,
+        success_reward: float = 1000.0,
+        shaping_scale: float = 100.0,
+        separation_scale: float = 2.0,
+        obstacle_penalty: float = 1.0,
+        out_of_map_penalty: float = 50.0,
+        slip: float = 0.0,
+        discount: float = 0.98,
+        bounds: str = "clamp",
+        action_set: str = "joint",
+        scale_obs: bool = True,
+    ) -> EnvParams:
+        """Parameters from map-unit quantities (SPEC.md defaults; ``task`` picks a start).
+
+        Args:
+          task: "easy" or "hard" fills ``start`` and ``max_steps`` from the paper; an
+            explicit ``start`` or ``max_steps`` wins over the task's.
+          start: ``((x1, y1), (x2, y2))`` robot positions in map units, on the lattice.
+          Other arguments: as named, in map units; see SPEC.md.
+
+        Raises:
+          ValueError: a mode is unknown, a position is off the lattice or the map, or a
+            size is not positive.
+        """
+        if task is not None and task not in TASKS:
+            raise ValueError(f"task={task!r} is unknown; choose one of {sorted(TASKS)}")
+        if bounds not in BOUNDS:
+            raise ValueError(f"bounds={bounds!r} is unknown; choose one of {BOUNDS}")
+        if action_set not in ACTION_SETS:
+            raise ValueError(f"action_set={action_set!r} is unknown; choose one of {ACTION_SETS}")
+        for name, value in (("width", width), ("height", height), ("cell", cell)):
+            if not value > 0:
+                raise ValueError(f"{name}={value} must be > 0")
+        if not 0.0 <= slip <= 1.0:
+            raise ValueError(f"slip={slip} must be in [0, 1]")
+        if not 0.0 <= discount < 1.0:
+            raise ValueError(f"discount={discount} must be in [0, 1)")
+        task_defaults = TASKS[task or "easy"]
+        start = task_defaults["start"] if start is None else start
+        max_steps = task_defaults["max_steps"] if max_steps is None else max_steps
+        if int(max_steps) < 1:
+            raise ValueError(f"max_steps={max_steps} must be >= 1")
+        nx = _to_cells(width, cell, "width") + 1
+        ny = _to_cells(height, cell, "height") + 1
+
+        def on_map(point: Sequence[float], what: str) -> list[int]:
+            if len(point) != 2:
+                raise ValueError(f"{what}={tuple(point)} must be an (x, y) pair")
+            cx = _to_cells(point[0], cell, f"{what}.x")
+            cy = _to_cells(point[1], cell, f"{what}.y")
+            if not (0 <= cx < nx and 0 <= cy < ny):
+                raise ValueError(f"{what}={tuple(point)} is off the {width}x{height} map")
+            return [cx, cy]
+
+        if len(start) != 2:
+            raise ValueError(f"start={start} must hold two robots' (x, y)")
+        if len(obstacles) < 1:
+            raise ValueError("obstacles must hold at least one (x, y)")
+        return cls(
+            nx=nx,
+            ny=ny,
+            bounds=bounds,
+            action_set=action_set,
+            scale_obs=bool(scale_obs),
+            cell=float(cell),
+            width=float(width),
+            height=float(height),
+            target=jnp.array(on_map(target, "target"), jnp.int32),
+            obstacles=jnp.array(
+                [on_map(o, f"obstacles[{i}]") for i, o in enumerate(obstacles)], jnp.int32
+            ),
+            start=jnp.array([on_map(s, f"start[{i}]") for i, s in enumerate(start)], jnp.int32),
+            reach_q=_squared_threshold(reach_radius, cell, scale=2),
+            sep_q=_squared_threshold(max_separation, cell),
+            obstacle_q=_squared_threshold(obstacle_radius, cell),
+            reach_radius=float(reach_radius),
+            success_reward=float(success_reward),
+            shaping_scale=float(shaping_scale),
+            separation_scale=float(separation_scale),
+            obstacle_penalty=float(obstacle_penalty),
+            out_of_map_penalty=float(out_of_map_penalty),
+            slip=float(slip),
+            discount=float(discount),
+            max_steps=int(max_steps),
+        )
+
+
+@struct.dataclass
+class EnvState:
+    cells: jax.Array  # (2, 2) int32 [robot, (x, y)] lattice cells
+    time: jax.Array  # () int32 steps taken in this episode
+
+
+# ---------------------------------------------------------------------------- moves
+
+
+def action_moves(action: jax.Array, action_set: str) -> jax.Array:
+    """The two robots' moves for an action index.
+
+    Args:
+      action: `[]` int, in ``[0, n_actions)``.
+      action_set: "joint" (``a = 5 * a1 + a2``) or "reduced" (``a < 5`` moves robot 1 by
+        ``a``, otherwise robot 2 by ``a - 5``; the other robot stops).
+
+    Returns:
+      `[2]` int32 move indices into ``MOVES`` for robot 1 and robot 2.
+    """
+    action = jnp.asarray(action, jnp.int32)
+    if action_set == "joint":
+        return jnp.stack([action // N_MOVES, action % N_MOVES])
+    stop = N_MOVES - 1
+    first = action < N_MOVES
+    return jnp.stack(
+        [jnp.where(first, action, stop), jnp.where(first, stop, action - N_MOVES)]
+    )
+
+
+def _clip_box(params: EnvParams) -> tuple[jax.Array, jax.Array]:
+    """Inclusive cell bounds `[2]` (lo, hi) per axis: the map, or the penalty world box."""
+    hi_map = jnp.array([params.nx - 1, params.ny - 1], jnp.int32)
+    if params.bounds == "clamp":
+        return jnp.zeros(2, jnp.int32), hi_map
+    return -hi_map, 2 * hi_map
+
+
+def _on_map(cells: jax.Array, params: EnvParams) -> jax.Array:
+    """`[2]` bool: each robot inside the map."""
+    hi = jnp.array([params.nx - 1, params.ny - 1], jnp.int32)
+    return jnp.all((cells >= 0) & (cells <= hi), axis=-1)
+
+
+# -------------------------------------------------------------------------- geometry
+
+
+def _target_dist2(cells: jax.Array, params: EnvParams) -> jax.Array:
+    """Squared distance of the doubled midpoint to the doubled target, in cells^2."""
+    delta = cells[0] + cells[1] - 2 * params.target
+    return jnp.sum(delta * delta)
+
+
+def _separation2(cells: jax.Array) -> jax.Array:
+    delta = cells[0] - cells[1]
+    return jnp.sum(delta * delta)
+
+
+def is_success(cells: jax.Array, params: EnvParams) -> jax.Array:
+    """`[]` bool: the robots' midpoint is within the reach radius of the target."""
+    return _target_dist2(cells, params) <= params.reach_q
+
+
+def _target_distance(cells: jax.Array, params: EnvParams) -> jax.Array:
+    """Distance in map units from the midpoint to the target (float, for shaping only)."""
+    return 0.5 * params.cell * jnp.sqrt(_target_dist2(cells, params).astype(jnp.float32))
+
+
+def _shaping(cells: jax.Array, next_cells: jax.Array, params: EnvParams) -> jax.Array:
+    potential = lambda c: 1.0 / jnp.maximum(_target_distance(c, params), params.reach_radius)
+    return params.shaping_scale * (potential(next_cells) - potential(cells))
+
+
+def _separation_penalty(next_cells: jax.Array, params: EnvParams) -> jax.Array:
+    sep2 = _separation2(next_cells)
+    separation = params.cell * jnp.sqrt(sep2.astype(jnp.float32))
+    return jnp.where(sep2 > params.sep_q, -params.separation_scale * separation, 0.0)
+
+
+def _obstacle_penalty(next_cells: jax.Array, params: EnvParams) -> jax.Array:
+    delta = next_cells[:, None, :] - params.obstacles[None, :, :]  # (2, K, 2)
+    hit = jnp.any(jnp.sum(delta * delta, axis=-1) <= params.obstacle_q)
+    return jnp.where(hit, -params.obstacle_penalty, 0.0)
+
+
+def _out_of_map_penalty(next_cells: jax.Array, params: EnvParams) -> jax.Array:
+    if params.bounds == "clamp":
+        return jnp.zeros((), jnp.float32)
+    off = ~jnp.all(_on_map(next_cells, params))
+    return jnp.where(off, -params.out_of_map_penalty, 0.0)
+
+
+def reward_terms(cells: jax.Array, next_cells: jax.Array, params: EnvParams) -> dict:
+    """The reward's parts for a move ``cells -> next_cells`` (all `[]` float32).
+
+    On success the reward is exactly ``success_reward`` and nothing else, so the other
+    terms are reported as computed but ``reward`` ignores them.
+    """
+    terms = {
+        "shaping": _shaping(cells, next_cells, params),
+        "separation": _separation_penalty(next_cells, params),
+        "obstacle": _obstacle_penalty(next_cells, params),
+        "out_of_map": _out_of_map_penalty(next_cells, params),
+    }
+    success = is_success(next_cells, params)
+    shaped = terms["shaping"] + terms["separation"] + terms["obstacle"] + terms["out_of_map"]
+    terms["success"] = success
+    terms["reward"] = jnp.where(success, params.success_reward, shaped).astype(jnp.float32)
+    return terms
+
+
+def transition(
+    cells: jax.Array, action: jax.Array, params: EnvParams
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """The deterministic part of a step: executed action -> next cells, reward, success.
+
+    Shared by ``step`` and the exact solver, so the two agree to the last bit.
+
+    Args:
+      cells: `[2, 2]` int32 lattice cells.
+      action: `[]` int executed action index.
+
+    Returns:
+      next_cells `[2, 2]` int32, reward `[]` float32, terminated `[]` bool.
+    """
+    chex.assert_shape(cells, (2, 2))
+    moves = jnp.asarray(MOVES)[action_moves(action, params.action_set)]  # (2, 2)
+    lo, hi = _clip_box(params)
+    next_cells = jnp.clip(cells + moves, lo, hi)
+    terms = reward_terms(cells, next_cells, params)
+    return next_cells, terms["reward"], terms["success"]
+
+
+# ----------------------------------------------------------------------- observation
+
+
+def observation(cells: jax.Array, params: EnvParams) -> jax.Array:
+    """`[10]` float32 ``[x1, y1, x2, y2, x_target, y_target, x_obs1, y_obs1, x_obs2, y_obs2]``.
+
+    Positions in map units, each x divided by the width and each y by the height when
+    ``params.scale_obs`` (the paper feeds raw positions: ``scale_obs=False``).
+    """
+    points = jnp.concatenate([cells, params.target[None], params.obstacles], axis=0)
+    xy = params.cell * points.astype(jnp.float32)  # (2 + 1 + K, 2)
+    if params.scale_obs:
+        xy = xy / jnp.array([params.width, params.height], jnp.float32)
+    return xy.reshape(-1)
+
+
+def observation_size(params: EnvParams) -> int:
+    return 2 * (3 + params.obstacles.shape[-2])
+
+
+# ------------------------------------------------------------------------- interface
+
+
+def reset(key: chex.PRNGKey, params: EnvParams) -> tuple[jax.Array, EnvState]:
+    """Start an episode at the task's fixed start cells.
+
+    Args:
+      key: unused (the start is fixed); kept for the gymnax signature.
+
+    Returns:
+      obs `[10]` float32 and the initial ``EnvState``.
+    """
+    del key
+    state = EnvState(cells=jnp.asarray(params.start, jnp.int32), time=jnp.zeros((), jnp.int32))
+    return observation(state.cells, params), state
+
+
+def _executed_action(key: chex.PRNGKey, action: jax.Array, params: EnvParams) -> jax.Array:
+    """With probability ``slip`` the action is replaced by a uniform one (paper's noise)."""
+    slip_key, action_key = jax.random.split(key)
+    random_action = jax.random.randint(action_key, (), 0, params.n_actions, jnp.int32)
+    slipped = jax.random.bernoulli(slip_key, params.slip)
+    return jnp.where(slipped, random_action, jnp.asarray(action, jnp.int32))
+
+
+def step(
+    key: chex.PRNGKey, state: EnvState, action: jax.Array, params: EnvParams
+) -> tuple[jax.Array, EnvState, jax.Array, jax.Array, jax.Array, dict]:
+    """One step, no reset.
+
+    Args:
+      key: PRNG key for slip noise.
+      state: current ``EnvState``.
+      action: `[]` int in ``[0, params.n_actions)``.
+
+    Returns:
+      obs `[10]` float32, next state, reward `[]` float32, terminated `[]` bool,
+      truncated `[]` bool (step limit reached without success), info with
+      ``discount`` `[]` (0 on termination, else ``params.discount``).
+    """
+    executed = _executed_action(key, action, params)
+    next_cells, reward, terminated = transition(state.cells, executed, params)
+    time = state.time + 1
+    truncated = (time >= params.max_steps) & ~terminated
+    next_state = EnvState(cells=next_cells, time=time)
+    info = {
+        "discount": jnp.where(terminated, 0.0, params.discount).astype(jnp.float32),
+        "executed_action": executed,
+    }
+    return observation(next_cells, params), next_state, reward, terminated, truncated, info
+
+
+def step_autoreset(
+    key: chex.PRNGKey, state: EnvState, action: jax.Array, params: EnvParams
+) -> tuple[jax.Array, EnvState, jax.Array, jax.Array, jax.Array, dict]:
+    """``step``, then a reset when the episode ended, for training loops.
+
+    The returned ``obs`` and ``state`` start the next episode when the step terminated or
+    truncated; the step's own outcome stays in ``info["final_obs"]`` `[10]` and
+    ``info["final_state"]``, which a replay buffer needs.
+    """
+    step_key, reset_key = jax.random.split(key)
+    obs, next_state, reward, terminated, truncated, info = step(step_key, state, action, params)
+    reset_obs, reset_state = reset(reset_key, params)
+    done = terminated | truncated
+    info = {**info, "final_obs": obs, "final_state": next_state}
+    obs = jnp.where(done, reset_obs, obs)
+    next_state = jax.tree.map(lambda r, n: jnp.where(done, r, n), reset_state, next_state)
+    return obs, next_state, reward, terminated, truncated, info
+
+
+def make_task(name: str, **overrides: Any) -> EnvParams:
+    """The paper's named task ("easy" or "hard") with optional ``EnvParams.create`` overrides."""
+    return EnvParams.create(task=name, **overrides)
+

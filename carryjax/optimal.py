@@ -1,0 +1,179 @@
+"""Exact solution of the clamped carry MDP by value iteration over the whole lattice.
+
+With the defaults the clamped state space is 15^4 = 50,625 states, small enough to
+tabulate every (state, action) outcome once with ``env.transition`` (the same function
+``env.step`` uses, so solver and environment agree to the last bit) and iterate
+
+    Q(s, a) = (1 - slip) Q0(s, a) + slip * mean_b Q0(s, b),
+    Q0(s, a) = r(s, a) + gamma * (1 - terminated(s, a)) * V(s'(s, a)),
+    V(s) = max_a Q(s, a), and V(s) = 0 on terminal (success) states,
+
+until the Bellman residual ``max_s |V_new(s) - V(s)|`` falls below ``tol``. Truncation
+is ignored: this is the infinite-horizon discounted optimum.
+"""
+
+from __future__ import annotations
+
+from functools import partial
+from typing import NamedTuple
+
+import chex
+import jax
+import jax.numpy as jnp
+
+from carryjax import env as E
+
+
+class Solution(NamedTuple):
+    v: jax.Array  # (nx, ny, nx, ny) float32 V*, indexed [cx1, cy1, cx2, cy2]
+    q: jax.Array  # (nx, ny, nx, ny, A) float32 Q*, action axis last
+    residual: jax.Array  # () float32 final Bellman residual max |V_new - V|
+    iterations: jax.Array  # () int32 sweeps done
+
+
+class Rollout(NamedTuple):
+    cells: jax.Array  # (T + 1, 2, 2) int32 path, padded with the final cells
+    actions: jax.Array  # (T,) int32 greedy actions, -1 after the end
+    rewards: jax.Array  # (T,) float32, 0 after the end
+    steps: jax.Array  # () int32 steps to success, -1 if not reached within T
+    discounted_return: jax.Array  # () float32
+
+
+def all_cells(params: E.EnvParams) -> jax.Array:
+    """`[S, 2, 2]` int32 cells of every clamped lattice state, in ``lattice_shape`` order."""
+    axes = [jnp.arange(n, dtype=jnp.int32) for n in params.lattice_shape]
+    grid = jnp.stack(jnp.meshgrid(*axes, indexing="ij"), axis=-1)  # (nx, ny, nx, ny, 4)
+    return grid.reshape(-1, 2, 2)
+
+
+def state_index(cells: jax.Array, params: E.EnvParams) -> jax.Array:
+    """Flat index into a ``lattice_shape`` table for `[..., 2, 2]` cells (on the map)."""
+    nx, ny = params.nx, params.ny
+    c = cells.astype(jnp.int32)
+    return ((c[..., 0, 0] * ny + c[..., 0, 1]) * nx + c[..., 1, 0]) * ny + c[..., 1, 1]
+
+
+def lookup(table: jax.Array, cells: jax.Array, params: E.EnvParams) -> jax.Array:
+    """``table[cx1, cy1, cx2, cy2]`` for `[..., 2, 2]` cells; NaN where a robot is off the map.
+
+    Args:
+      table: `[nx, ny, nx, ny, ...]` values over clamped states.
+      cells: `[..., 2, 2]` int cells (penalty-mode cells may be off the map).
+    """
+    on_map = jnp.all(E._on_map(cells, params), axis=-1)
+    hi = jnp.array([params.nx - 1, params.ny - 1], jnp.int32)
+    flat = table.reshape((-1,) + table.shape[4:])
+    values = flat[state_index(jnp.clip(cells, 0, hi), params)]
+    mask = on_map.reshape(on_map.shape + (1,) * (values.ndim - on_map.ndim))
+    return jnp.where(mask, values, jnp.nan)
+
+
+def _tabulate(params: E.EnvParams) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
+    """Every (state, action) outcome: next index `[S, A]`, reward, terminated, and `[S]` terminal."""
+    cells = all_cells(params)
+    actions = jnp.arange(params.n_actions)
+    outcome = jax.vmap(jax.vmap(E.transition, (None, 0, None)), (0, None, None))
+    next_cells, reward, terminated = outcome(cells, actions, params)  # (S, A, ...)
+    terminal = jax.vmap(E.is_success, (0, None))(cells, params)
+    return state_index(next_cells, params), reward, terminated, terminal
+
+
+def _clamped(params: E.EnvParams) -> E.EnvParams:
+    """The solver works on the clamped lattice (see ``solve``)."""
+    return params if params.bounds == "clamp" else params.replace(bounds="clamp")
+
+
+@partial(jax.jit, static_argnames=("max_iters",))
+def _solve(params: E.EnvParams, tol: jax.Array, max_iters: int) -> Solution:
+    next_idx, reward, terminated, terminal = _tabulate(params)
+    continues = params.discount * (1.0 - terminated.astype(jnp.float32))  # (S, A)
+
+    def q_of(v: jax.Array) -> jax.Array:
+        q0 = reward + continues * v[next_idx]
+        q = (1.0 - params.slip) * q0 + params.slip * q0.mean(axis=-1, keepdims=True)
+        return jnp.where(terminal[:, None], 0.0, q)
+
+    def body(carry):
+        v, _, it = carry
+        v_new = q_of(v).max(axis=-1)
+        return v_new, jnp.max(jnp.abs(v_new - v)), it + 1
+
+    def cond(carry):
+        _, residual, it = carry
+        return (residual > tol) & (it < max_iters)
+
+    v0 = jnp.zeros(next_idx.shape[0], jnp.float32)
+    v, residual, iterations = jax.lax.while_loop(cond, body, (v0, jnp.inf, jnp.int32(0)))
+    shape = params.lattice_shape
+    return Solution(
+        v=v.reshape(shape),
+        q=q_of(v).reshape(shape + (params.n_actions,)),
+        residual=residual.astype(jnp.float32),
+        iterations=iterations,
+    )
+
+
+def solve(params: E.EnvParams, tol: float = 1e-3, max_iters: int = 5_000) -> Solution:
+    """Value iteration to a Bellman residual below ``tol`` (map reward units).
+
+    The error of ``v`` against the true V* is at most ``residual * gamma / (1 - gamma)``
+    (0.049 at the defaults). Penalty-mode parameters are solved on the clamped lattice:
+    the penalty world box (43^4 states) is out of reach, and from an on-map start no
+    optimal path leaves the map, so V* at the task's starts is the same.
+
+    Args:
+      params: environment parameters (either action set, any slip).
+      tol: stop when ``max |V_new - V| <= tol``; float32 values near 1000 have a spacing
+        of 6e-5, so tolerances below ~1e-4 may not be reachable.
+      max_iters: hard cap on sweeps; check ``Solution.residual`` against ``tol``.
+    """
+    if not tol > 0:
+        raise ValueError(f"tol={tol} must be > 0")
+    return _solve(_clamped(params), jnp.float32(tol), int(max_iters))
+
+
+def value_at_start(solution: Solution, params: E.EnvParams) -> jax.Array:
+    """`[]` V* at the task's start cells."""
+    return lookup(solution.v, jnp.asarray(params.start), _clamped(params))
+
+
+@partial(jax.jit, static_argnames=("horizon",))
+def greedy_rollout(
+    q: jax.Array, params: E.EnvParams, start: jax.Array | None = None, horizon: int = 200
+) -> Rollout:
+    """Follow ``argmax_a q`` deterministically (no slip) from ``start`` for up to ``horizon`` steps.
+
+    Args:
+      q: `[nx, ny, nx, ny, A]` action values, e.g. ``Solution.q``.
+      start: `[2, 2]` start cells; the task's start by default.
+    """
+    params = _clamped(params)
+    cells0 = jnp.asarray(params.start if start is None else start, jnp.int32)
+    chex.assert_shape(cells0, (2, 2))
+    flat_q = q.reshape(-1, q.shape[-1])
+
+    def body(carry, _):
+        cells, done, t, ret, disc, steps = carry
+        action = jnp.argmax(flat_q[state_index(cells, params)]).astype(jnp.int32)
+        next_cells, reward, terminated = E.transition(cells, action, params)
+        live = ~done
+        new_cells = jnp.where(live, next_cells, cells)
+        reward = jnp.where(live, reward, 0.0)
+        ret = ret + disc * reward
+        steps = jnp.where(live & terminated, t + 1, steps)
+        carry = (new_cells, done | terminated, t + 1, ret, disc * params.discount, steps)
+        return carry, (new_cells, jnp.where(live, action, -1), reward)
+
+    done0 = E.is_success(cells0, params)
+    init = (cells0, done0, jnp.int32(0), jnp.float32(0), jnp.float32(1), jnp.int32(-1))
+    (_, _, _, ret, _, steps), (path, actions, rewards) = jax.lax.scan(
+        body, init, None, length=horizon
+    )
+    steps = jnp.where(done0, 0, steps)
+    return Rollout(
+        cells=jnp.concatenate([cells0[None], path], axis=0),
+        actions=actions,
+        rewards=rewards,
+        steps=steps,
+        discounted_return=ret,
+    )
