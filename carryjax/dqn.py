@@ -1,0 +1,86 @@
+"""DQN 2015 pieces (paper Algorithm 1): TD loss, epsilon schedule, target copies.
+
+Written for one example and vmapped by the caller, with rlax's time-indexed names:
+``q_tm1`` are the values at the transition's first state, ``q_t`` the target network's
+values at its second, ``discount_t`` is ``gamma`` or 0 when the episode terminated.
+A truncated episode is not terminal, so it bootstraps (``discount_t = gamma``).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import chex
+import jax
+import jax.numpy as jnp
+
+
+def q_learning_td(
+    q_tm1: jax.Array, a_tm1: jax.Array, r_t: jax.Array, discount_t: jax.Array, q_t: jax.Array
+) -> jax.Array:
+    """TD error ``r_t + discount_t * max_a q_t[a] - q_tm1[a_tm1]`` for one transition.
+
+    Args:
+      q_tm1: `[A]` online values at the first state.
+      a_tm1: `[]` int action taken.
+      r_t: `[]` reward.
+      discount_t: `[]` 0 on termination, else gamma.
+      q_t: `[A]` target-network values at the next state.
+
+    Returns:
+      `[]` TD error; the target is held fixed (no gradient through ``q_t``).
+    """
+    chex.assert_rank([q_tm1, a_tm1, r_t, discount_t, q_t], [1, 0, 0, 0, 1])
+    target = jax.lax.stop_gradient(r_t + discount_t * jnp.max(q_t))
+    return target - q_tm1[a_tm1]
+
+
+def squared_td_loss(
+    q_tm1: jax.Array, a_tm1: jax.Array, r_t: jax.Array, discount_t: jax.Array, q_t: jax.Array
+) -> jax.Array:
+    """Mean squared TD error over a batch (the paper's loss ``(y - Q)^2``).
+
+    Args:
+      q_tm1, q_t: `[B, A]`; a_tm1, r_t, discount_t: `[B]`.
+
+    Returns:
+      `[]` mean of the squared TD errors.
+    """
+    chex.assert_rank([q_tm1, a_tm1, r_t, discount_t, q_t], [2, 1, 1, 1, 2])
+    td = jax.vmap(q_learning_td)(q_tm1, a_tm1, r_t, discount_t, q_t)
+    return jnp.mean(td**2)
+
+
+def epsilon(
+    episode: jax.Array,
+    budget: jax.Array,
+    eps_start: jax.Array | float = 1.0,
+    eps_end: jax.Array | float = 0.1,
+    fraction: jax.Array | float = 0.1,
+) -> jax.Array:
+    """Exploration rate: ``eps_start -> eps_end`` linearly over ``fraction * budget`` episodes.
+
+    Args:
+      episode: `[]` episodes already finished in this stage.
+      budget: `[]` the stage's episode budget.
+
+    Returns:
+      `[]` float32 epsilon (1.0, 0.55, 0.1, 0.1 at 0%, 5%, 10%, 50% with the defaults).
+    """
+    horizon = jnp.maximum(fraction * budget, 1e-9)
+    progress = jnp.clip(episode / horizon, 0.0, 1.0)
+    return (eps_start + progress * (eps_end - eps_start)).astype(jnp.float32)
+
+
+def epsilon_greedy(key: chex.PRNGKey, q: jax.Array, eps: jax.Array) -> jax.Array:
+    """`[]` int32 action: uniform with probability ``eps``, else ``argmax q`` (`q`: `[A]`)."""
+    explore_key, action_key = jax.random.split(key)
+    random_action = jax.random.randint(action_key, (), 0, q.shape[-1], jnp.int32)
+    explore = jax.random.uniform(explore_key) < eps
+    return jnp.where(explore, random_action, jnp.argmax(q).astype(jnp.int32))
+
+
+def periodic_target(online: Any, target: Any, updates: jax.Array, period: jax.Array) -> Any:
+    """Hard copy ``target <- online`` when ``updates`` is a positive multiple of ``period``."""
+    copy = (updates > 0) & (updates % period == 0)
+    return jax.tree.map(lambda o, t: jnp.where(copy, o, t), online, target)

@@ -1,0 +1,79 @@
+"""Atomic result files: write to a temporary file beside the target, fsync, then rename.
+
+A reader therefore sees either the old file or the new one, never half of one; a file
+that is truncated or corrupt anyway (a copy cut short, a full disk) is named in a
+``CorruptFileError`` instead of being loaded silently. Arrays are ``.npz`` loaded with
+``allow_pickle=False``; everything else is JSON.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+class CorruptFileError(RuntimeError):
+    """A results or checkpoint file exists but cannot be read back whole."""
+
+
+def _atomic_write(path: Path | str, write) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def atomic_savez(path: Path | str, arrays: dict[str, Any]) -> None:
+    """``np.savez`` of ``arrays`` to ``path``, atomically."""
+    _atomic_write(path, lambda f: np.savez(f, **{k: np.asarray(v) for k, v in arrays.items()}))
+
+
+def atomic_write_bytes(path: Path | str, data: bytes) -> None:
+    _atomic_write(path, lambda f: f.write(data))
+
+
+def atomic_write_json(path: Path | str, obj: Any) -> None:
+    text = json.dumps(obj, indent=2, sort_keys=True, default=_json_default) + "\n"
+    atomic_write_bytes(path, text.encode())
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    raise TypeError(f"cannot write {type(obj).__name__} as JSON")
+
+
+def load_npz(path: Path | str) -> dict[str, np.ndarray]:
+    """Every array of an ``.npz`` file, fully read; a damaged file raises ``CorruptFileError``."""
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            return {k: data[k] for k in data.files}
+    except (zipfile.BadZipFile, EOFError, ValueError, OSError, KeyError) as err:
+        if isinstance(err, FileNotFoundError):
+            raise
+        raise CorruptFileError(f"{path}: truncated or corrupt ({err})") from None
+
+
+def load_json(path: Path | str) -> Any:
+    path = Path(path)
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as err:
+        raise CorruptFileError(f"{path}: truncated or corrupt JSON ({err})") from None
