@@ -81,7 +81,9 @@ class EnvParams:
     cell: jax.Array | float = 0.5  # () map units per cell
     width: jax.Array | float = 7.0  # () map units
     height: jax.Array | float = 7.0  # () map units
-    target: jax.Array = struct.field(default_factory=lambda: np.array([12, 12], np.int32))  # (2,) cells
+    target: jax.Array = struct.field(
+        default_factory=lambda: np.array([12, 12], np.int32)
+    )  # (2,) cells
     obstacles: jax.Array = struct.field(  # (K, 2) cells
         default_factory=lambda: np.array([[8, 10], [6, 6]], np.int32)
     )
@@ -238,9 +240,7 @@ def action_moves(action: jax.Array, action_set: str) -> jax.Array:
         return jnp.stack([action // N_MOVES, action % N_MOVES])
     stop = N_MOVES - 1
     first = action < N_MOVES
-    return jnp.stack(
-        [jnp.where(first, action, stop), jnp.where(first, stop, action - N_MOVES)]
-    )
+    return jnp.stack([jnp.where(first, action, stop), jnp.where(first, stop, action - N_MOVES)])
 
 
 def _clip_box(params: EnvParams) -> tuple[jax.Array, jax.Array]:
@@ -440,4 +440,3 @@ def step_autoreset(
 def make_task(name: str, **overrides: Any) -> EnvParams:
     """The paper's named task ("easy" or "hard") with optional ``EnvParams.create`` overrides."""
     return EnvParams.create(task=name, **overrides)
-

@@ -558,7 +558,7 @@ def load_checkpoint(path: Path, like: TrainState, fingerprint: str) -> tuple[Tra
         loaded = [arrays[f"leaf_{i:04d}"] for i in range(len(leaves))]
     except KeyError as err:
         raise io.CorruptFileError(f"{path}: checkpoint is missing {err.args[0]}") from None
-    for i, (a, b) in enumerate(zip(loaded, leaves)):
+    for i, (a, b) in enumerate(zip(loaded, leaves, strict=True)):
         if a.shape != b.shape or a.dtype != b.dtype:
             raise io.CorruptFileError(f"{path}: leaf {i} has shape {a.shape}, expected {b.shape}")
     host = {k[len("host_") :]: v for k, v in arrays.items() if k.startswith("host_")}
