@@ -112,7 +112,7 @@ class TrainState:
     env_steps: jax.Array  # () int32 environment steps in total
     failed_episode: jax.Array  # () int32 first episode with a non-finite loss/params, or -1
     active: jax.Array  # () bool still learning
-    metrics: dict  # METRICS name -> (max_episodes,) float32, NaN until written
+    metrics: jax.Array  # (max_episodes, len(METRICS)) float32, NaN until written
 
 
 class Trainer(NamedTuple):
@@ -242,7 +242,8 @@ def make_train(config: C.TrainConfig, max_episodes: int | None = None) -> Traine
 
     def optimizer(spec: RunSpec) -> optax.GradientTransformation:
         # Built inside the trace so the learning rate is a traced per-run number.
-        return optax.adam(spec.lr)
+        # Flattened: Adam on one vector instead of six small arrays is fewer XLA ops.
+        return optax.flatten(optax.adam(spec.lr))
 
     def fresh_episodes() -> Episodes:
         zf = jnp.zeros(n_envs, jnp.float32)
@@ -256,7 +257,6 @@ def make_train(config: C.TrainConfig, max_episodes: int | None = None) -> Traine
     def init(key: chex.PRNGKey, spec: RunSpec) -> TrainState:
         net_key, run_key = jax.random.split(key)
         params = network.init(net_key, jnp.zeros((obs_dim,), jnp.float32))
-        nan = jnp.full((max_episodes,), jnp.nan, jnp.float32)
         return TrainState(
             params=params,
             target_params=params,
@@ -273,7 +273,7 @@ def make_train(config: C.TrainConfig, max_episodes: int | None = None) -> Traine
             env_steps=jnp.int32(0),
             failed_episode=jnp.int32(-1),
             active=spec.episodes[0] > 0,
-            metrics={name: nan for name in METRICS},
+            metrics=jnp.full((max_episodes, len(METRICS)), jnp.nan, jnp.float32),
         )
 
     def loss_fn(params, target_params, batch: B.Transition, env_params: E.EnvParams):
@@ -287,7 +287,10 @@ def make_train(config: C.TrainConfig, max_episodes: int | None = None) -> Traine
 
     def step(state: TrainState, spec: RunSpec) -> TrainState:
         """One vector step of ``n_envs`` environments and one gradient update, one run."""
-        key, act_key, env_key, sample_key = jax.random.split(state.key, 4)
+        # One split per step for every subkey: each split is a threefry call.
+        keys = jax.random.split(state.key, 2 + 2 * n_envs)
+        key, sample_key = keys[0], keys[1]
+        act_keys, env_keys = keys[2 : 2 + n_envs], keys[2 + n_envs :]
         stage = jnp.minimum(state.stage, N_STAGES - 1)
         env_params = stage_env(spec, stage)
         budget = spec.episodes[stage]
@@ -300,12 +303,10 @@ def make_train(config: C.TrainConfig, max_episodes: int | None = None) -> Traine
         eps = dqn.epsilon(
             state.stage_episodes, budget, spec.eps_start, spec.eps_end, spec.eps_fraction
         )
-        actions = jax.vmap(dqn.epsilon_greedy, (0, 0, None))(
-            jax.random.split(act_key, n_envs), q, eps
-        )
+        actions = jax.vmap(dqn.epsilon_greedy, (0, 0, None))(act_keys, q, eps)
         _, env_state, reward, terminated, truncated, info = jax.vmap(
             E.step_autoreset, (0, 0, 0, None)
-        )(jax.random.split(env_key, n_envs), state.env_state, actions, env_params)
+        )(env_keys, state.env_state, actions, env_params)
 
         # Store and learn.
         transitions = B.to_transition(cells, actions, reward, info["final_state"].cells, terminated)
@@ -316,9 +317,8 @@ def make_train(config: C.TrainConfig, max_episodes: int | None = None) -> Traine
         )
         param_updates, new_opt_state = optimizer(spec).update(grads, state.opt_state, state.params)
         new_params = optax.apply_updates(state.params, param_updates)
-        finite = jnp.isfinite(loss) & jnp.all(
-            jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(new_params)])
-        )
+        # Non-finite weights make the next loss non-finite, so the loss alone is checked.
+        finite = jnp.isfinite(loss)
         do_update = active & (buf.size >= spec.learning_starts)
         select = lambda new, old: jax.tree.map(lambda n, o: jnp.where(do_update, n, o), new, old)
         params = select(new_params, state.params)
@@ -350,18 +350,20 @@ def make_train(config: C.TrainConfig, max_episodes: int | None = None) -> Traine
         record = active & done & (state.stage_episodes + rank < budget)
         slot = jnp.where(record, state.episodes + rank, max_episodes)  # out of range: dropped
         env_steps = state.env_steps + n_envs * active.astype(jnp.int32)
-        values = {
-            "discounted_return": ep.disc_ret,
-            "episode_return": ep.ret,
-            "length": ep.length.astype(jnp.float32),
-            "success": terminated.astype(jnp.float32),
-            "mean_max_q": ep.sum_max_q / ep.length,
-            "mean_overestimation": ep.sum_over / jnp.maximum(ep.n_over, 1)
-            + jnp.where(ep.n_over > 0, 0.0, jnp.nan),
-            "stage": jnp.full(n_envs, stage, jnp.float32),
-            "env_steps": jnp.full(n_envs, env_steps, jnp.float32),
-        }
-        metrics = {k: state.metrics[k].at[slot].set(values[k], mode="drop") for k in METRICS}
+        rows = jnp.stack(  # (n_envs, len(METRICS)), in METRICS order
+            [
+                ep.disc_ret,
+                ep.ret,
+                ep.length.astype(jnp.float32),
+                terminated.astype(jnp.float32),
+                ep.sum_max_q / ep.length,
+                ep.sum_over / jnp.maximum(ep.n_over, 1) + jnp.where(ep.n_over > 0, 0.0, jnp.nan),
+                jnp.full(n_envs, stage, jnp.float32),
+                jnp.full(n_envs, env_steps, jnp.float32),
+            ],
+            axis=-1,
+        )
+        metrics = state.metrics.at[slot].set(rows, mode="drop")
         ep = jax.tree.map(lambda fresh, cur: jnp.where(done, fresh, cur), fresh_episodes(), ep)
         n_recorded = jnp.sum(record).astype(jnp.int32)
         stage_episodes = state.stage_episodes + n_recorded
@@ -482,6 +484,11 @@ def make_train(config: C.TrainConfig, max_episodes: int | None = None) -> Traine
         network=network,
         max_episodes=max_episodes,
     )
+
+
+def metrics_dict(metrics: np.ndarray) -> dict[str, np.ndarray]:
+    """``TrainState.metrics`` `[..., episode, len(METRICS)]` as name -> `[..., episode]`."""
+    return {name: metrics[..., i] for i, name in enumerate(METRICS)}
 
 
 def _clear_if(switch: jax.Array, buf: B.BufferState) -> B.BufferState:
@@ -696,7 +703,7 @@ def fit(
         {k: np.stack([h[k] for h in history], axis=1)[keep] for k in _EVAL_KEYS} if history else {}
     )
     return FitResult(
-        metrics={k: np.asarray(v)[keep] for k, v in states.metrics.items()},
+        metrics=metrics_dict(np.asarray(states.metrics)[keep]),
         evals=stacked,
         final={k: v[keep] for k, v in final.items()},
         all_starts_success=all_starts[keep],
