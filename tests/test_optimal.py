@@ -1,0 +1,315 @@
+"""Tests for ``carryjax.optimal``: the exact value-iteration solution of the clamped MDP.
+
+The Bellman check is independent of the solver's tables: it recomputes
+``max_a [r + gamma * (1 - terminated) * V(s')]`` state by state in numpy, indexing ``V``
+directly by ``[cx1, cy1, cx2, cy2]`` and getting ``s'`` and ``r`` from ``env.transition``.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from carryjax import env, optimal
+
+TOL = 1e-3
+GAMMA = 0.98
+
+NON_SQUARE = env.EnvParams.create(
+    width=5.0,
+    height=7.0,
+    target=(4.0, 1.0),
+    obstacles=((1.0, 6.0),),
+    start=((0.0, 0.0), (0.5, 0.0)),
+)
+
+# Every action from each of a batch of states: (N, 2, 2) x (A,) -> (N, A, ...).
+transitions = jax.jit(
+    jax.vmap(jax.vmap(env.transition, in_axes=(None, 0, None)), in_axes=(0, None, None))
+)
+
+
+@functools.cache
+def solved(task: str, action_set: str = "joint", slip: float = 0.0):
+    params = env.make_task(task, action_set=action_set, slip=slip)
+    return params, optimal.solve(params, tol=TOL)
+
+
+@functools.cache
+def solved_non_square(slip: float = 0.0):
+    params = NON_SQUARE.replace(slip=slip)
+    return params, optimal.solve(params, tol=TOL)
+
+
+def hand_terminal(cells, target_cell) -> bool:
+    """SPEC: midpoint within rho = 0.5 of the target, in map units with cell 0.5."""
+    (x1, y1), (x2, y2) = [(0.5 * cx, 0.5 * cy) for cx, cy in cells]
+    tx, ty = 0.5 * target_cell[0], 0.5 * target_cell[1]
+    return math.sqrt(((x1 + x2) / 2 - tx) ** 2 + ((y1 + y2) / 2 - ty) ** 2) <= 0.5
+
+
+def terminal_mask(params: env.EnvParams) -> np.ndarray:
+    """`[nx, ny, nx, ny]` bool, SPEC's success test on every lattice state (integer form)."""
+    nx, ny = params.nx, params.ny
+    tx, ty = np.asarray(params.target).tolist()
+    x1, y1, x2, y2 = np.meshgrid(
+        np.arange(nx), np.arange(ny), np.arange(nx), np.arange(ny), indexing="ij"
+    )
+    # |midpoint - target| <= 0.5 map units <=> |c1 + c2 - 2t| <= 2 cells.
+    return (x1 + x2 - 2 * tx) ** 2 + (y1 + y2 - 2 * ty) ** 2 <= 4
+
+
+# ------------------------------------------------------------------------------ shapes
+
+
+@pytest.mark.parametrize(("action_set", "n_actions"), [("joint", 25), ("reduced", 10)])
+def test_solve__v_and_q_shapes_are_the_lattice_and_the_action_axis(action_set, n_actions):
+    _, sol = solved("easy", action_set)
+    chex.assert_shape(sol.v, (15, 15, 15, 15))
+    chex.assert_shape(sol.q, (15, 15, 15, 15, n_actions))
+    chex.assert_type([sol.v, sol.q], jnp.float32)
+    chex.assert_shape([sol.residual, sol.iterations], ())
+    chex.assert_tree_all_finite((sol.v, sol.q))
+
+
+def test_solve__non_square_v_has_shape_11_15_11_15():
+    params, sol = solved_non_square()
+    chex.assert_shape(sol.v, (11, 15, 11, 15))
+    chex.assert_shape(sol.q, (11, 15, 11, 15, 25))
+    assert params.lattice_shape == (11, 15, 11, 15)
+
+
+# ------------------------------------------------------------------------------ Bellman
+
+
+@pytest.mark.parametrize(
+    ("action_set", "slip"), [("joint", 0.0), ("reduced", 0.0), ("joint", 0.1), ("reduced", 0.2)]
+)
+def test_solve__bellman_residual_is_below_tolerance(action_set, slip):
+    _, sol = solved("easy", action_set, slip)
+    assert float(sol.residual) <= TOL
+    assert int(sol.iterations) > 1
+
+
+def test_solve__rejects_a_non_positive_tolerance():
+    with pytest.raises(ValueError, match="tol"):
+        optimal.solve(env.make_task("easy"), tol=0.0)
+
+
+def assert_bellman_equation_holds(params: env.EnvParams, sol, n_states: int = 300, seed: int = 0):
+    """Recompute the Bellman backup independently at random states and compare with sol."""
+    nx, ny = params.nx, params.ny
+    rng = np.random.default_rng(seed)
+    cells = np.stack([rng.integers(0, nx, (n_states, 2)), rng.integers(0, ny, (n_states, 2))], -1)
+    # Include the start and a state next to the target.
+    tx, ty = np.asarray(params.target).tolist()
+    cells[0] = np.asarray(params.start)
+    cells[1] = [[tx - 1, ty - 1], [tx + 2, ty]]
+    cells[2] = [[tx, ty], [tx, ty]]
+    next_cells, reward, terminated = jax.tree.map(
+        np.asarray, transitions(jnp.asarray(cells, jnp.int32), jnp.arange(params.n_actions), params)
+    )
+    v, q = np.asarray(sol.v, np.float64), np.asarray(sol.q, np.float64)
+    slip, gamma = float(params.slip), float(params.discount)
+    bound = float(sol.residual) * gamma + 1e-3  # float32 near 1000 has spacing 6e-5
+    for i, c in enumerate(cells.tolist()):
+        index = (c[0][0], c[0][1], c[1][0], c[1][1])
+        if hand_terminal(c, (tx, ty)):
+            assert v[index] == 0.0, index
+            continue
+        q0 = np.array(
+            [
+                float(reward[i, a])
+                + gamma * (1.0 - float(terminated[i, a])) * v[tuple(next_cells[i, a].reshape(-1))]
+                for a in range(params.n_actions)
+            ]
+        )
+        # With probability slip the executed action is uniform over the action set.
+        q_expected = (1.0 - slip) * q0 + slip * q0.mean()
+        np.testing.assert_allclose(q[index], q_expected, rtol=0, atol=bound, err_msg=str(index))
+        np.testing.assert_allclose(
+            v[index], q_expected.max(), rtol=0, atol=bound, err_msg=str(index)
+        )
+
+
+@pytest.mark.parametrize(
+    ("action_set", "slip"), [("joint", 0.0), ("reduced", 0.0), ("joint", 0.1), ("reduced", 0.2)]
+)
+def test_solve__v_satisfies_the_bellman_equation_at_random_states(action_set, slip):
+    params, sol = solved("easy", action_set, slip)
+    assert_bellman_equation_holds(params, sol)
+
+
+def test_solve__non_square_v_satisfies_the_bellman_equation_at_random_states():
+    params, sol = solved_non_square()
+    assert_bellman_equation_holds(params, sol, seed=1)
+    params, sol = solved_non_square(slip=0.1)
+    assert_bellman_equation_holds(params, sol, seed=2)
+
+
+@pytest.mark.parametrize("which", ["joint", "reduced", "non_square"])
+def test_solve__v_is_zero_on_every_terminal_state(which):
+    params, sol = solved_non_square() if which == "non_square" else solved("easy", which)
+    mask = terminal_mask(params)
+    assert mask.sum() > 0
+    v = np.asarray(sol.v)
+    np.testing.assert_array_equal(v[mask], 0.0)
+    # And nowhere else: every non-terminal state is worth something (shaping or +1000).
+    assert np.all(v[~mask] != 0.0)
+
+
+def test_solve__v_is_the_greedy_max_of_q():
+    _, sol = solved("hard")
+    np.testing.assert_allclose(np.asarray(sol.q).max(-1), np.asarray(sol.v), rtol=0, atol=TOL)
+
+
+# ------------------------------------------------------------------------ greedy paths
+
+
+@pytest.mark.parametrize(
+    ("task", "action_set", "steps"),
+    [("easy", "joint", 8), ("hard", "joint", 11), ("easy", "reduced", 14), ("hard", "reduced", 20)],
+)
+def test_greedy_rollout__optimal_path_length(task, action_set, steps):
+    params, sol = solved(task, action_set)
+    roll = optimal.greedy_rollout(sol.q, params)
+    assert int(roll.steps) == steps
+    path = np.asarray(roll.cells)
+    target = np.asarray(params.target).tolist()
+    assert path[0].tolist() == np.asarray(params.start).tolist()
+    assert hand_terminal(path[steps].tolist(), target)
+    assert not any(hand_terminal(p.tolist(), target) for p in path[:steps])
+    actions = np.asarray(roll.actions)
+    assert np.all(actions[:steps] >= 0) and np.all(actions[:steps] < params.n_actions)
+    assert np.all(actions[steps:] == -1)
+
+
+@pytest.mark.parametrize(
+    ("task", "action_set"),
+    [("easy", "joint"), ("hard", "joint"), ("easy", "reduced"), ("hard", "reduced")],
+)
+def test_greedy_rollout__discounted_return_equals_v_at_start(task, action_set):
+    params, sol = solved(task, action_set)
+    roll = optimal.greedy_rollout(sol.q, params)
+    v_start = float(optimal.value_at_start(sol, params))
+    np.testing.assert_allclose(float(roll.discounted_return), v_start, rtol=1e-4)
+    # The return is the discounted sum of the path's own rewards, ending in +1000.
+    rewards = np.asarray(roll.rewards, np.float64)
+    n = int(roll.steps)
+    assert rewards[n - 1] == 1000.0 and np.all(rewards[n:] == 0.0)
+    manual = sum(GAMMA**t * r for t, r in enumerate(rewards[:n]))
+    np.testing.assert_allclose(manual, v_start, rtol=1e-4)
+
+
+def test_greedy_rollout__replays_in_env_step_with_the_same_cells_and_rewards():
+    params, sol = solved("hard")
+    roll = optimal.greedy_rollout(sol.q, params)
+    _, state = env.reset(jax.random.key(0), params)
+    step = jax.jit(env.step)
+    for t in range(int(roll.steps)):
+        _, state, reward, terminated, _, _ = step(jax.random.key(t), state, roll.actions[t], params)
+        assert np.asarray(state.cells).tolist() == np.asarray(roll.cells[t + 1]).tolist()
+        assert float(reward) == float(roll.rewards[t])
+        assert bool(terminated) == (t + 1 == int(roll.steps))
+
+
+def test_greedy_rollout__from_a_terminal_start_takes_zero_steps():
+    params, sol = solved("easy")
+    roll = optimal.greedy_rollout(sol.q, params, start=jnp.array([[12, 12], [12, 12]], jnp.int32))
+    assert int(roll.steps) == 0
+    assert float(roll.discounted_return) == 0.0
+    assert np.all(np.asarray(roll.actions) == -1)
+
+
+def test_greedy_rollout__non_square_map_reaches_the_off_centre_target():
+    params, sol = solved_non_square()
+    roll = optimal.greedy_rollout(sol.q, params)
+    n = int(roll.steps)
+    assert n > 0
+    final = np.asarray(roll.cells[n]).tolist()
+    assert hand_terminal(final, (8, 2))
+    path = np.asarray(roll.cells)
+    assert path[..., 0].max() <= 10 and path[..., 1].max() <= 14 and path.min() >= 0
+    v_start = float(optimal.value_at_start(sol, params))
+    np.testing.assert_allclose(float(roll.discounted_return), v_start, rtol=1e-4)
+
+
+# -------------------------------------------------------------------------------- slip
+
+
+@pytest.mark.parametrize("task", ["easy", "hard"])
+def test_solve__slip_strictly_lowers_v_at_the_start(task):
+    params, sol = solved(task)
+    slip_params, slip_sol = solved(task, "joint", 0.1)
+    v = float(optimal.value_at_start(sol, params))
+    v_slip = float(optimal.value_at_start(slip_sol, slip_params))
+    assert v_slip < v - 1.0, (v_slip, v)
+
+
+# ----------------------------------------------------------------- lookup and start
+
+
+def test_value_at_start__is_v_at_the_task_start_cells():
+    params, sol = solved("easy")
+    assert float(optimal.value_at_start(sol, params)) == float(sol.v[4, 10, 6, 12])
+    params, sol = solved("hard")
+    assert float(optimal.value_at_start(sol, params)) == float(sol.v[4, 8, 4, 10])
+
+
+def test_lookup__matches_direct_indexing_on_a_non_square_map():
+    params, sol = solved_non_square()
+    rng = np.random.default_rng(3)
+    cells = np.stack([rng.integers(0, 11, (64, 2)), rng.integers(0, 15, (64, 2))], -1)
+    got = np.asarray(optimal.lookup(sol.v, jnp.asarray(cells, jnp.int32), params))
+    v = np.asarray(sol.v)
+    expected = [v[c[0, 0], c[0, 1], c[1, 0], c[1, 1]] for c in cells]
+    np.testing.assert_array_equal(got, expected)
+    q_got = np.asarray(optimal.lookup(sol.q, jnp.asarray(cells, jnp.int32), params))
+    chex.assert_shape(q_got, (64, 25))
+    np.testing.assert_array_equal(q_got[5], np.asarray(sol.q)[tuple(cells[5].reshape(-1))])
+
+
+@pytest.mark.parametrize(
+    "cells",
+    [
+        pytest.param([[-1, 3], [4, 4]], id="robot1-left"),
+        pytest.param([[11, 3], [4, 4]], id="robot1-right"),
+        pytest.param([[3, -1], [4, 4]], id="robot1-bottom"),
+        pytest.param([[3, 15], [4, 4]], id="robot1-top"),
+        pytest.param([[3, 3], [11, 14]], id="robot2-right"),
+        pytest.param([[3, 3], [4, 15]], id="robot2-top"),
+        pytest.param([[-5, 30], [20, -3]], id="both-far"),
+    ],
+)
+def test_lookup__is_nan_for_off_map_cells(cells):
+    params, sol = solved_non_square()
+    c = jnp.array(cells, jnp.int32)
+    assert np.isnan(float(optimal.lookup(sol.v, c, params)))
+    q = np.asarray(optimal.lookup(sol.q, c, params))
+    chex.assert_shape(q, (25,))
+    assert np.all(np.isnan(q))
+
+
+def test_lookup__is_finite_on_the_non_square_map_edges():
+    # cy = 11..14 is on an 11 x 15 map even though cx = 11 is not.
+    params, sol = solved_non_square()
+    for cells in ([[10, 14], [0, 0]], [[0, 11], [10, 12]], [[0, 0], [10, 14]]):
+        value = float(optimal.lookup(sol.v, jnp.array(cells, jnp.int32), params))
+        (a, b), (c, d) = cells
+        assert value == float(sol.v[a, b, c, d])
+
+
+def test_solve__penalty_params_are_solved_on_the_clamped_lattice():
+    params, sol = solved("easy")
+    penalty = env.make_task("easy", bounds="penalty")
+    penalty_sol = optimal.solve(penalty, tol=TOL)
+    np.testing.assert_array_equal(np.asarray(penalty_sol.v), np.asarray(sol.v))
+    assert float(optimal.value_at_start(penalty_sol, penalty)) == float(
+        optimal.value_at_start(sol, params)
+    )
