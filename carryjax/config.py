@@ -97,7 +97,7 @@ class TrainConfig:
     hard: StageConfig = HARD
     schedule: str = "hard"
     n_envs: int = 1  # static: parallel episodes per run, one update per vector step
-    chunk_steps: int = 20_000  # environment steps per jitted chunk (progress, checkpoints)
+    chunk_steps: int = 5_000  # environment steps per jitted chunk (progress, evaluation)
     eval_horizon: int = 200  # static: greedy evaluation rollout length
 
     @property

@@ -69,7 +69,7 @@ def lookup(table: jax.Array, cells: jax.Array, params: E.EnvParams) -> jax.Array
 
 
 def _tabulate(params: E.EnvParams) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
-    """Every (state, action) outcome: next index `[S, A]`, reward, terminated, and `[S]` terminal."""
+    """Every (state, action) outcome: next index, reward, terminated `[S, A]`; terminal `[S]`."""
     cells = all_cells(params)
     actions = jnp.arange(params.n_actions)
     outcome = jax.vmap(jax.vmap(E.transition, (None, 0, None)), (0, None, None))

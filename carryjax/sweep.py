@@ -222,7 +222,13 @@ def _write_arm(out: Path, arm: Arm, rows: slice, result, seeds, meta: dict) -> N
 
 
 def run_sweep(
-    sweep: Sweep, out: Path | str, *, devices=None, progress: bool = True, on_chunk=None
+    sweep: Sweep,
+    out: Path | str,
+    *,
+    devices=None,
+    progress: bool = True,
+    on_chunk=None,
+    checkpoint_every: float = 30.0,
 ) -> dict[str, Any]:
     """Run every group not already done, write results, return the sweep's summary."""
     import jax
@@ -251,7 +257,7 @@ def run_sweep(
         t0 = time.perf_counter()
         result = fit(
             configs, run_seeds, checkpoint=checkpoint, devices=devices, progress=label,
-            on_chunk=on_chunk,
+            on_chunk=on_chunk, checkpoint_every=checkpoint_every,
         )  # fmt: skip
         group_meta = {
             "index": g,
@@ -327,6 +333,13 @@ def main(argv: list[str] | None = None) -> int:
         help="call jax.distributed.initialize() first (its settings come from the environment)",
     )
     parser.add_argument("--no-progress", action="store_true")
+    parser.add_argument(
+        "--checkpoint-every",
+        type=float,
+        default=30.0,
+        metavar="SECONDS",
+        help="checkpoint after the first chunk, then at most this often (0: every chunk)",
+    )
     args = parser.parse_args(argv)
     try:
         sweep = load_sweep(args.sweep)
@@ -344,7 +357,9 @@ def main(argv: list[str] | None = None) -> int:
         f"{n_groups} programs -> {out}",
         file=sys.stderr,
     )
-    summary = run_sweep(sweep, out, progress=not args.no_progress)
+    summary = run_sweep(
+        sweep, out, progress=not args.no_progress, checkpoint_every=args.checkpoint_every
+    )
     print(f"sweep {sweep.name} done in {summary['wall_seconds']:.1f} s -> {out}")
     return 0
 

@@ -588,6 +588,7 @@ def fit(
     progress: bool | str = True,
     max_episodes: int | None = None,
     on_chunk: Callable[[int], None] | None = None,
+    checkpoint_every: float = 0.0,
 ) -> FitResult:
     """Train ``len(configs)`` runs in lockstep, one compiled program, sharded over devices.
 
@@ -598,7 +599,9 @@ def fit(
       devices: JAX devices to shard the runs over (default: all).
       progress: show a tqdm bar (a string is used as its label).
       max_episodes: length of the metric arrays (default: the largest budget).
-      on_chunk: called with the chunk number after each chunk is saved (for tests).
+      on_chunk: called with the chunk number after each chunk (and its checkpoint).
+      checkpoint_every: seconds between checkpoints: 0 writes one after every chunk;
+        otherwise after the first chunk, then once this long has passed, and at the end.
 
     Returns:
       ``FitResult`` with arrays of shape [run, ...] for the given runs, in order.
@@ -673,6 +676,7 @@ def fit(
     done_episodes = int(np.asarray(states.episodes).sum())
     bar.update(done_episodes)
     t_start = time.perf_counter() - elapsed_before
+    last_saved = elapsed_before
     while bool(np.asarray(states.active).any()):
         states = compiled(states, specs, n_steps)
         evals = jax.tree.map(np.asarray, eval_compiled(states.params, specs))
@@ -685,7 +689,9 @@ def fit(
         episodes = int(np.asarray(states.episodes).sum())
         bar.update(episodes - done_episodes)
         done_episodes = episodes
-        if path is not None:
+        due = chunk == 1 or now - last_saved >= checkpoint_every or not active.any()
+        if path is not None and due:
+            last_saved = now
             host = {"chunk": chunk, "elapsed": now, "finished_at": finished_at}
             for k in _EVAL_KEYS:
                 host[f"eval_{k}"] = np.stack([h[k] for h in history])
