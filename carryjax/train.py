@@ -527,6 +527,29 @@ class FitResult:
     params: Any  # final network parameters, leaves [run, ...]
 
 
+def _to_devices(tree: Any, sharding: jax.sharding.Sharding) -> Any:
+    """Place host arrays (the same on every process) as global arrays split by ``sharding``.
+
+    Each process fills only its own devices' shards, so this works unchanged across the
+    processes of a ``jax.distributed`` cluster.
+    """
+
+    def put(x):
+        x = np.asarray(x)
+        return jax.make_array_from_callback(x.shape, sharding, lambda index: x[index])
+
+    return jax.tree.map(put, tree)
+
+
+def _host(x: jax.Array) -> np.ndarray:
+    """A global array as one numpy array on every process (gathered across hosts)."""
+    if jax.process_count() > 1 and not x.is_fully_addressable:
+        from jax.experimental import multihost_utils
+
+        return np.asarray(multihost_utils.process_allgather(x, tiled=True))
+    return np.asarray(x)
+
+
 def _device_mesh(devices: Sequence[jax.Device] | None) -> jax.sharding.Mesh:
     devices = list(devices or jax.devices())
     return jax.sharding.Mesh(np.array(devices), ("runs",))
@@ -534,7 +557,7 @@ def _device_mesh(devices: Sequence[jax.Device] | None) -> jax.sharding.Mesh:
 
 def _checkpoint_arrays(state: TrainState, host: dict) -> dict[str, np.ndarray]:
     leaves = jax.tree.leaves(state)
-    arrays = {f"leaf_{i:04d}": np.asarray(x) for i, x in enumerate(leaves)}
+    arrays = {f"leaf_{i:04d}": _host(x) for i, x in enumerate(leaves)}
     for name, value in host.items():
         arrays[f"host_{name}"] = np.asarray(value)
     return arrays
@@ -544,9 +567,10 @@ def save_checkpoint(path: Path, state: TrainState, host: dict, fingerprint: str)
     """Write the whole lockstep state atomically: a temp file, fsync, then rename."""
     from carryjax import io
 
-    arrays = _checkpoint_arrays(state, host)
+    arrays = _checkpoint_arrays(state, host)  # every process gathers (a collective) ...
     arrays["fingerprint"] = np.asarray(fingerprint)
-    io.atomic_savez(path, arrays)
+    if jax.process_index() == 0:  # ... and one writes
+        io.atomic_savez(path, arrays)
 
 
 def load_checkpoint(path: Path, like: TrainState, fingerprint: str) -> tuple[TrainState, dict]:
@@ -627,8 +651,8 @@ def fit(
     specs = stack([make_spec(c) for c in configs_p])
     keys = jnp.stack([jax.random.PRNGKey(int(s)) for s in seeds_p])
     sharding = NamedSharding(mesh, P("runs"))
-    specs = jax.device_put(specs, sharding)
-    keys = jax.device_put(keys, sharding)
+    specs = _to_devices(specs, sharding)
+    keys = _to_devices(keys, sharding)
     chunk_steps = min(c.chunk_steps for c in configs)
 
     # Runs are independent: no collectives, so the varying-axis checks have nothing to
@@ -665,7 +689,7 @@ def fit(
     chunk = 0
     if path is not None and path.exists():
         loaded, host = load_checkpoint(path, states, fingerprint)
-        states = jax.device_put(loaded, sharding)
+        states = _to_devices(loaded, sharding)
         chunk = int(host["chunk"])
         elapsed_before = float(host["elapsed"])
         finished_at = np.asarray(host["finished_at"], np.float64)
@@ -673,20 +697,20 @@ def fit(
 
     total = int(sum(c.total_episodes for c in configs_p))
     bar = _progress(progress, total)
-    done_episodes = int(np.asarray(states.episodes).sum())
+    done_episodes = int(_host(states.episodes).sum())
     bar.update(done_episodes)
     t_start = time.perf_counter() - elapsed_before
     last_saved = elapsed_before
-    while bool(np.asarray(states.active).any()):
+    while bool(_host(states.active).any()):
         states = compiled(states, specs, n_steps)
-        evals = jax.tree.map(np.asarray, eval_compiled(states.params, specs))
-        evals["env_steps"] = np.asarray(states.env_steps)
+        evals = jax.tree.map(_host, eval_compiled(states.params, specs))
+        evals["env_steps"] = _host(states.env_steps)
         history.append({k: evals[k] for k in _EVAL_KEYS})
         chunk += 1
         now = time.perf_counter() - t_start
-        active = np.asarray(states.active)
+        active = _host(states.active)
         finished_at = np.where(~active & np.isnan(finished_at), now, finished_at)
-        episodes = int(np.asarray(states.episodes).sum())
+        episodes = int(_host(states.episodes).sum())
         bar.update(episodes - done_episodes)
         done_episodes = episodes
         due = chunk == 1 or now - last_saved >= checkpoint_every or not active.any()
@@ -701,26 +725,26 @@ def fit(
     bar.close()
     run_seconds = time.perf_counter() - t_start
     finished_at = np.where(np.isnan(finished_at), run_seconds, finished_at)
-    final = jax.tree.map(np.asarray, eval_compiled(states.params, specs))
-    all_starts = np.asarray(all_fn(states.params, specs))
+    final = jax.tree.map(_host, eval_compiled(states.params, specs))
+    all_starts = _host(all_fn(states.params, specs))
 
     keep = slice(0, n_runs)
     stacked = (
         {k: np.stack([h[k] for h in history], axis=1)[keep] for k in _EVAL_KEYS} if history else {}
     )
     return FitResult(
-        metrics=metrics_dict(np.asarray(states.metrics)[keep]),
+        metrics=metrics_dict(_host(states.metrics)[keep]),
         evals=stacked,
         final={k: v[keep] for k, v in final.items()},
         all_starts_success=all_starts[keep],
-        failed_episode=np.asarray(states.failed_episode)[keep],
+        failed_episode=_host(states.failed_episode)[keep],
         finished_at=finished_at[keep],
-        env_steps=np.asarray(states.env_steps)[keep],
-        updates=np.asarray(states.total_updates)[keep],
+        env_steps=_host(states.env_steps)[keep],
+        updates=_host(states.total_updates)[keep],
         compile_seconds=compile_seconds,
         run_seconds=run_seconds,
         chunks=chunk,
-        params=jax.tree.map(lambda x: np.asarray(x)[keep], states.params),
+        params=jax.tree.map(lambda x: _host(x)[keep], states.params),
     )
 
 
