@@ -1,0 +1,201 @@
+"""Interquartile mean and rliable's stratified bootstrap, in numpy.
+
+The interquartile mean (IQM) is the mean of the middle half of the runs:
+``scipy.stats.trim_mean(x, 0.25)``, which drops ``floor(n / 4)`` runs at each end, as
+rliable computes it (Agarwal et al., 2021, "Deep RL at the edge of the statistical
+precipice"). With fewer than four runs nothing is dropped and the IQM is the mean.
+
+A confidence interval is rliable's stratified percentile bootstrap: the runs of each
+stratum (an arm, or an arm on one task) are resampled with replacement, separately and
+keeping each stratum's size; the statistic is recomputed on every resample, and the
+interval is the ``alpha / 2`` and ``1 - alpha / 2`` percentiles of those values.
+
+    point, lo, hi = stats.iqm_ci(returns)              # returns: [seed, ...]
+    point, lo, hi = stats.difference_ci(a, b)           # IQM(a) - IQM(b), a and b: [seed]
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import NamedTuple
+
+import numpy as np
+
+REPS = 2_000  # bootstrap resamples, rliable's default
+ALPHA = 0.05  # 95% intervals
+
+
+class Interval(NamedTuple):
+    point: np.ndarray  # the statistic on the data as observed
+    lo: np.ndarray  # lower end of the (1 - alpha) percentile interval
+    hi: np.ndarray  # upper end
+
+
+def iqm(x: np.ndarray, axis: int = 0) -> np.ndarray:
+    """Interquartile mean along ``axis``: the 25% trimmed mean; NaNs count as missing.
+
+    Along each slice with ``n`` finite values, the ``floor(n / 4)`` smallest and largest
+    are dropped and the rest averaged; a slice with no finite value gives NaN.
+
+    Args:
+      x: `[..., n, ...]` values, ``n`` runs along ``axis``.
+
+    Returns:
+      ``x`` with ``axis`` removed, float64.
+    """
+    x = np.moveaxis(np.asarray(x, np.float64), axis, -1)
+    n = np.sum(np.isfinite(x), axis=-1, keepdims=True)
+    ordered = np.sort(np.where(np.isfinite(x), x, np.inf), axis=-1)  # missing sort last
+    rank = np.arange(x.shape[-1])
+    cut = n // 4
+    keep = (rank >= cut) & (rank < n - cut)
+    total = np.sum(np.where(keep, ordered, 0.0), axis=-1)
+    count = np.sum(keep, axis=-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(count > 0, total / np.maximum(count, 1), np.nan)
+
+
+def stratified_indices(
+    rng: np.random.Generator, sizes: Sequence[int], reps: int
+) -> list[np.ndarray]:
+    """Resampling indices for each stratum: `[reps, n_i]` ints in ``[0, n_i)``.
+
+    Each stratum is resampled with replacement on its own, so every resample keeps the
+    strata's sizes (rliable's ``StratifiedBootstrap``).
+    """
+    if reps < 1:
+        raise ValueError(f"reps={reps} must be >= 1")
+    for n in sizes:
+        if n < 1:
+            raise ValueError(f"every stratum needs at least one run, got sizes {list(sizes)}")
+    return [rng.integers(0, n, size=(reps, n)) for n in sizes]
+
+
+def bootstrap_ci(
+    strata: Sequence[np.ndarray],
+    statistic: Callable[[list[np.ndarray]], np.ndarray],
+    *,
+    reps: int = REPS,
+    alpha: float = ALPHA,
+    seed: int = 0,
+) -> Interval:
+    """Stratified percentile bootstrap interval of ``statistic``.
+
+    Args:
+      strata: one array `[n_i, ...]` per stratum, runs along the first axis.
+      statistic: maps a list of arrays `[r, n_i, ...]` (``r`` resamples of each stratum,
+        in ``strata`` order) to `[r, ...]`; it is also applied to the data itself (r = 1).
+      reps: number of resamples.
+      alpha: the interval covers ``1 - alpha``.
+      seed: seed of the resampling generator (the interval is reproducible).
+
+    Returns:
+      ``Interval`` of arrays `[...]`. Resamples whose statistic is NaN are ignored.
+    """
+    strata = [np.asarray(s, np.float64) for s in strata]
+    point = np.asarray(statistic([s[None] for s in strata]))[0]
+    rng = np.random.default_rng(seed)
+    idx = stratified_indices(rng, [len(s) for s in strata], reps)
+    values = np.asarray(statistic([s[i] for s, i in zip(strata, idx, strict=True)]))
+    with np.errstate(invalid="ignore"):
+        lo, hi = np.nanpercentile(values, [100 * alpha / 2, 100 * (1 - alpha / 2)], axis=0)
+    return Interval(point, lo, hi)
+
+
+def iqm_ci(x: np.ndarray, **kwargs) -> Interval:
+    """IQM over runs of ``x`` `[n, ...]` and its interval, elementwise over `[...]`."""
+    return bootstrap_ci([x], lambda xs: iqm(xs[0], axis=1), **kwargs)
+
+
+def pooled_iqm_ci(strata: Sequence[np.ndarray], **kwargs) -> Interval:
+    """IQM over all runs of all strata (e.g. one arm's seeds on two tasks), each stratum
+    `[n_i]` resampled on its own (rliable's aggregate IQM)."""
+    pooled = lambda xs: iqm(np.concatenate(xs, axis=1), axis=1)
+    return bootstrap_ci(strata, pooled, **kwargs)
+
+
+def difference_ci(
+    a: Sequence[np.ndarray] | np.ndarray,
+    b: Sequence[np.ndarray] | np.ndarray,
+    *,
+    relative: bool = False,
+    **kwargs,
+) -> Interval:
+    """``IQM(a) - IQM(b)`` (over ``|IQM(b)|`` if ``relative``) and its interval.
+
+    Args:
+      a, b: the two arms' per-run values `[n]`, or a list of strata `[n_i]` each (e.g.
+        one per task); every stratum of either arm is resampled on its own.
+    """
+    a_strata = [a] if isinstance(a, np.ndarray) else list(a)
+    b_strata = [b] if isinstance(b, np.ndarray) else list(b)
+    k = len(a_strata)
+
+    def diff(xs: list[np.ndarray]) -> np.ndarray:
+        ia = iqm(np.concatenate(xs[:k], axis=1), axis=1)
+        ib = iqm(np.concatenate(xs[k:], axis=1), axis=1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return (ia - ib) / np.abs(ib) if relative else ia - ib
+
+    return bootstrap_ci(a_strata + b_strata, diff, **kwargs)
+
+
+def iqm_band(x: np.ndarray, *, reps: int = 1_000, seed: int = 0, block: int = 256) -> Interval:
+    """IQM curve over runs of ``x`` `[n, T]` with a pointwise 95% band, `[T]` each.
+
+    The same resampled runs are used at every ``t`` (a resample is a set of whole
+    curves); ``T`` is processed in blocks to bound memory (``reps * n * block`` floats).
+    """
+    x = np.asarray(x, np.float64)
+    if x.ndim != 2:
+        raise ValueError(f"x must be [runs, T], got shape {x.shape}")
+    rng = np.random.default_rng(seed)
+    (idx,) = stratified_indices(rng, [x.shape[0]], reps)
+    point = iqm(x, axis=0)
+    lo = np.empty(x.shape[1])
+    hi = np.empty(x.shape[1])
+    for start in range(0, x.shape[1], block):
+        part = x[:, start : start + block][idx]  # (reps, n, block)
+        values = iqm(part, axis=1)
+        with np.errstate(invalid="ignore"):
+            q = np.nanpercentile(values, [100 * ALPHA / 2, 100 * (1 - ALPHA / 2)], axis=0)
+        lo[start : start + block], hi[start : start + block] = q
+    return Interval(point, lo, hi)
+
+
+def moving_average(x: np.ndarray, window: int) -> np.ndarray:
+    """Trailing moving average along the last axis, `[..., T]` -> `[..., T]`.
+
+    Entry ``t`` averages ``x[..., max(0, t - window + 1) : t + 1]`` (the first
+    ``window - 1`` entries average what there is so far); NaNs are skipped.
+    """
+    if window < 1:
+        raise ValueError(f"window={window} must be >= 1")
+    x = np.asarray(x, np.float64)
+    finite = np.isfinite(x)
+    csum = np.cumsum(np.where(finite, x, 0.0), axis=-1)
+    ccount = np.cumsum(finite, axis=-1)
+    pad = [(0, 0)] * (x.ndim - 1) + [(window, 0)]
+    csum = np.pad(csum, pad)
+    ccount = np.pad(ccount, pad)
+    total = csum[..., window:] - csum[..., :-window]
+    count = ccount[..., window:] - ccount[..., :-window]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(count > 0, total / np.maximum(count, 1), np.nan)
+
+
+def first_reaching(x: np.ndarray, threshold: float, window: int) -> np.ndarray:
+    """Episodes until the trailing ``window``-episode mean of ``x`` first reaches
+    ``threshold``, per run: `[n, T]` -> `[n]` float; only full windows count, and a run
+    that never reaches it gets ``T`` (censored at its budget).
+
+    The count is 1-based: a run whose first ``window`` episodes already average
+    ``threshold`` gives ``window``.
+    """
+    x = np.asarray(x, np.float64)
+    n_runs, n_episodes = x.shape
+    window = min(window, n_episodes)
+    full = moving_average(x, window)[:, window - 1 :]
+    hit = full >= threshold
+    first = np.where(hit.any(axis=1), np.argmax(hit, axis=1) + window, n_episodes)
+    return first.astype(np.float64)
