@@ -438,17 +438,19 @@ def make_train(config: C.TrainConfig, max_episodes: int | None = None) -> Traine
         return ret, done, jnp.where(done, steps, -1)
 
     def evaluate(params, spec: RunSpec) -> dict:
-        """Greedy policy from each stage's start: `[N_STAGES]` arrays."""
+        """Greedy policy from each stage's start: `[N_STAGES]` arrays. A padding stage
+        (zero budget) reads NaN return and fraction, no success, and -1 steps."""
 
         def one(stage):
             env_params = stage_env(spec, stage)
             policy = lambda c: greedy_action(params, c, env_params)
             ret, success, steps = rollout(policy, env_params.start, env_params, static.eval_horizon)
+            real = spec.episodes[stage] > 0
             return {
-                "greedy_return": ret,
-                "greedy_fraction": ret / spec.v_start[stage],
-                "greedy_success": success,
-                "greedy_steps": steps,
+                "greedy_return": jnp.where(real, ret, jnp.nan),
+                "greedy_fraction": jnp.where(real, ret / spec.v_start[stage], jnp.nan),
+                "greedy_success": real & success,
+                "greedy_steps": jnp.where(real, steps, -1),
                 "optimal_steps": spec.optimal_steps[stage],
             }
 

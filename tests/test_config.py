@@ -1,0 +1,191 @@
+"""Tests for ``carryjax.config``: overrides are typed, validated, and every error is one
+line that names the full dotted key the user wrote (``dqn.lrr``, not ``lrr``)."""
+
+from __future__ import annotations
+
+import re
+
+import pytest
+
+from carryjax import config as C
+
+
+def names_key(message: str, key: str) -> bool:
+    """Whether ``message`` names ``key`` as a whole dotted key: ``capacity`` alone does
+    not name ``dqn.capacity``, nor does ``dqn.lrr`` name ``dqn.lr``."""
+    return re.search(rf"(?<![\w.]){re.escape(key)}(?![\w])", message) is not None
+
+
+# (overrides, key the message must name, a further phrase it must contain)
+BAD_OVERRIDES = [
+    pytest.param(["dqn.lrr=1"], "dqn.lrr", "did you mean 'lr'", id="unknown-key-did-you-mean"),
+    pytest.param(["shedule=easy"], "shedule", "did you mean 'schedule'", id="unknown-top-key"),
+    pytest.param(["dqn.batch_size=abc"], "dqn.batch_size", "abc", id="int-not-a-literal"),
+    pytest.param(["dqn.capacity=1.5"], "dqn.capacity", "integer", id="int-given-float"),
+    pytest.param(["dqn.batch_size=True"], "dqn.batch_size", "integer", id="int-given-bool"),
+    pytest.param(["env.scale_obs=1"], "env.scale_obs", "true/false", id="bool-given-int"),
+    pytest.param(["dqn.hidden=16"], "dqn.hidden", "sequence", id="tuple-given-int"),
+    pytest.param(["env.target=(6.0,)"], "env.target", "2 values", id="pair-given-one"),
+    pytest.param(["dqn.lr"], "dqn.lr", "key=value", id="missing-equals"),
+    pytest.param(["env.bounds.x=1"], "env.bounds.x", "no sub-keys", id="sub-key-of-a-leaf"),
+    pytest.param(["dqn=1"], "dqn", "table", id="section-given-a-value"),
+    pytest.param(["dqn.lr=-1"], "dqn.lr", "> 0", id="negative-lr"),
+    pytest.param(["dqn.capacity=0"], "dqn.capacity", ">= 1", id="zero-capacity"),
+    pytest.param(["dqn.capacity=40"], "dqn.batch_size", "larger than", id="batch-above-capacity"),
+    pytest.param(
+        ["dqn.learning_starts=200000"], "dqn.learning_starts", "capacity", id="starts-above-cap"
+    ),
+    pytest.param(["dqn.learning_starts=0"], "dqn.learning_starts", "[1,", id="zero-starts"),
+    pytest.param(["dqn.hidden=(16,0)"], "dqn.hidden", ">= 1", id="zero-width"),
+    pytest.param(
+        ["dqn.eps_end=0.5", "dqn.eps_start=0.2"], "dqn.eps_start", "eps_end", id="eps-end-above"
+    ),
+    pytest.param(["dqn.eps_start=1.5"], "dqn.eps_start", "<= 1", id="eps-start-above-one"),
+    pytest.param(["dqn.eps_fraction=0"], "dqn.eps_fraction", "(0, 1]", id="zero-eps-fraction"),
+    pytest.param(["dqn.sampling=prioritized"], "dqn.sampling", "revised", id="unknown-sampling"),
+    pytest.param(["schedule=medium"], "schedule", "curriculum", id="unknown-schedule"),
+    pytest.param(["n_envs=0"], "n_envs", ">= 1", id="zero-envs"),
+    pytest.param(["chunk_steps=0"], "chunk_steps", ">= 1", id="zero-chunk"),
+    pytest.param(["env.bounds=wall"], "env.bounds", "penalty", id="unknown-bounds"),
+    pytest.param(["env.action_set=single"], "env.action_set", "reduced", id="unknown-actions"),
+    pytest.param(["env.slip=1.5"], "env.slip", "[0, 1]", id="slip-above-one"),
+    pytest.param(["env.slip=-0.1"], "env.slip", "[0, 1]", id="negative-slip"),
+    pytest.param(["env.discount=1.0"], "env.discount", "[0, 1)", id="discount-one"),
+    pytest.param(["env.width=-1"], "env.width", "> 0", id="negative-width"),
+    pytest.param(["env.reach_radius=0"], "env.reach_radius", "> 0", id="zero-reach-radius"),
+    pytest.param(["env.target=(9.0,1.0)"], "env.target", "off the", id="target-off-map"),
+    pytest.param(["env.target=(6.25,6.0)"], "env.target", "lattice", id="target-off-lattice"),
+    pytest.param(
+        ["env.obstacles=((3.0,3.0),(9.0,9.0))"], "env.obstacles", "off the", id="obstacle-off-map"
+    ),
+    pytest.param(["hard.start=((9.0,4.0),(2.0,5.0))"], "hard.start", "off the", id="start-off-map"),
+    pytest.param(
+        ["hard.start=((2.25,4.0),(2.0,5.0))"], "hard.start", "lattice", id="start-off-lattice"
+    ),
+    pytest.param(
+        ["hard.start=((3.0,3.0),(3.0,4.0))"], "hard.start", "obstacle", id="start-on-obstacle"
+    ),
+    pytest.param(
+        # Midpoint (5.75, 6.0) is 0.25 from the target (6, 6): already a success.
+        ["easy.start=((5.5,6.0),(6.0,6.0))"],
+        "easy.start",
+        "reach",
+        id="start-within-reach",
+    ),
+    pytest.param(["easy.start=((2.0,5.0),)"], "easy.start", "2 values", id="start-one-robot"),
+    pytest.param(["easy.episodes=0"], "easy.episodes", ">= 1", id="zero-episodes"),
+    pytest.param(["hard.max_steps=0"], "hard.max_steps", ">= 1", id="zero-max-steps"),
+    pytest.param(["easy.target_period=0"], "easy.target_period", ">= 1", id="zero-period"),
+]
+
+
+@pytest.mark.parametrize(("overrides", "key", "phrase"), BAD_OVERRIDES)
+def test_apply_overrides__bad_value_raises_one_line_naming_the_key(overrides, key, phrase):
+    with pytest.raises(C.ConfigError) as info:
+        C.apply_overrides(C.TrainConfig(), overrides)
+    message = str(info.value)
+    assert "\n" not in message
+    assert names_key(message, key), f"{message!r} does not name {key!r}"
+    assert phrase in message, f"{message!r} lacks {phrase!r}"
+
+
+def test_apply_overrides__errors_are_value_errors():
+    # Callers that catch ValueError (argument checks everywhere) also catch ConfigError.
+    with pytest.raises(ValueError):
+        C.apply_overrides(C.TrainConfig(), ["dqn.lr=0"])
+
+
+def test_apply_overrides__nested_dict_unknown_key_names_full_path():
+    with pytest.raises(C.ConfigError) as info:
+        C.apply_overrides(C.TrainConfig(), {"dqn": {"lrr": 1}})
+    assert names_key(str(info.value), "dqn.lrr"), str(info.value)
+    assert "did you mean 'lr'" in str(info.value)
+
+
+def test_apply_overrides__strings_are_coerced_to_field_types():
+    config = C.apply_overrides(
+        C.TrainConfig(),
+        [
+            "dqn.lr=3e-4",
+            "dqn.batch_size=32",
+            "dqn.hidden=(8, 8, 8)",
+            "schedule=curriculum",
+            "env.bounds=penalty",
+            "env.scale_obs=False",
+            "env.target=(5, 5)",
+            "hard.start=((2.0, 4.0), (2.5, 4.0))",
+        ],
+    )
+    assert config.dqn.lr == 3e-4 and type(config.dqn.lr) is float
+    assert config.dqn.batch_size == 32 and type(config.dqn.batch_size) is int
+    assert config.dqn.hidden == (8, 8, 8)
+    assert config.schedule == "curriculum"
+    assert config.stages == (config.easy, config.hard)
+    assert config.total_episodes == 500 + 3_000
+    assert config.env.bounds == "penalty"
+    assert config.env.scale_obs is False
+    assert config.env.target == (5.0, 5.0) and all(type(v) is float for v in config.env.target)
+    assert config.hard.start == ((2.0, 4.0), (2.5, 4.0))
+    # Untouched fields keep SPEC.md's defaults.
+    assert config.dqn.capacity == 100_000
+    assert config.easy == C.EASY
+
+
+def test_apply_overrides__python_values_and_int_for_float():
+    config = C.apply_overrides(C.TrainConfig(), {"dqn.lr": 1, "env.slip": 0.25})
+    assert config.dqn.lr == 1.0 and type(config.dqn.lr) is float
+    assert config.env.slip == 0.25
+
+
+def test_apply_overrides__leaves_the_input_config_unchanged():
+    base = C.TrainConfig()
+    C.apply_overrides(base, ["dqn.lr=0.5", "schedule=easy"])
+    assert base == C.TrainConfig()
+    assert base.dqn.lr == 1e-3
+
+
+def test_replace_path__nested_dict_sets_several_keys_of_a_section():
+    config = C.replace_path(C.TrainConfig(), "dqn", {"lr": "3e-4", "batch_size": 32})
+    assert config.dqn.lr == 3e-4
+    assert config.dqn.batch_size == 32
+    assert config.dqn.capacity == 100_000
+
+
+def test_replace_path__dict_with_dotted_keys_reaches_deeper_sections():
+    config = C.replace_path(C.TrainConfig(), "easy", {"episodes": 7, "start": [[2, 5], [2.5, 5]]})
+    assert config.easy.episodes == 7
+    assert config.easy.start == ((2.0, 5.0), (2.5, 5.0))
+    assert config.hard == C.HARD
+
+
+def test_defaults_match_spec():
+    config = C.validate(C.TrainConfig())
+    e, d = config.env, config.dqn
+    assert (e.width, e.height, e.cell, e.target) == (7.0, 7.0, 0.5, (6.0, 6.0))
+    assert e.obstacles == ((4.0, 5.0), (3.0, 3.0))
+    assert (e.reach_radius, e.max_separation, e.obstacle_radius) == (0.5, 2.0, 0.5)
+    assert (e.discount, e.slip, e.bounds, e.action_set) == (0.98, 0.0, "clamp", "joint")
+    assert (d.hidden, d.lr, d.batch_size, d.capacity) == ((16, 32), 1e-3, 50, 100_000)
+    assert (d.learning_starts, d.eps_start, d.eps_end, d.eps_fraction) == (1_000, 1.0, 0.1, 0.1)
+    assert d.sampling == "random"
+    assert config.easy == C.StageConfig(((2.0, 5.0), (3.0, 6.0)), 500, 2_000, 100)
+    assert config.hard == C.StageConfig(((2.0, 4.0), (2.0, 5.0)), 3_000, 10_000, 1_000)
+
+
+@pytest.mark.parametrize(
+    ("schedule", "n_stages", "episodes"),
+    [("easy", 1, 500), ("hard", 1, 3_000), ("curriculum", 2, 3_500)],
+)
+def test_train_config__schedule_picks_stages(schedule, n_stages, episodes):
+    config = C.TrainConfig(schedule=schedule)
+    assert len(config.stages) == n_stages
+    assert config.total_episodes == episodes
+    assert config.stages[-1] == (C.EASY if schedule == "easy" else C.HARD)
+
+
+def test_env_params__stage_start_and_max_steps_in_cells():
+    params = C.env_params(C.EnvConfig(), C.HARD)
+    assert params.start.tolist() == [[4, 8], [4, 10]]
+    assert params.target.tolist() == [12, 12]
+    assert params.max_steps == 10_000
+    assert (params.nx, params.ny) == (15, 15)

@@ -1,0 +1,231 @@
+"""Tests for ``carryjax.dqn`` and ``carryjax.networks``: every expected number is worked
+out here in plain Python from SPEC.md's DQN table, never with the module's own helpers."""
+
+from __future__ import annotations
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from carryjax import dqn
+from carryjax.networks import QNetwork
+
+GAMMA = 0.98  # SPEC: discount
+
+# ------------------------------------------------------------------------- epsilon
+
+EPS_BUDGET = 500  # SPEC: the easy task's 500 episodes
+
+
+@pytest.mark.parametrize(
+    ("episode", "expected"),
+    [
+        (0, 1.0),  # 0% of the budget: eps_start
+        (10, 1.0 - 0.9 * 10 / 50),  # 2%: a fifth of the way down the linear ramp, 0.82
+        (25, 0.55),  # 5%: half way
+        (50, 0.1),  # 10%: the end of the ramp
+        (250, 0.1),  # 50%: held at eps_end
+        (500, 0.1),  # the last episode
+    ],
+)
+def test_epsilon__linear_over_first_ten_percent_then_held(episode, expected):
+    eps = dqn.epsilon(jnp.int32(episode), jnp.int32(EPS_BUDGET))
+    assert eps.dtype == jnp.float32
+    assert float(eps) == pytest.approx(expected, abs=1e-6)
+
+
+def test_epsilon__custom_start_end_and_fraction():
+    # 0.5 -> 0.0 over 20% of 100 episodes: 0.25 after 10 episodes, 0.0 from 20 on.
+    values = [
+        float(dqn.epsilon(jnp.int32(e), jnp.int32(100), 0.5, 0.0, 0.2)) for e in (0, 10, 20, 60)
+    ]
+    np.testing.assert_allclose(values, [0.5, 0.25, 0.0, 0.0], atol=1e-6)
+
+
+# ------------------------------------------------------------------------ TD error
+
+# One transition per row. q_tm1: online values at s; q_t: target-network values at s'.
+Q_TM1 = [[1.0, 2.0, 3.0], [0.5, -1.0, 4.0], [2.0, 0.0, -2.0]]
+A_TM1 = [1, 2, 0]
+R_T = [0.5, -1.0, 1000.0]
+Q_T = [[4.0, -1.0, 2.5], [1.5, 3.0, -0.5], [7.0, 8.0, 9.0]]
+
+
+def td_by_hand(row: int, discount: float) -> float:
+    """``r + discount * max_a q_t[a] - q_tm1[a_tm1]`` in plain Python floats."""
+    return R_T[row] + discount * max(Q_T[row]) - Q_TM1[row][A_TM1[row]]
+
+
+def td_arrays(rows, discounts):
+    """The fixture rows as float32 arrays for ``squared_td_loss``: `[B, A]` and `[B]`."""
+    rows = list(rows)
+    return (
+        jnp.array([Q_TM1[i] for i in rows], jnp.float32),
+        jnp.array([A_TM1[i] for i in rows], jnp.int32),
+        jnp.array([R_T[i] for i in rows], jnp.float32),
+        jnp.array(discounts, jnp.float32),
+        jnp.array([Q_T[i] for i in rows], jnp.float32),
+    )
+
+
+def test_q_learning_td__terminated_target_is_the_reward():
+    # Success row: discount 0, target = r = 1000, td = 1000 - q_tm1[0] = 998.
+    q_tm1, a_tm1, r_t, discount_t, q_t = td_arrays([2], [0.0])
+    td = dqn.q_learning_td(q_tm1[0], a_tm1[0], r_t[0], discount_t[0], q_t[0])
+    assert float(td) == pytest.approx(1000.0 - 2.0)
+    assert float(td) == pytest.approx(td_by_hand(2, 0.0))
+
+
+def test_q_learning_td__truncated_transition_bootstraps_from_next_state():
+    # Truncation is terminated=False in carryjax, so its discount_t is gamma:
+    # target = 0.5 + 0.98 * max(4, -1, 2.5) = 4.42, td = 4.42 - q_tm1[1] = 2.42.
+    q_tm1, a_tm1, r_t, discount_t, q_t = td_arrays([0], [GAMMA])
+    td = dqn.q_learning_td(q_tm1[0], a_tm1[0], r_t[0], discount_t[0], q_t[0])
+    assert float(td) == pytest.approx(0.5 + 0.98 * 4.0 - 2.0, rel=1e-6)
+    assert float(td) == pytest.approx(2.42, rel=1e-6)
+
+
+def test_q_learning_td__ordinary_transition_uses_max_of_next_values():
+    # target = -1 + 0.98 * 3 = 1.94, td = 1.94 - q_tm1[2] = 1.94 - 4 = -2.06.
+    q_tm1, a_tm1, r_t, discount_t, q_t = td_arrays([1], [GAMMA])
+    td = dqn.q_learning_td(q_tm1[0], a_tm1[0], r_t[0], discount_t[0], q_t[0])
+    assert float(td) == pytest.approx(-2.06, rel=1e-6)
+
+
+def test_squared_td_loss__truncated_single_transition_equals_hand_value():
+    loss = dqn.squared_td_loss(*td_arrays([0], [GAMMA]))
+    assert float(loss) == pytest.approx(2.42**2, rel=1e-6)
+
+
+def test_squared_td_loss__terminated_single_transition_ignores_next_values():
+    # With discount 0 the (large) next values must not enter the loss at all.
+    loss = dqn.squared_td_loss(*td_arrays([2], [0.0]))
+    assert float(loss) == pytest.approx(998.0**2, rel=1e-6)
+
+
+def test_squared_td_loss__is_mean_of_squared_td_errors_over_batch():
+    discounts = [GAMMA, GAMMA, 0.0]  # truncated, ordinary, terminated
+    loss = dqn.squared_td_loss(*td_arrays(range(3), discounts))
+    expected = sum(td_by_hand(i, d) ** 2 for i, d in enumerate(discounts)) / 3
+    assert float(loss) == pytest.approx(expected, rel=1e-6)
+
+
+def test_squared_td_loss__no_gradient_through_next_values():
+    args = td_arrays(range(3), [GAMMA, GAMMA, 0.0])
+    grad_q_t = jax.grad(dqn.squared_td_loss, argnums=4)(*args)
+    np.testing.assert_array_equal(grad_q_t, np.zeros((3, 3), np.float32))
+    grad_r = jax.grad(dqn.squared_td_loss, argnums=2)(*args)
+    np.testing.assert_array_equal(grad_r, np.zeros(3, np.float32))
+
+
+def test_squared_td_loss__gradient_only_at_taken_action():
+    # d/dq_tm1[b, a_b] of mean_b (y_b - q_tm1[b, a_b])^2 = -2 td_b / B; 0 elsewhere.
+    discounts = [GAMMA, GAMMA, 0.0]
+    grad = jax.grad(dqn.squared_td_loss, argnums=0)(*td_arrays(range(3), discounts))
+    expected = np.zeros((3, 3))
+    for i, d in enumerate(discounts):
+        expected[i, A_TM1[i]] = -2.0 * td_by_hand(i, d) / 3
+    np.testing.assert_allclose(grad, expected, rtol=1e-5)
+
+
+def test_squared_td_loss__rejects_unbatched_inputs():
+    q_tm1, a_tm1, r_t, discount_t, q_t = td_arrays([0], [GAMMA])
+    with pytest.raises(AssertionError):
+        dqn.squared_td_loss(q_tm1[0], a_tm1[0], r_t[0], discount_t[0], q_t[0])
+
+
+# ------------------------------------------------------------------- target copies
+
+
+def test_periodic_target__copies_exactly_at_positive_multiples_of_period():
+    online = {"w": jnp.ones((2, 3)), "b": jnp.full((3,), 2.0)}
+    target = {"w": jnp.zeros((2, 3)), "b": jnp.zeros((3,))}
+    copied = []
+    for updates in range(0, 31):
+        out = dqn.periodic_target(online, target, jnp.int32(updates), jnp.int32(7))
+        same = [bool(jnp.array_equal(out[k], online[k])) for k in online]
+        kept = [bool(jnp.array_equal(out[k], target[k])) for k in target]
+        assert all(same) or all(kept), "a copy must move every leaf at once"
+        if all(same):
+            copied.append(updates)
+    assert copied == [7, 14, 21, 28]
+
+
+def test_periodic_target__period_one_copies_every_update_but_never_at_zero():
+    online, target = jnp.ones(4), jnp.zeros(4)
+    copy = lambda u: dqn.periodic_target(online, target, jnp.int32(u), jnp.int32(1))
+    outs = [bool(jnp.array_equal(copy(u), online)) for u in range(5)]
+    assert outs == [False, True, True, True, True]
+
+
+# ----------------------------------------------------------------- epsilon-greedy
+
+N_KEYS = 5_000
+Q_25 = jnp.arange(25, dtype=jnp.float32).at[7].set(100.0)  # argmax 7
+
+
+def greedy_actions(q: jax.Array, eps: float) -> np.ndarray:
+    keys = jax.random.split(jax.random.key(0), N_KEYS)
+    return np.asarray(jax.vmap(dqn.epsilon_greedy, (0, None, None))(keys, q, jnp.float32(eps)))
+
+
+def test_epsilon_greedy__eps_zero_is_argmax():
+    actions = greedy_actions(Q_25, 0.0)
+    assert actions.dtype == np.int32
+    np.testing.assert_array_equal(actions, 7)
+
+
+@pytest.mark.parametrize("n_actions", [25, 10])
+def test_epsilon_greedy__eps_one_is_uniform_over_all_actions(n_actions):
+    q = Q_25[:n_actions]
+    counts = np.bincount(greedy_actions(q, 1.0), minlength=n_actions)
+    assert counts.size == n_actions, "an action outside [0, n_actions)"
+    expected = N_KEYS / n_actions
+    # Binomial sd is sqrt(N p (1-p)) <= 0.2 * expected here; 5 sd bounds never trip.
+    sd = np.sqrt(N_KEYS * (1 / n_actions) * (1 - 1 / n_actions))
+    assert np.all(np.abs(counts - expected) < 5 * sd), counts
+
+
+def test_epsilon_greedy__intermediate_eps_explores_that_often():
+    # eps = 0.3: the argmax is taken 0.7 + 0.3 / 25 of the time.
+    frac = np.mean(greedy_actions(Q_25, 0.3) == 7)
+    assert frac == pytest.approx(0.7 + 0.3 / 25, abs=0.03)
+
+
+# ------------------------------------------------------------------------ network
+
+
+@pytest.mark.parametrize("n_actions", [25, 10])
+def test_q_network__output_shape_for_a_batch_and_one_observation(n_actions):
+    net = QNetwork(n_actions=n_actions)
+    params = net.init(jax.random.key(0), jnp.zeros((10,), jnp.float32))
+    obs = jax.random.uniform(jax.random.key(1), (7, 10))
+    chex.assert_shape(net.apply(params, obs), (7, n_actions))
+    chex.assert_shape(net.apply(params, obs[0]), (n_actions,))
+
+
+@pytest.mark.parametrize("n_actions", [25, 10])
+def test_q_network__hidden_widths_are_16_then_32(n_actions):
+    params = QNetwork(n_actions=n_actions).init(jax.random.key(0), jnp.zeros((10,)))["params"]
+    shapes = {name: (p["kernel"].shape, p["bias"].shape) for name, p in params.items()}
+    assert shapes == {
+        "Dense_0": ((10, 16), (16,)),
+        "Dense_1": ((16, 32), (32,)),
+        "Dense_2": ((32, n_actions), (n_actions,)),
+    }
+
+
+def test_q_network__relu_between_layers():
+    # With every weight -1 below the last layer and biases 0, ReLU zeroes the hidden
+    # units for a positive input, so the output is the last bias alone.
+    net = QNetwork(n_actions=3, hidden=(4,))
+    params = net.init(jax.random.key(0), jnp.zeros((2,)))
+    p = {
+        "Dense_0": {"kernel": -jnp.ones((2, 4)), "bias": jnp.zeros(4)},
+        "Dense_1": {"kernel": jnp.ones((4, 3)), "bias": jnp.array([1.0, 2.0, 3.0])},
+    }
+    assert set(p) == set(params["params"])
+    out = net.apply({"params": p}, jnp.array([1.0, 2.0]))
+    np.testing.assert_array_equal(out, [1.0, 2.0, 3.0])
