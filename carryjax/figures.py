@@ -1136,10 +1136,16 @@ def _caveats(res: Results) -> list[str]:
          for t, s in zip(a.stage_names, a.config.stages, strict=True)}
     )  # fmt: skip
     ours = "; ".join(f"{t} {e} episodes of at most {m:,} steps" for t, e, m in budgets)
+    paper = {("easy", 500, 2_000), ("hard", 3_000, 10_000)}
+    reading = (
+        "the paper's own budgets."
+        if set(budgets) <= paper
+        else "shorter budgets than the paper's test the claims early in training."
+    )
     n = len(res.summary["seeds"])
     out = [
         f"- Budgets: {ours} (the paper: easy 500 of at most 2,000, hard 3,000 of at most "
-        "10,000). Shorter budgets than the paper's test the claims early in training.",
+        f"10,000): {reading}",
         f"- {n} seeds per arm (the paper: 1). "
         + ("With so few seeds the intervals are wide, and the percentile bootstrap still "
            "tends to make them too narrow (it under-covers for small samples)." if n < 10
