@@ -200,25 +200,31 @@ def replace_path(obj: Any, path: str, value: Any) -> Any:
     """A copy of nested frozen dataclass ``obj`` with dotted ``path`` set to ``value``.
 
     Raises:
-      ConfigError: unknown key (with a did-you-mean), or a value of the wrong type.
+      ConfigError: unknown key (with a did-you-mean), or a value of the wrong type; the
+        message names the whole dotted key (``dqn.lrr``, not ``lrr``).
     """
+    return _replace(obj, path, value, "")
+
+
+def _replace(obj: Any, path: str, value: Any, where: str) -> Any:
+    """``replace_path`` of ``obj``, which sits at dotted key ``where`` (``""`` or ``"dqn."``)."""
     head, _, rest = path.partition(".")
+    key = f"{where}{head}"
     types_ = _field_types(type(obj))
     if head not in types_:
-        prefix = path[: len(path) - len(rest) - (1 if rest else 0)]
-        raise ConfigError(f"{prefix}: unknown key{_did_you_mean(head, list(types_))}")
+        raise ConfigError(f"{key}: unknown key{_did_you_mean(head, list(types_))}")
     current = getattr(obj, head)
     if rest:
         if not dataclasses.is_dataclass(current):
-            raise ConfigError(f"{path}: {head} has no sub-keys")
-        return dataclasses.replace(obj, **{head: replace_path(current, rest, value)})
+            raise ConfigError(f"{where}{path}: {key} has no sub-keys")
+        return dataclasses.replace(obj, **{head: _replace(current, rest, value, f"{key}.")})
     if dataclasses.is_dataclass(current):
         if not isinstance(value, dict):
-            raise ConfigError(f"{path}: expected a table of keys, got {value!r}")
+            raise ConfigError(f"{key}: expected a table of keys, got {value!r}")
         for k, v in value.items():
-            current = replace_path(current, k, v)
+            current = _replace(current, k, v, f"{key}.")
         return dataclasses.replace(obj, **{head: current})
-    return dataclasses.replace(obj, **{head: _coerce(value, types_[head], path)})
+    return dataclasses.replace(obj, **{head: _coerce(value, types_[head], key)})
 
 
 def apply_overrides(config: TrainConfig, overrides: dict[str, Any] | list[str]) -> TrainConfig:
@@ -285,9 +291,27 @@ def validate(config: TrainConfig) -> TrainConfig:
         try:
             params = env_params(e, s)
         except ValueError as err:
-            raise ConfigError(f"{stage_name}.start/env: {err}") from None
+            raise ConfigError(f"{_env_key(str(err), stage_name)}: {err}") from None
         _validate_start(params, stage_name)
+        steps = _steps_to_reach(params)
+        need(
+            steps <= s.max_steps,
+            f"{stage_name}.max_steps",
+            f"{s.max_steps} steps cannot reach env.target from {stage_name}.start "
+            f"(at least {steps} needed)",
+        )
     return config
+
+
+def _env_key(message: str, stage_name: str) -> str:
+    """The config key an ``EnvParams.create`` error is about: its message starts with the
+    argument's name (``target=...``, ``obstacles[1]=...``, ``start[0].x=...``)."""
+    import re
+
+    name = re.match(r"[a-z_]*", message).group(0)
+    if name in ("start", "max_steps"):
+        return f"{stage_name}.{name}"
+    return f"env.{name}" if name else "env"
 
 
 def _validate_start(params: E.EnvParams, stage_name: str) -> None:
@@ -304,6 +328,28 @@ def _validate_start(params: E.EnvParams, stage_name: str) -> None:
         raise ConfigError(f"{stage_name}.start: already within env.reach_radius of env.target")
     if not _target_reachable(params):
         raise ConfigError("env.target: no pair of on-map cells puts the robots' midpoint in reach")
+
+
+def _steps_to_reach(params: E.EnvParams) -> int:
+    """A lower bound on the steps from the stage's start to a success.
+
+    A step moves each robot by at most one cell (L1), so the doubled midpoint
+    ``c1 + c2`` by at most 2 with joint actions and 1 with reduced ones (one robot
+    moves), and a success needs ``|c1 + c2 - 2 target|^2 <= reach_q``. Obstacles and
+    separation are penalties, not walls, so no start is cut off from the target: only a
+    step limit shorter than this bound makes every episode fail.
+    """
+    import math
+
+    import numpy as np
+
+    r = math.isqrt(int(params.reach_q))
+    ux, uy = np.meshgrid(np.arange(-r, r + 1), np.arange(-r, r + 1), indexing="ij")
+    inside = ux**2 + uy**2 <= int(params.reach_q)
+    offset = np.asarray(params.start).sum(0) - 2 * np.asarray(params.target)
+    l1 = np.abs(offset[0] - ux) + np.abs(offset[1] - uy)
+    per_step = 2 if params.action_set == "joint" else 1
+    return int(-(-int(l1[inside].min()) // per_step))
 
 
 def _target_reachable(params: E.EnvParams) -> bool:

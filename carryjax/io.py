@@ -37,6 +37,19 @@ def _atomic_write(path: Path | str, write) -> None:
         raise
 
 
+def remove_stale_temps(directory: Path | str) -> list[Path]:
+    """Delete the temporary files (``.<name>.*.tmp``) that writers killed mid-write left
+    under ``directory``; no reader ever opens one. Call it only while nothing writes there.
+
+    Returns:
+      The paths removed.
+    """
+    stale = [p for p in Path(directory).rglob(".*.tmp") if p.is_file()]
+    for p in stale:
+        p.unlink(missing_ok=True)
+    return stale
+
+
 def atomic_savez(path: Path | str, arrays: dict[str, Any]) -> None:
     """``np.savez`` of ``arrays`` to ``path``, atomically."""
     _atomic_write(path, lambda f: np.savez(f, **{k: np.asarray(v) for k, v in arrays.items()}))

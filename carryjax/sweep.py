@@ -117,6 +117,8 @@ def parse_sweep(text: str, source: str = "<sweep>") -> Sweep:
     arms: dict[str, Arm] = {}
     ablations = []
     for i, table in enumerate(tables):
+        if not isinstance(table, dict):
+            raise C.ConfigError(f"ablation[{i}]: must be a table, as in [[ablation]]")
         where = f"ablation[{table.get('name', i)}]."
         _check_keys(table, ABLATION_KEYS, where)
         if not isinstance(table.get("name"), str):
@@ -192,20 +194,34 @@ def _fingerprint(arm: Arm, seeds: tuple[int, ...]) -> str:
 
 
 def _arm_done(out: Path, arm: Arm, seeds: tuple[int, ...]) -> bool:
-    meta = out / arm.key / "run.json"
-    if not (meta.is_file() and (out / arm.key / "results.npz").is_file()):
+    """Whether the arm's files are all there, whole, and of this config and seed set.
+
+    Every file is read back in full: a truncated or corrupt one is named on the console
+    and its group is run again (results are deterministic, so the rerun rewrites the
+    same numbers), never counted as done.
+    """
+    meta, *arrays = (out / arm.key / n for n in ("run.json", "results.npz", "params.npz"))
+    if not all(f.is_file() for f in (meta, *arrays)):
         return False
     try:
-        return io.load_json(meta).get("fingerprint") == _fingerprint(arm, seeds)
-    except io.CorruptFileError:
+        if io.load_json(meta).get("fingerprint") != _fingerprint(arm, seeds):
+            return False
+        for f in arrays:
+            io.load_npz(f)
+    except io.CorruptFileError as err:
+        print(f"warning: {err}; running its group again", file=sys.stderr)
         return False
+    return True
 
 
-def _write_arm(out: Path, arm: Arm, rows: slice, result, seeds, meta: dict) -> None:
-    """One arm's slice of a group's ``FitResult``: results.npz, params.npz, run.json."""
+def write_results(
+    directory: Path, config: C.TrainConfig, result, rows: slice, seeds, meta: dict
+) -> None:
+    """Runs ``rows`` of a ``FitResult``, all of one config, as plain files in ``directory``:
+    results.npz (arrays ``[seed, ...]``), params.npz (final weights) and run.json."""
     from flax import traverse_util
 
-    n_episodes = arm.config.total_episodes
+    n_episodes = config.total_episodes
     arrays: dict[str, np.ndarray] = {"seeds": np.asarray(seeds)}
     for k, v in result.metrics.items():
         arrays[f"metrics_{k}"] = v[rows, :n_episodes]
@@ -215,10 +231,25 @@ def _write_arm(out: Path, arm: Arm, rows: slice, result, seeds, meta: dict) -> N
         arrays[f"final_{k}"] = v[rows]
     for k in ("all_starts_success", "failed_episode", "finished_at", "env_steps", "updates"):
         arrays[k] = getattr(result, k)[rows]
-    io.atomic_savez(out / arm.key / "results.npz", arrays)
+    io.atomic_savez(directory / "results.npz", arrays)
     flat = traverse_util.flatten_dict(result.params, sep="/")
-    io.atomic_savez(out / arm.key / "params.npz", {k: v[rows] for k, v in flat.items()})
-    io.atomic_write_json(out / arm.key / "run.json", meta)
+    io.atomic_savez(directory / "params.npz", {k: v[rows] for k, v in flat.items()})
+    io.atomic_write_json(directory / "run.json", meta)
+
+
+def run_metadata(config: C.TrainConfig, seeds, overrides, devices) -> dict[str, Any]:
+    """What a run.json records so the run can be rerun: config, seeds, versions, devices."""
+    import jax
+
+    return {
+        "config": dataclasses.asdict(config),
+        "overrides": overrides,
+        "seeds": list(seeds),
+        "versions": _versions(),
+        "devices": devices,
+        "processes": jax.process_count(),
+        "machine": _machine(),
+    }
 
 
 def run_sweep(
@@ -238,21 +269,28 @@ def run_sweep(
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     seeds = sweep.seeds
+    device_names = [str(d) for d in (devices or jax.devices())]
     arm_groups = groups(sweep)
     summary_groups = []
     is_writer = jax.process_index() == 0
+    if is_writer:
+        io.remove_stale_temps(out)  # left by a writer killed mid-write; never read
     t_sweep = time.perf_counter()
     for g, arms in enumerate(arm_groups):
         names = ", ".join(a.key.rsplit("-", 1)[0] for a in arms)
         entry = {"arms": [a.key for a in arms]}
+        checkpoint = out / ".checkpoints" / f"group-{g}.npz"
         if all(_arm_done(out, a, seeds) for a in arms):
+            if is_writer:  # killed after its results were written, before this unlink
+                checkpoint.unlink(missing_ok=True)
             entry.update(io.load_json(out / arms[0].key / "run.json")["group"])
             summary_groups.append(entry)
             print(f"group {g + 1}/{len(arm_groups)} already done: {names}", file=sys.stderr)
             continue
         configs = [a.config for a in arms for _ in seeds]
         run_seeds = [s for _ in arms for s in seeds]
-        checkpoint = out / ".checkpoints" / f"group-{g}.npz"
+        if checkpoint.exists():
+            io.load_npz(checkpoint)  # a damaged checkpoint is named before a compile
         label = f"group {g + 1}/{len(arm_groups)} [{len(configs)} runs]" if progress else False
         t0 = time.perf_counter()
         result = fit(
@@ -278,18 +316,12 @@ def run_sweep(
                 meta = {
                     "arm": arm.key,
                     "labels": [list(x) for x in arm.labels],
-                    "config": dataclasses.asdict(arm.config),
-                    "overrides": arm.overrides,
-                    "seeds": list(seeds),
                     "fingerprint": _fingerprint(arm, seeds),
                     "group": group_meta,
                     "arm_wall_seconds": float(np.max(result.finished_at[rows])),
-                    "versions": _versions(),
-                    "devices": [str(d) for d in jax.devices()],
-                    "processes": jax.process_count(),
-                    "machine": _machine(),
+                    **run_metadata(arm.config, seeds, arm.overrides, device_names),
                 }
-                _write_arm(out, arm, rows, result, seeds, meta)
+                write_results(out / arm.key, arm.config, result, rows, seeds, meta)
             checkpoint.unlink(missing_ok=True)
         _report_failures(arms, seeds, result)
     summary = {
@@ -301,7 +333,7 @@ def run_sweep(
         "groups": summary_groups,
         "wall_seconds": time.perf_counter() - t_sweep,
         "versions": _versions(),
-        "devices": [str(d) for d in jax.devices()],
+        "devices": device_names,
         "machine": _machine(),
     }
     if is_writer:
@@ -357,9 +389,13 @@ def main(argv: list[str] | None = None) -> int:
         f"{n_groups} programs -> {out}",
         file=sys.stderr,
     )
-    summary = run_sweep(
-        sweep, out, progress=not args.no_progress, checkpoint_every=args.checkpoint_every
-    )
+    try:
+        summary = run_sweep(
+            sweep, out, progress=not args.no_progress, checkpoint_every=args.checkpoint_every
+        )
+    except io.CorruptFileError as err:
+        print(f"error: {err}; delete it to recompute it from the start", file=sys.stderr)
+        return 2
     print(f"sweep {sweep.name} done in {summary['wall_seconds']:.1f} s -> {out}")
     return 0
 

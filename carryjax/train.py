@@ -575,17 +575,33 @@ def save_checkpoint(path: Path, state: TrainState, host: dict, fingerprint: str)
         io.atomic_savez(path, arrays)
 
 
-def load_checkpoint(path: Path, like: TrainState, fingerprint: str) -> tuple[TrainState, dict]:
-    """Load a checkpoint written by ``save_checkpoint`` into the structure of ``like``.
+def read_checkpoint(path: Path, fingerprint: str, n_runs: int) -> dict[str, np.ndarray]:
+    """Every array of a checkpoint, after checking it is whole and is this fit's.
 
     Raises:
-      io.CorruptFileError: the file is truncated, corrupt or from another config.
+      io.CorruptFileError: the file is truncated or corrupt, belongs to another config or
+        seed set, or was laid out for another device count (naming the file).
     """
     from carryjax import io
 
     arrays = io.load_npz(path)
     if str(arrays.get("fingerprint")) != fingerprint:
         raise io.CorruptFileError(f"{path}: checkpoint belongs to another config or seed set")
+    written = int(arrays.get("host_padded_runs", n_runs))
+    if written != n_runs:
+        raise io.CorruptFileError(
+            f"{path}: checkpoint holds {written} padded runs, this fit {n_runs}: "
+            "resume on the same number of devices"
+        )
+    return arrays
+
+
+def restore_checkpoint(
+    path: Path, arrays: dict[str, np.ndarray], like: TrainState
+) -> tuple[TrainState, dict]:
+    """The state in ``arrays`` (from ``read_checkpoint``) in the structure of ``like``."""
+    from carryjax import io
+
     leaves, treedef = jax.tree.flatten(like)
     try:
         loaded = [arrays[f"leaf_{i:04d}"] for i in range(len(leaves))]
@@ -596,6 +612,16 @@ def load_checkpoint(path: Path, like: TrainState, fingerprint: str) -> tuple[Tra
             raise io.CorruptFileError(f"{path}: leaf {i} has shape {a.shape}, expected {b.shape}")
     host = {k[len("host_") :]: v for k, v in arrays.items() if k.startswith("host_")}
     return jax.tree.unflatten(treedef, loaded), host
+
+
+def load_checkpoint(path: Path, like: TrainState, fingerprint: str) -> tuple[TrainState, dict]:
+    """``read_checkpoint`` then ``restore_checkpoint``: a checkpoint into ``like``'s structure.
+
+    Raises:
+      io.CorruptFileError: the file is truncated, corrupt or from another config.
+    """
+    n_runs = int(jax.tree.leaves(like)[0].shape[0])
+    return restore_checkpoint(path, read_checkpoint(path, fingerprint, n_runs), like)
 
 
 def fingerprint_of(configs: Sequence[C.TrainConfig], seeds: Sequence[int]) -> str:
@@ -676,6 +702,11 @@ def fit(
     eval_fn = jax.jit(shard(jax.vmap(trainer.evaluate)))
     all_fn = jax.jit(shard(jax.vmap(trainer.evaluate_all_starts)))
 
+    # A damaged or foreign checkpoint is named before anything is compiled.
+    fingerprint = fingerprint_of(configs, seeds)
+    path = Path(checkpoint) if checkpoint else None
+    saved = read_checkpoint(path, fingerprint, len(configs_p)) if path and path.exists() else None
+
     t0 = time.perf_counter()
     states = init_fn(keys, specs)
     n_steps = jnp.int32(chunk_steps)
@@ -683,14 +714,13 @@ def fit(
     eval_compiled = eval_fn.lower(states.params, specs).compile()
     compile_seconds = time.perf_counter() - t0
 
-    fingerprint = fingerprint_of(configs_p, seeds_p)
-    path = Path(checkpoint) if checkpoint else None
     history: list[dict[str, np.ndarray]] = []
     elapsed_before = 0.0
     finished_at = np.full(len(configs_p), np.nan)
     chunk = 0
-    if path is not None and path.exists():
-        loaded, host = load_checkpoint(path, states, fingerprint)
+    if saved is not None:
+        loaded, host = restore_checkpoint(path, saved, states)
+        del saved
         states = _to_devices(loaded, sharding)
         chunk = int(host["chunk"])
         elapsed_before = float(host["elapsed"])
@@ -719,6 +749,7 @@ def fit(
         if path is not None and due:
             last_saved = now
             host = {"chunk": chunk, "elapsed": now, "finished_at": finished_at}
+            host["padded_runs"] = len(configs_p)
             for k in _EVAL_KEYS:
                 host[f"eval_{k}"] = np.stack([h[k] for h in history])
             save_checkpoint(path, states, host, fingerprint)
@@ -771,7 +802,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--seeds", type=int, default=1, help="number of seeds, 0..N-1")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="K=V")
     parser.add_argument("--checkpoint", type=Path, default=None, help="resume/save file")
-    parser.add_argument("--out", type=Path, default=None, help="write results .npz here")
+    parser.add_argument(
+        "--out", type=Path, default=None, help="directory for results.npz, params.npz, run.json"
+    )
     args = parser.parse_args(argv)
     try:
         if args.seeds < 1:
@@ -780,15 +813,25 @@ def main(argv: Sequence[str] | None = None) -> int:
     except C.ConfigError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    from carryjax import io
+
     seeds = list(range(args.seeds))
     t0 = time.perf_counter()
-    result = fit([config] * len(seeds), seeds, checkpoint=args.checkpoint)
+    try:
+        result = fit([config] * len(seeds), seeds, checkpoint=args.checkpoint)
+    except io.CorruptFileError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
     wall = time.perf_counter() - t0
     _print_summary(config, result, wall)
     if args.out is not None:
-        from carryjax import io
+        from carryjax import sweep
 
-        io.atomic_savez(args.out, {f"metrics_{k}": v for k, v in result.metrics.items()})
+        overrides = [f"schedule={args.task}", *args.overrides]  # rebuilds from TrainConfig()
+        meta = sweep.run_metadata(config, seeds, overrides, [str(d) for d in jax.devices()])
+        meta.update(wall_seconds=wall, compile_seconds=result.compile_seconds)
+        sweep.write_results(args.out, config, result, slice(None), seeds, meta)
+        print(f"results in {args.out}/ (results.npz, params.npz, run.json)")
     return 0
 
 

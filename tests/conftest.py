@@ -1,6 +1,7 @@
 """Test session set-up: two host CPU devices (for sharding tests) and hypothesis limits."""
 
 import os
+from pathlib import Path
 
 # Before jax is imported anywhere: expose both CPU cores as two JAX devices.
 os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=2")
@@ -15,13 +16,15 @@ settings.load_profile("carryjax")
 
 
 @pytest.fixture(scope="session", autouse=True)
-def _compilation_cache(tmp_path_factory):
-    """One persistent XLA cache for the session: test files that build programs of the
-    same shape (most use tiny configs of one shape) compile each program once."""
-    jax.config.update("jax_compilation_cache_dir", str(tmp_path_factory.mktemp("jax_cache")))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-    jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
+def compile_cache(tmp_path_factory) -> Path:
+    """One persistent XLA cache for the session and the CLI subprocesses it starts: most
+    tests build programs of one tiny shape, so each program compiles once."""
     from jax.experimental.compilation_cache import compilation_cache
 
+    path = tmp_path_factory.getbasetemp() / "jax-cache"
+    path.mkdir(exist_ok=True)
+    jax.config.update("jax_compilation_cache_dir", str(path))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
     compilation_cache.reset_cache()  # in case anything compiled before this fixture ran
-    yield
+    yield path

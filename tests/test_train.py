@@ -9,6 +9,8 @@ cache (tests/conftest.py) turns every compile after the first into a load.
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import shutil
 
 import chex
@@ -429,8 +431,8 @@ CLI_SETS = [
 ]
 
 
-def test_main__trains_and_prints_summary(capsys, tmp_path):
-    out = tmp_path / "results.npz"
+def test_main__trains_prints_summary_and_writes_a_rerunnable_result(capsys, tmp_path):
+    out = tmp_path / "run"
     argv = ["--task", "easy", "--seeds", "4", "--out", str(out)]
     for item in CLI_SETS:
         argv += ["--set", item]
@@ -438,9 +440,14 @@ def test_main__trains_and_prints_summary(capsys, tmp_path):
     stdout = capsys.readouterr().out
     assert "schedule=easy" in stdout and "runs=4" in stdout
     assert "greedy return / V*(start)" in stdout
-    metrics = io.load_npz(out)
-    assert set(metrics) == {f"metrics_{name}" for name in T.METRICS}
-    chex.assert_shape(metrics["metrics_length"], (4, M))
+    results = io.load_npz(out / "results.npz")
+    assert {f"metrics_{name}" for name in T.METRICS} <= set(results)
+    chex.assert_shape(results["metrics_length"], (4, M))
+    np.testing.assert_array_equal(results["seeds"], np.arange(4))
+    meta = io.load_json(out / "run.json")
+    rebuilt = C.apply_overrides(C.TrainConfig(), meta["overrides"])
+    assert json.loads(json.dumps(dataclasses.asdict(rebuilt))) == meta["config"]
+    assert meta["versions"]["jax"] and meta["devices"]
 
 
 def test_main__bad_override_exits_2_with_one_line_naming_the_key(capsys):

@@ -1,0 +1,231 @@
+"""Tests for ``carryjax.sweep`` (issue 4): sweep files parse to deduplicated arms, arms of
+one static shape compile to one program, per-arm results, and the same results on one
+device as on two, bit for bit.
+
+Budget: the grid here is three tiny arms (easy task, 6 episodes), two of one shape and one
+of another, so three programs in all (two shapes on two devices, one on one device); a
+persistent compilation cache shared with ``test_reliability.py`` (same programs) makes
+each compile after the first a load.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import NamedTuple
+
+import jax
+import numpy as np
+import pytest
+
+from carryjax import config as C
+from carryjax import io
+from carryjax import sweep as S
+from carryjax import train as T
+
+SWEEPS = Path(__file__).resolve().parents[1] / "sweeps"
+CHUNK_EVENT = "/jax/core/compile/backend_compile_duration"
+
+BASE = """
+[base]
+schedule = "easy"
+"easy.episodes" = 6
+"easy.max_steps" = 60
+"dqn.capacity" = 500
+"dqn.learning_starts" = 20
+"chunk_steps" = 50
+"eval_horizon" = 30
+"""
+# "random" and "revised" share a program (sampling is traced); "reduced" has 10 actions.
+GRID = f"""
+name = "grid"
+seeds = 1
+{BASE}
+[[ablation]]
+name = "sampling"
+arms.random = {{}}
+arms.revised = {{ "dqn.sampling" = "revised" }}
+
+[[ablation]]
+name = "actions"
+arms.joint = {{}}
+arms.reduced = {{ "env.action_set" = "reduced" }}
+"""
+# The same two same-shape arms alone, to run on one device.
+PAIR = f"""
+name = "pair"
+seeds = 1
+{BASE}
+[[ablation]]
+name = "sampling"
+arms.random = {{}}
+arms.revised = {{ "dqn.sampling" = "revised" }}
+"""
+# Wall-clock seconds: the only numbers in results.npz that may differ between runs.
+TIMINGS = ("finished_at",)
+
+
+def labelled(sweep: S.Sweep) -> dict[tuple[str, str], str]:
+    """(ablation, arm label) -> arm key."""
+    return {(a.name, label): key for a in sweep.ablations for label, key in a.arms.items()}
+
+
+# ------------------------------------------------------------------------ fixtures
+
+
+class GridRun(NamedTuple):
+    out: Path
+    summary: dict
+    fit_calls: list[list[C.TrainConfig]]  # the configs of each ``fit`` call
+    chunk_compiles: list[str]  # one name per compile (or cache load) of a chunk program
+
+
+@pytest.fixture(scope="module")
+def grid(tmp_path_factory) -> GridRun:
+    """``GRID`` on both devices, counting ``fit`` calls and chunk-program compiles.
+
+    A compile event is recorded for every XLA compile, a persistent-cache hit included
+    (the cache sits inside the compile), so the count does not depend on the cache.
+    """
+    out = tmp_path_factory.mktemp("grid") / "out"
+    fit_calls: list[list[C.TrainConfig]] = []
+    compiles: list[str] = []
+
+    def counting_fit(configs, seeds, **kwargs):
+        fit_calls.append(list(configs))
+        return real_fit(configs, seeds, **kwargs)
+
+    def on_compile(event: str, duration: float, **kwargs) -> None:
+        if event == CHUNK_EVENT and "run_chunk" in str(kwargs.get("fun_name")):
+            compiles.append(str(kwargs["fun_name"]))
+
+    real_fit = T.fit
+    jax.monitoring.register_event_duration_secs_listener(on_compile)
+    try:
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(T, "fit", counting_fit)
+            summary = S.run_sweep(S.parse_sweep(GRID), out, progress=False)
+    finally:
+        jax.monitoring.unregister_event_duration_listener(on_compile)
+    return GridRun(out, summary, fit_calls, compiles)
+
+
+@pytest.fixture(scope="module")
+def one_device(tmp_path_factory) -> Path:
+    """``PAIR`` (the grid's two same-shape arms) on one device."""
+    out = tmp_path_factory.mktemp("one_device") / "out"
+    S.run_sweep(S.parse_sweep(PAIR), out, devices=jax.devices()[:1], progress=False)
+    return out
+
+
+# ----------------------------------------------------------------- sweep files
+
+
+@pytest.mark.parametrize("name", ["paper", "quick", "smoke"])
+def test_parse_sweep__identical_arms_across_ablations_run_once(name):
+    sweep = S.load_sweep(SWEEPS / f"{name}.toml")
+    arms = labelled(sweep)
+    assert len(arms) == 9  # labels: 2 + 2 + 2 + 2 + 1
+    assert len(sweep.arms) == 7
+    # Sampling's baseline is curriculum's "normal"; curriculum's arm is actions' "joint".
+    assert arms["sampling", "random"] == arms["curriculum", "normal"]
+    assert arms["curriculum", "curriculum"] == arms["actions", "joint"]
+    for label, key in arms.items():
+        assert label in sweep.arms[key].labels
+    assert sum(len(arm.labels) for arm in sweep.arms.values()) == len(arms)
+    assert len({arm.config for arm in sweep.arms.values()}) == 7
+
+
+def test_parse_sweep__paper_grid_has_ten_seeds_and_the_papers_budgets():
+    sweep = S.load_sweep(SWEEPS / "paper.toml")
+    arms = labelled(sweep)
+    assert sweep.seeds == tuple(range(10))
+    easy = sweep.arms[arms["bounds", "clamp"]].config.easy
+    hard = sweep.arms[arms["sampling", "random"]].config.hard
+    assert (easy.episodes, easy.max_steps) == (500, 2_000)
+    assert (hard.episodes, hard.max_steps) == (3_000, 10_000)
+    assert sweep.arms[arms["bounds", "penalty"]].config.env.bounds == "penalty"
+    assert sweep.arms[arms["actions", "reduced"]].config.env.action_set == "reduced"
+
+
+def test_groups__paper_grid_is_three_programs():
+    sweep = S.load_sweep(SWEEPS / "paper.toml")
+    arms = labelled(sweep)
+    groups = S.groups(sweep)
+    assert len(groups) == 3
+    assert sorted(len(g) for g in groups) == [1, 1, 5]
+    alone = {g[0].key for g in groups if len(g) == 1}
+    assert alone == {arms["bounds", "penalty"], arms["actions", "reduced"]}
+    statics = [{T.static_of(arm.config) for arm in g} for g in groups]
+    assert all(len(s) == 1 for s in statics)
+    assert len(set().union(*statics)) == 3
+    assert sum(len(g) for g in groups) == len(sweep.arms)
+
+
+# ------------------------------------------------------------------- grouping
+
+
+def test_run_sweep__arms_of_one_shape_compile_once(grid):
+    sweep = S.parse_sweep(GRID)
+    arms = labelled(sweep)
+    assert len(sweep.arms) == 3  # "joint" is "random"
+    assert len(grid.chunk_compiles) == 2, grid.chunk_compiles
+    assert len(grid.fit_calls) == 2
+    shared = [sweep.arms[arms["sampling", label]].config for label in ("random", "revised")]
+    assert grid.fit_calls[0] == shared  # one seed per arm
+    assert grid.fit_calls[1] == [sweep.arms[arms["actions", "reduced"]].config]
+    assert [g["arms"] for g in grid.summary["groups"]] == [
+        [arms["sampling", "random"], arms["sampling", "revised"]],
+        [arms["actions", "reduced"]],
+    ]
+
+
+def test_run_sweep__writes_per_arm_results_seed_by_episode(grid):
+    sweep = S.parse_sweep(GRID)
+    summary = io.load_json(grid.out / "sweep.json")
+    assert summary["name"] == "grid" and len(summary["groups"]) == 2
+    assert set(summary["arms"]) == set(sweep.arms)
+    for key, arm in sweep.arms.items():
+        results = io.load_npz(grid.out / key / "results.npz")
+        n_seeds, n_episodes = len(sweep.seeds), arm.config.total_episodes
+        np.testing.assert_array_equal(results["seeds"], sweep.seeds)
+        for name in T.METRICS:
+            assert results[f"metrics_{name}"].shape == (n_seeds, n_episodes), name
+        assert np.isfinite(results["metrics_length"]).all(), "every budgeted episode ran"
+        chunks = io.load_json(grid.out / key / "run.json")["group"]["chunks"]
+        assert results["eval_greedy_return"].shape == (n_seeds, chunks, T.N_STAGES)
+        assert results["final_greedy_success"].shape == (n_seeds, T.N_STAGES)
+        for name in ("all_starts_success", "failed_episode", "env_steps", "updates"):
+            assert results[name].shape == (n_seeds,), name
+        params = io.load_npz(grid.out / key / "params.npz")
+        assert all(v.shape[0] == n_seeds for v in params.values())
+        meta = io.load_json(grid.out / key / "run.json")
+        assert meta["labels"] == [list(x) for x in arm.labels]
+        assert meta["config"] == json.loads(json.dumps(meta["config"]))
+
+
+def test_run_sweep__already_done_groups_are_not_run_again(grid, monkeypatch, capsys):
+    def no_training(*args, **kwargs):
+        raise AssertionError("a finished group was trained again")
+
+    monkeypatch.setattr(T, "fit", no_training)
+    summary = S.run_sweep(S.parse_sweep(GRID), grid.out, progress=False)
+    assert capsys.readouterr().err.count("already done") == 2
+    assert [g["chunks"] for g in summary["groups"]] == [g["chunks"] for g in grid.summary["groups"]]
+
+
+# ------------------------------------------------------------------- sharding
+
+
+def test_run_sweep__two_devices_give_the_results_of_one_device_bit_for_bit(grid, one_device):
+    assert len(jax.devices()) == 2, "conftest forces two host devices"
+    pair = S.parse_sweep(PAIR)
+    assert set(pair.arms) < set(S.parse_sweep(GRID).arms)  # same configs, same keys
+    for key in pair.arms:
+        for name in ("results.npz", "params.npz"):
+            a, b = io.load_npz(grid.out / key / name), io.load_npz(one_device / key / name)
+            assert a.keys() == b.keys()
+            for array in sorted(set(a) - set(TIMINGS)):
+                np.testing.assert_array_equal(a[array], b[array], err_msg=f"{name}:{array}")
+        assert len(io.load_json(grid.out / key / "run.json")["devices"]) == 2
+        assert len(io.load_json(one_device / key / "run.json")["devices"]) == 1
