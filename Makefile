@@ -3,8 +3,10 @@ PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
+BENCH_STAMP := $(VENV)/.bench-installed
 
 .PHONY: install test lint sweep quick figures bench clean
+.PHONY: bench-install
 
 install: $(STAMP)
 
@@ -31,6 +33,17 @@ quick: $(STAMP)
 
 figures: $(STAMP)
 	$(BIN)/python -m carryjax.figures runs/paper
+
+# The peers of the benchmark (rejax, gymnax, gymnasium, Stable-Baselines3, CPU torch) go
+# into the same .venv: they pin nothing that conflicts with requirements.lock.
+bench-install: $(BENCH_STAMP)
+
+$(BENCH_STAMP): $(STAMP) requirements-bench.lock
+	$(BIN)/pip install --quiet --disable-pip-version-check -r requirements.lock -r requirements-bench.lock
+	touch $(BENCH_STAMP)
+
+bench: $(BENCH_STAMP)
+	$(BIN)/python -m carryjax.bench
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache

@@ -1,0 +1,112 @@
+"""carryjax's environment as a Gymnasium ``Env`` (needs ``gymnasium``, an optional extra).
+
+Importing this module registers ``CarryJax-Easy-v0`` and ``CarryJax-Hard-v0``:
+
+    import gymnasium
+    import carryjax.compat.gymnasium  # noqa: F401  (registers the ids)
+    env = gymnasium.make("CarryJax-Hard-v0")       # or, with no import first:
+    env = gymnasium.make("carryjax.compat.gymnasium:CarryJax-Hard-v0")
+
+One environment runs one episode at a time on numpy values, for libraries that step
+Python environments (Stable-Baselines3 and the like). Each step is one call of the
+jitted ``carryjax.env.step``, so the numbers are carryjax's to the last bit. The env
+truncates at the task's own step limit (``truncated``), so the ids are registered with
+no ``TimeLimit`` wrapper of Gymnasium's.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium
+import jax
+import jax.numpy as jnp
+import numpy as np
+from gymnasium import spaces
+
+from carryjax import env as E
+from carryjax.compat import observation_bounds
+
+TASK_IDS = {"easy": "CarryJax-Easy-v0", "hard": "CarryJax-Hard-v0"}
+
+
+@jax.jit
+def _reset(key: jax.Array, params: E.EnvParams) -> tuple[jax.Array, E.EnvState]:
+    return E.reset(key, params)
+
+
+@jax.jit
+def _step(
+    key: jax.Array, state: E.EnvState, action: jax.Array, params: E.EnvParams
+) -> tuple[jax.Array, E.EnvState, jax.Array]:
+    """One env step. The next key comes back, so the host never splits keys, and the
+    outcome comes back packed in one `[obs_dim + 4]` float32 array (obs, reward,
+    terminated, truncated, executed action; each exact in float32): one transfer."""
+    key, step_key = jax.random.split(key)
+    obs, state, reward, terminated, truncated, info = E.step(step_key, state, action, params)
+    tail = jnp.stack([reward, terminated, truncated, info["executed_action"]]).astype(jnp.float32)
+    return key, state, jnp.concatenate([obs, tail])
+
+
+class CarryJaxEnv(gymnasium.Env):
+    """The two-robot carry task with Gymnasium's interface.
+
+    Observations are `[10]` float32 (SPEC.md order), actions ints in ``[0, n_actions)``,
+    rewards floats; ``info`` holds the ``executed_action`` (differs from the chosen one
+    under slip noise).
+
+    Args:
+      task: "easy" or "hard", the paper's start and step limit.
+      params: a full ``carryjax.env.EnvParams`` instead of ``task`` and ``overrides``.
+      **overrides: any ``carryjax.env.EnvParams.create`` argument.
+    """
+
+    metadata = {"render_modes": []}
+
+    def __init__(
+        self, task: str = "hard", params: E.EnvParams | None = None, **overrides: Any
+    ) -> None:
+        params = E.make_task(task, **overrides) if params is None else params
+        # Device arrays once, passed traced as carryjax's trainer passes them (so the
+        # floats agree with it to the last bit; constants would be folded differently),
+        # and not converted again on every call.
+        self.params = jax.device_put(params)
+        low, high = observation_bounds(params)
+        self.observation_space = spaces.Box(low, high, low.shape, np.float32)
+        self.action_space = spaces.Discrete(params.n_actions)
+        self._obs_dim = low.shape[0]
+        self._key: jax.Array | None = None
+        self._state: E.EnvState | None = None
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict]:
+        """Start an episode at the task's fixed start; ``seed`` seeds the slip noise."""
+        super().reset(seed=seed)
+        if seed is not None or self._key is None:
+            seed = int(self.np_random.integers(2**31)) if seed is None else seed
+            self._key = jax.random.PRNGKey(seed)
+        obs, self._state = _reset(self._key, self.params)
+        return np.asarray(obs), {}
+
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict]:
+        if self._state is None:
+            raise RuntimeError("call reset() before step()")
+        action = np.asarray(action, np.int32)
+        self._key, self._state, packed = _step(self._key, self._state, action, self.params)
+        packed = np.asarray(packed)
+        obs, (reward, terminated, truncated, executed) = packed[: self._obs_dim], packed[-4:]
+        info = {"executed_action": int(executed)}
+        return obs, float(reward), bool(terminated), bool(truncated), info
+
+
+def register() -> None:
+    """Register the ``CarryJax-*-v0`` ids (idempotent; importing this module calls it)."""
+    for task, env_id in TASK_IDS.items():
+        if env_id not in gymnasium.registry:
+            gymnasium.register(
+                id=env_id, entry_point=f"{__name__}:CarryJaxEnv", kwargs={"task": task}
+            )
+
+
+register()
