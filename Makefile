@@ -29,7 +29,7 @@ sweep: $(STAMP)
 
 quick: $(STAMP)
 	$(BIN)/python -m carryjax.sweep sweeps/quick.toml
-	$(BIN)/python -m carryjax.figures runs/quick --out figures/quick
+	$(BIN)/python -m carryjax.figures runs/quick --out runs/quick/figures
 
 figures: $(STAMP)
 	$(BIN)/python -m carryjax.figures runs/paper
