@@ -68,16 +68,18 @@ from carryjax import env as E
 from carryjax import io
 
 EPISODE_STEPS = 50  # step limit of a benchmark episode (hard task's start and target)
-OBS_DIM = 10
-N_ACTIONS = 25
-HIDDEN = (16, 32)
-BATCH = 50
-CAPACITY = 100_000
-LEARNING_STARTS = 1_000
-TARGET_PERIOD = 1_000  # hard task (SPEC.md)
-LR = 1e-3
-GAMMA = 0.98
-EPS_START, EPS_END, EPS_FRACTION = 1.0, 0.1, 0.1
+# The paper's settings, from the defaults every peer is measured against (config.py).
+_DQN, _ENV = C.DQNConfig(), C.EnvConfig()
+OBS_DIM = 2 * (3 + len(_ENV.obstacles))
+N_ACTIONS = E.num_actions(_ENV.action_set)
+HIDDEN = _DQN.hidden
+BATCH = _DQN.batch_size
+CAPACITY = _DQN.capacity
+LEARNING_STARTS = _DQN.learning_starts
+TARGET_PERIOD = C.HARD.target_period
+LR = _DQN.lr
+GAMMA = _ENV.discount
+EPS_START, EPS_END, EPS_FRACTION = _DQN.eps_start, _DQN.eps_end, _DQN.eps_fraction
 SCHEMA = 1
 
 

@@ -45,6 +45,11 @@ TASKS: dict[str, dict[str, Any]] = {
 }
 
 
+def num_actions(action_set: str) -> int:
+    """25 joint actions (``5 * a1 + a2``) or 10 reduced ones (one robot moves a step)."""
+    return N_MOVES * N_MOVES if action_set == "joint" else 2 * N_MOVES
+
+
 def _to_cells(value: float, cell: float, what: str) -> int:
     """Exact conversion of a map coordinate to a lattice index, or a clear error."""
     ratio = Fraction(repr(float(value))) / Fraction(repr(float(cell)))
@@ -107,7 +112,7 @@ class EnvParams:
 
     @property
     def n_actions(self) -> int:
-        return N_MOVES * N_MOVES if self.action_set == "joint" else 2 * N_MOVES
+        return num_actions(self.action_set)
 
     @property
     def lattice_shape(self) -> tuple[int, int, int, int]:

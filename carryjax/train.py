@@ -230,7 +230,7 @@ def make_train(config: C.TrainConfig, max_episodes: int | None = None) -> Traine
     max_episodes = int(max_episodes or config.total_episodes)
     n_envs = static.n_envs
     network = QNetwork(
-        n_actions=(E.N_MOVES**2 if static.action_set == "joint" else 2 * E.N_MOVES),
+        n_actions=E.num_actions(static.action_set),
         hidden=static.hidden,
     )
     buffer = B.make_buffer(static.capacity, static.batch_size)
@@ -320,11 +320,11 @@ def make_train(config: C.TrainConfig, max_episodes: int | None = None) -> Traine
         # Non-finite weights make the next loss non-finite, so the loss alone is checked.
         finite = jnp.isfinite(loss)
         do_update = active & (buf.size >= spec.learning_starts)
-        select = lambda new, old: jax.tree.map(lambda n, o: jnp.where(do_update, n, o), new, old)
-        params = select(new_params, state.params)
-        opt_state = select(new_opt_state, state.opt_state)
+        params = _where_tree(do_update, new_params, state.params)
+        opt_state = _where_tree(do_update, new_opt_state, state.opt_state)
         updates = state.updates + do_update.astype(jnp.int32)
-        target_params = select(
+        target_params = _where_tree(
+            do_update,
             dqn.periodic_target(params, state.target_params, updates, spec.target_period[stage]),
             state.target_params,
         )
@@ -364,7 +364,7 @@ def make_train(config: C.TrainConfig, max_episodes: int | None = None) -> Traine
             axis=-1,
         )
         metrics = state.metrics.at[slot].set(rows, mode="drop")
-        ep = jax.tree.map(lambda fresh, cur: jnp.where(done, fresh, cur), fresh_episodes(), ep)
+        ep = _where_tree(done, fresh_episodes(), ep)
         n_recorded = jnp.sum(record).astype(jnp.int32)
         stage_episodes = state.stage_episodes + n_recorded
 
@@ -372,11 +372,9 @@ def make_train(config: C.TrainConfig, max_episodes: int | None = None) -> Traine
         switch = active & (stage_episodes >= budget)
         next_stage = state.stage + switch.astype(jnp.int32)
         next_budget = spec.episodes[jnp.minimum(next_stage, N_STAGES - 1)]
-        still = active & ~failed_now & (failed_episode < 0)
-        still = still & (next_stage < N_STAGES) & jnp.where(switch, next_budget > 0, True)
-        on_switch = lambda fresh, cur: jax.tree.map(
-            lambda f, c: jnp.where(switch, f, c), fresh, cur
-        )
+        still = active & (failed_episode < 0) & (next_stage < N_STAGES)
+        still = still & jnp.where(switch, next_budget > 0, True)
+        on_switch = partial(_where_tree, switch)
         return TrainState(
             params=params,
             target_params=on_switch(params, target_params),
@@ -491,6 +489,12 @@ def make_train(config: C.TrainConfig, max_episodes: int | None = None) -> Traine
 def metrics_dict(metrics: np.ndarray) -> dict[str, np.ndarray]:
     """``TrainState.metrics`` `[..., episode, len(METRICS)]` as name -> `[..., episode]`."""
     return {name: metrics[..., i] for i, name in enumerate(METRICS)}
+
+
+def _where_tree(pred: jax.Array, new: Any, old: Any) -> Any:
+    """``new`` where the scalar ``pred`` holds, else ``old``, leaf by leaf (``pred`` may
+    also be `[n]` against leaves of leading axis ``n``)."""
+    return jax.tree.map(lambda n, o: jnp.where(pred, n, o), new, old)
 
 
 def _clear_if(switch: jax.Array, buf: B.BufferState) -> B.BufferState:
