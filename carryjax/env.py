@@ -363,7 +363,10 @@ def observation(cells: jax.Array, params: EnvParams) -> jax.Array:
     points = jnp.concatenate([cells, params.target[None], params.obstacles], axis=0)
     xy = params.cell * points.astype(jnp.float32)  # (2 + 1 + K, 2)
     if params.scale_obs:
-        xy = xy / jnp.array([params.width, params.height], jnp.float32)
+        # A multiply by the reciprocal, written out: XLA rewrites ``xy / broadcast(d)``
+        # into this in some programs and not others (e.g. after sharding), which would
+        # change a run's last bits with the device layout.
+        xy = xy * (1.0 / jnp.array([params.width, params.height], jnp.float32))
     return xy.reshape(-1)
 
 

@@ -6,6 +6,45 @@ from collections.abc import Sequence
 
 import flax.linen as nn
 import jax
+import jax.numpy as jnp
+
+
+@jax.custom_vjp
+def add_bias(y: jax.Array, bias: jax.Array) -> jax.Array:
+    """``y + bias``, whose bias gradient is a dot with ones instead of a reduction.
+
+    XLA on CPU lowers a reduction over the batch axis (``g.sum(0)``, autodiff's bias
+    gradient) with a loop order that depends on how many runs are vmapped on a device,
+    so a run's weights would differ in their last bits between device layouts. A dot
+    lowers the same way at every vmap size, which keeps a run bit-identical however
+    the runs are laid out (tests/test_reliability.py).
+    """
+    return y + bias
+
+
+def _add_bias_fwd(y, bias):
+    return y + bias, None
+
+
+def _add_bias_bwd(_, g):
+    rows = g.reshape(-1, g.shape[-1])
+    return g, (jnp.ones((1, rows.shape[0]), g.dtype) @ rows)[0]
+
+
+add_bias.defvjp(_add_bias_fwd, _add_bias_bwd)
+
+
+class Dense(nn.Module):
+    """``flax.linen.Dense`` (same parameters, initialisers and forward bits) with the
+    bias added by ``add_bias``."""
+
+    features: int
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        kernel = self.param("kernel", nn.initializers.lecun_normal(), (x.shape[-1], self.features))
+        bias = self.param("bias", nn.initializers.zeros_init(), (self.features,))
+        return add_bias(x @ kernel, bias)
 
 
 class QNetwork(nn.Module):
@@ -22,5 +61,5 @@ class QNetwork(nn.Module):
     def __call__(self, obs: jax.Array) -> jax.Array:
         x = obs
         for width in self.hidden:
-            x = nn.relu(nn.Dense(width)(x))
-        return nn.Dense(self.n_actions)(x)
+            x = nn.relu(Dense(width)(x))
+        return Dense(self.n_actions)(x)

@@ -3,6 +3,8 @@ out here in plain Python from SPEC.md's DQN table, never with the module's own h
 
 from __future__ import annotations
 
+from functools import partial
+
 import chex
 import jax
 import jax.numpy as jnp
@@ -229,3 +231,57 @@ def test_q_network__relu_between_layers():
     assert set(p) == set(params["params"])
     out = net.apply({"params": p}, jnp.array([1.0, 2.0]))
     np.testing.assert_array_equal(out, [1.0, 2.0, 3.0])
+
+
+def _flax_mlp(n_actions: int):
+    """The same MLP from ``flax.linen.Dense``: the reference for ``networks.Dense``."""
+    import flax.linen as nn
+
+    class Reference(nn.Module):
+        @nn.compact
+        def __call__(self, x):
+            x = nn.relu(nn.Dense(16)(x))
+            x = nn.relu(nn.Dense(32)(x))
+            return nn.Dense(n_actions)(x)
+
+    return Reference()
+
+
+def test_q_network__same_init_and_forward_bits_as_flax_dense_and_same_gradients():
+    net, ref = QNetwork(n_actions=25), _flax_mlp(25)
+    x = jnp.zeros((10,))
+    params = net.init(jax.random.key(3), x)
+    chex.assert_trees_all_equal(params, ref.init(jax.random.key(3), x))
+    obs = jax.random.normal(jax.random.key(4), (50, 10))
+    chex.assert_trees_all_equal(net.apply(params, obs), ref.apply(params, obs))
+
+    def loss(module):
+        return lambda p: jnp.sum(jnp.sin(module.apply(p, obs)))
+
+    # Only the bias gradient's summation order differs (a dot instead of a reduce).
+    chex.assert_trees_all_close(
+        jax.grad(loss(net))(params), jax.grad(loss(ref))(params), rtol=1e-5, atol=1e-6
+    )
+
+
+def test_q_network__a_runs_gradient_has_the_same_bits_at_every_vmap_size():
+    # XLA on CPU reduces g.sum(0) over [R, 50, n] in an order that depends on R (the bias
+    # gradient of flax's Dense): R = 1, 2 then differ from R >= 3 in the last bits. A run's
+    # weights must not depend on how many runs share its device.
+    net = QNetwork(n_actions=25)
+    runs = 8
+    params = jax.vmap(lambda k: net.init(k, jnp.zeros((10,))))(
+        jax.random.split(jax.random.key(5), runs)
+    )
+    obs = jax.random.normal(jax.random.key(6), (runs, 50, 10))
+    target = jax.random.normal(jax.random.key(7), (runs, 50, 25))
+
+    def grad(p, o, t):
+        return jax.grad(lambda p: jnp.mean((net.apply(p, o) - t) ** 2))(p)
+
+    vgrad = jax.jit(jax.vmap(grad))
+    every = vgrad(params, obs, target)
+    for size in (1, 2, 3, 4):
+        first = partial(lambda n, x: x[:n], size)
+        some = vgrad(*jax.tree.map(first, (params, obs, target)))
+        chex.assert_trees_all_equal(some, jax.tree.map(first, every))
