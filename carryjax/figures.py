@@ -397,13 +397,14 @@ def fig8_curriculum(res: Results, out: Path) -> bool:
 def compute_seconds(arm: ArmData) -> np.ndarray:
     """Comparable compute time of each run, `[S, n_stages]` seconds per stage.
 
-    Arms run in lockstep groups of different sizes, so a run's own wall clock is not
-    comparable across groups. The cost of one run-step of the arm's program is the
-    group's run time over its lockstep steps times its runs; a run's compute time is
-    that cost times the run's steps (environment steps / n_envs) in each stage.
+    Arms run in groups of different sizes, so a run's own wall clock is not comparable
+    across groups. The cost of one run-step of the arm's program is the group's run time
+    over the run-steps it computed (``lane_steps``: tiles of the same width in every
+    program); a run's compute time is that cost times the run's steps (environment steps
+    / n_envs) in each stage.
     """
     group = arm.run["group"]
-    per_step = group["run_seconds"] / (max(group["lockstep_steps"], 1) * group["runs"])
+    per_step = group["run_seconds"] / max(group["lane_steps"], 1)
     steps = arm.results["metrics_env_steps"].astype(np.float64)
     ends = [steps[:, arm.stage_episodes(i).stop - 1] for i in range(len(arm.stage_names))]
     ends[-1] = arm.results["env_steps"].astype(np.float64)  # a run may step past its last episode

@@ -307,9 +307,12 @@ def run_sweep(
             "wall_seconds": time.perf_counter() - t0,
             "chunks": result.chunks,
             "runs": len(configs),
-            # Lockstep steps the group ran: with run_seconds and runs, the cost of one
-            # run-step of this program, comparable across programs (Fig. 9's wall time).
             "lockstep_steps": int(np.max(result.env_steps)) // arms[0].config.n_envs,
+            # Run-steps computed (idle lanes of busy tiles included): with run_seconds,
+            # the cost of one run-step of this program at the tile width every program
+            # shares, comparable across programs (Fig. 9's wall time).
+            "lane_steps": result.lane_steps,
+            "moves": result.moves,
         }
         entry.update(group_meta)
         summary_groups.append(entry)

@@ -110,6 +110,7 @@ class TrainState:
     updates: jax.Array  # () int32 gradient updates in this stage
     total_updates: jax.Array  # () int32
     env_steps: jax.Array  # () int32 environment steps in total
+    lane_steps: jax.Array  # () int32 steps computed in this run's lane, active or not
     failed_episode: jax.Array  # () int32 first episode with a non-finite loss/params, or -1
     active: jax.Array  # () bool still learning
     metrics: jax.Array  # (max_episodes, len(METRICS)) float32, NaN until written
@@ -120,7 +121,7 @@ class Trainer(NamedTuple):
 
     init: Callable[[chex.PRNGKey, RunSpec], TrainState]
     step: Callable[[TrainState, RunSpec], TrainState]
-    run_chunk: Callable[[TrainState, RunSpec, jax.Array], TrainState]
+    run_chunk: Callable[..., TrainState]  # (states, specs, n_steps, tile=None)
     train: Callable[[chex.PRNGKey, RunSpec], TrainState]
     evaluate: Callable[[Any, RunSpec], dict]
     evaluate_all_starts: Callable[[Any, RunSpec], jax.Array]
@@ -271,6 +272,7 @@ def make_train(config: C.TrainConfig, max_episodes: int | None = None) -> Traine
             updates=jnp.int32(0),
             total_updates=jnp.int32(0),
             env_steps=jnp.int32(0),
+            lane_steps=jnp.int32(0),
             failed_episode=jnp.int32(-1),
             active=spec.episodes[0] > 0,
             metrics=jnp.full((max_episodes, len(METRICS)), jnp.nan, jnp.float32),
@@ -389,26 +391,55 @@ def make_train(config: C.TrainConfig, max_episodes: int | None = None) -> Traine
             updates=jnp.where(switch, 0, updates),
             total_updates=state.total_updates + do_update.astype(jnp.int32),
             env_steps=env_steps,
+            lane_steps=state.lane_steps + 1,
             failed_episode=failed_episode,
             active=still,
             metrics=metrics,
         )
 
-    def run_chunk(states: TrainState, specs: RunSpec, n_steps: jax.Array) -> TrainState:
+    def run_chunk(
+        states: TrainState, specs: RunSpec, n_steps: jax.Array, tile: int | None = None
+    ) -> TrainState:
         """Up to ``n_steps`` lockstep steps of a stack of runs (leading axis), stopping
         early once no run is active. The vmap is inside the loop, so finished runs cost
-        a masked step but never a copy of their buffers."""
+        a masked step but never a copy of their buffers.
+
+        With ``tile``, the stack (a multiple of ``tile`` runs) is stepped one tile of
+        ``tile`` runs after another, each tile until its own runs are done, so a tile
+        with no active run costs nothing. ``fit`` packs the active runs into as few
+        tiles as it can between chunks. A run's numbers do not depend on the tiling:
+        its arithmetic is the same at every vmap size (tests/test_reliability.py).
+        """
         vstep = jax.vmap(step)
 
-        def cond(carry):
-            i, s = carry
-            return (i < n_steps) & jnp.any(s.active)
+        def steps(s: TrainState, sp: RunSpec) -> TrainState:
+            def cond(carry):
+                i, s = carry
+                return (i < n_steps) & jnp.any(s.active)
 
-        def body(carry):
-            i, s = carry
-            return i + 1, vstep(s, specs)
+            def body(carry):
+                i, s = carry
+                return i + 1, vstep(s, sp)
 
-        return jax.lax.while_loop(cond, body, (jnp.int32(0), states))[1]
+            return jax.lax.while_loop(cond, body, (jnp.int32(0), s))[1]
+
+        n_runs = states.active.shape[0]
+        if tile is None or tile >= n_runs:
+            return steps(states, specs)
+        if n_runs % tile:
+            raise ValueError(f"tile={tile} does not divide the {n_runs} runs")
+
+        def split(x):
+            return x.reshape(n_runs // tile, tile, *x.shape[1:])
+
+        tiled, tiled_specs = jax.tree.map(split, states), jax.tree.map(split, specs)
+
+        def one_tile(t, tiled):
+            s = steps(*jax.tree.map(lambda x: x[t], (tiled, tiled_specs)))
+            return jax.tree.map(lambda x, y: x.at[t].set(y), tiled, s)
+
+        tiled = jax.lax.fori_loop(0, n_runs // tile, one_tile, tiled)
+        return jax.tree.map(lambda x: x.reshape(n_runs, *x.shape[2:]), tiled)
 
     def train(key: chex.PRNGKey, spec: RunSpec) -> TrainState:
         """A whole run, start to end of budget, in one call (jit and vmap it)."""
@@ -530,6 +561,8 @@ class FitResult:
     compile_seconds: float
     run_seconds: float
     chunks: int
+    moves: int  # times the active runs were moved into fewer tiles between chunks
+    lane_steps: int  # run-steps computed, masked and idle lanes of busy tiles included
     params: Any  # final network parameters, leaves [run, ...]
 
 
@@ -549,7 +582,7 @@ def _to_devices(tree: Any, sharding: jax.sharding.Sharding) -> Any:
 
 def _host(x: jax.Array) -> np.ndarray:
     """A global array as one numpy array on every process (gathered across hosts)."""
-    if jax.process_count() > 1 and not x.is_fully_addressable:
+    if isinstance(x, jax.Array) and jax.process_count() > 1 and not x.is_fully_addressable:
         from jax.experimental import multihost_utils
 
         return np.asarray(multihost_utils.process_allgather(x, tiled=True))
@@ -635,6 +668,29 @@ def fingerprint_of(configs: Sequence[C.TrainConfig], seeds: Sequence[int]) -> st
     return hashlib.sha256(text.encode()).hexdigest()
 
 
+TILE = 4  # most runs stepped together in one vmap; see ``fit``'s ``tile``
+
+
+def _tiling(n_runs: int, n_dev: int, tile: int | None) -> tuple[int, int]:
+    """(runs per tile, tiles per device): ``tile`` runs a tile, or fewer if a device has
+    fewer; the last tile of a device is filled up with idle pads."""
+    per_dev = -(-n_runs // n_dev)
+    size = min(tile or per_dev, per_dev)  # every program of a sweep steps tiles this wide
+    return size, -(-per_dev // size)
+
+
+def layout(active: np.ndarray, n_dev: int) -> np.ndarray:
+    """The run in each slot: active runs first, dealt round-robin over the devices, so
+    that every device's active runs fill its first slots, hence its first tiles."""
+    runs = np.concatenate([np.flatnonzero(active), np.flatnonzero(~active)])
+    return runs.reshape(-1, n_dev).T.reshape(-1)
+
+
+def _busy_tiles(active_in_slots: np.ndarray, n_dev: int, tile: int) -> int:
+    """The most tiles with an active run on one device: what the next chunk costs."""
+    return int(active_in_slots.reshape(n_dev, -1, tile).any(-1).sum(-1).max())
+
+
 def fit(
     configs: Sequence[C.TrainConfig],
     seeds: Sequence[int],
@@ -645,8 +701,15 @@ def fit(
     max_episodes: int | None = None,
     on_chunk: Callable[[int], None] | None = None,
     checkpoint_every: float = 0.0,
+    tile: int | None = TILE,
 ) -> FitResult:
     """Train ``len(configs)`` runs in lockstep, one compiled program, sharded over devices.
+
+    Each device steps its runs in tiles of at most ``tile`` runs, one tile after another.
+    Between chunks, once runs have finished, the runs still active are moved into as few
+    tiles as possible, so a finished run stops costing steps. Results do not depend on
+    ``tile`` or on the device count (a run's arithmetic does not depend on its
+    neighbours), only the wall time does.
 
     Args:
       configs: one config per run; all must share a ``Static`` shape.
@@ -658,6 +721,8 @@ def fit(
       on_chunk: called with the chunk number after each chunk (and its checkpoint).
       checkpoint_every: seconds between checkpoints: 0 writes one after every chunk;
         otherwise after the first chunk, then once this long has passed, and at the end.
+      tile: most runs stepped together in one vmap (None: all of a device's runs, and
+        no moving of runs between chunks).
 
     Returns:
       ``FitResult`` with arrays of shape [run, ...] for the given runs, in order.
@@ -669,6 +734,8 @@ def fit(
         raise ValueError(
             f"need one seed per config, got {len(configs)} configs, {len(seeds)} seeds"
         )
+    if tile is not None and tile < 1:
+        raise ValueError(f"tile must be >= 1 or None, got {tile}")
     statics = {static_of(c) for c in configs}
     if len(statics) != 1:
         raise ValueError("configs differ in static shape (action set, bounds, network, ...)")
@@ -677,15 +744,23 @@ def fit(
     mesh = _device_mesh(devices)
     n_dev = mesh.devices.size
     n_runs = len(configs)
-    pad = (-n_runs) % n_dev  # repeat the last run so every device gets the same count
-    configs_p = list(configs) + [configs[-1]] * pad
-    seeds_p = list(seeds) + [seeds[-1]] * pad
-    specs = stack([make_spec(c) for c in configs_p])
-    keys = jnp.stack([jax.random.PRNGKey(int(s)) for s in seeds_p])
+    tile_size, n_tiles = _tiling(n_runs, n_dev, tile)
+    n_slots = tile_size * n_tiles * n_dev
+    # Slots beyond the runs hold idle pads: the last run with a budget of zero episodes.
+    run_specs = [make_spec(c) for c in configs]
+    idle = run_specs[-1].replace(episodes=jnp.zeros_like(run_specs[-1].episodes))
+    specs_host = jax.tree.map(np.asarray, stack(run_specs + [idle] * (n_slots - n_runs)))
+    seeds_p = list(seeds) + [seeds[-1]] * (n_slots - n_runs)
+    keys_host = np.stack([np.asarray(jax.random.PRNGKey(int(s))) for s in seeds_p])
     sharding = NamedSharding(mesh, P("runs"))
-    specs = _to_devices(specs, sharding)
-    keys = _to_devices(keys, sharding)
     chunk_steps = min(c.chunk_steps for c in configs)
+
+    def place(tree: Any, order: np.ndarray) -> Any:
+        """Host arrays in run order onto the devices in slot order."""
+        return _to_devices(jax.tree.map(lambda x: np.asarray(x)[order], tree), sharding)
+
+    def in_run_order(tree: Any) -> Any:
+        return jax.tree.map(lambda x: _host(x)[np.argsort(order)], tree)
 
     # Runs are independent: no collectives, so the varying-axis checks have nothing to
     # find and would only demand casts on every loop carry.
@@ -695,7 +770,7 @@ def fit(
     init_fn = jax.jit(shard(jax.vmap(trainer.init)))
     chunk_fn = jax.jit(
         jax.shard_map(
-            trainer.run_chunk,
+            partial(trainer.run_chunk, tile=tile_size if n_tiles > 1 else None),
             mesh=mesh,
             in_specs=(P("runs"), P("runs"), P()),
             out_specs=P("runs"),
@@ -709,29 +784,33 @@ def fit(
     # A damaged or foreign checkpoint is named before anything is compiled.
     fingerprint = fingerprint_of(configs, seeds)
     path = Path(checkpoint) if checkpoint else None
-    saved = read_checkpoint(path, fingerprint, len(configs_p)) if path and path.exists() else None
+    saved = read_checkpoint(path, fingerprint, n_slots) if path and path.exists() else None
 
     t0 = time.perf_counter()
-    states = init_fn(keys, specs)
+    order = layout(specs_host.episodes[:, 0] > 0, n_dev)
+    specs = place(specs_host, order)
+    states = init_fn(place(keys_host, order), specs)
     n_steps = jnp.int32(chunk_steps)
     compiled = chunk_fn.lower(states, specs, n_steps).compile()
     eval_compiled = eval_fn.lower(states.params, specs).compile()
     compile_seconds = time.perf_counter() - t0
 
     history: list[dict[str, np.ndarray]] = []
+    moves = 0
     elapsed_before = 0.0
-    finished_at = np.full(len(configs_p), np.nan)
+    finished_at = np.full(n_slots, np.nan)
     chunk = 0
-    if saved is not None:
+    if saved is not None:  # checkpoints hold runs in run order, whatever the layout
         loaded, host = restore_checkpoint(path, saved, states)
         del saved
-        states = _to_devices(loaded, sharding)
+        order = layout(np.asarray(loaded.active), n_dev)
+        states, specs = place(loaded, order), place(specs_host, order)
         chunk = int(host["chunk"])
         elapsed_before = float(host["elapsed"])
         finished_at = np.asarray(host["finished_at"], np.float64)
         history = [{k: host[f"eval_{k}"][i] for k in _EVAL_KEYS} for i in range(int(host["chunk"]))]
 
-    total = int(sum(c.total_episodes for c in configs_p))
+    total = int(sum(c.total_episodes for c in configs))
     bar = _progress(progress, total)
     done_episodes = int(_host(states.episodes).sum())
     bar.update(done_episodes)
@@ -739,12 +818,12 @@ def fit(
     last_saved = elapsed_before
     while bool(_host(states.active).any()):
         states = compiled(states, specs, n_steps)
-        evals = jax.tree.map(_host, eval_compiled(states.params, specs))
-        evals["env_steps"] = _host(states.env_steps)
+        evals = in_run_order(eval_compiled(states.params, specs))
+        evals["env_steps"] = in_run_order(states.env_steps)
         history.append({k: evals[k] for k in _EVAL_KEYS})
         chunk += 1
         now = time.perf_counter() - t_start
-        active = _host(states.active)
+        active = in_run_order(states.active)
         finished_at = np.where(~active & np.isnan(finished_at), now, finished_at)
         episodes = int(_host(states.episodes).sum())
         bar.update(episodes - done_episodes)
@@ -753,35 +832,46 @@ def fit(
         if path is not None and due:
             last_saved = now
             host = {"chunk": chunk, "elapsed": now, "finished_at": finished_at}
-            host["padded_runs"] = len(configs_p)
+            host["padded_runs"] = n_slots
             for k in _EVAL_KEYS:
                 host[f"eval_{k}"] = np.stack([h[k] for h in history])
-            save_checkpoint(path, states, host, fingerprint)
+            save_checkpoint(path, in_run_order(states), host, fingerprint)
         if on_chunk is not None:
             on_chunk(chunk)
+        # Move the active runs into fewer tiles once that shortens the next chunk.
+        packed = layout(active, n_dev)
+        if n_tiles > 1 and active.any():
+            busy = _busy_tiles(active[order], n_dev, tile_size)
+            if _busy_tiles(active[packed], n_dev, tile_size) < busy:
+                runs = in_run_order(states)
+                order, moves = packed, moves + 1
+                states, specs = place(runs, order), place(specs_host, order)
     bar.close()
     run_seconds = time.perf_counter() - t_start
     finished_at = np.where(np.isnan(finished_at), run_seconds, finished_at)
-    final = jax.tree.map(_host, eval_compiled(states.params, specs))
-    all_starts = _host(all_fn(states.params, specs))
+    final = in_run_order(eval_compiled(states.params, specs))
+    all_starts = in_run_order(all_fn(states.params, specs))
+    runs = in_run_order(states)
 
     keep = slice(0, n_runs)
     stacked = (
         {k: np.stack([h[k] for h in history], axis=1)[keep] for k in _EVAL_KEYS} if history else {}
     )
     return FitResult(
-        metrics=metrics_dict(_host(states.metrics)[keep]),
+        metrics=metrics_dict(runs.metrics[keep]),
         evals=stacked,
         final={k: v[keep] for k, v in final.items()},
         all_starts_success=all_starts[keep],
-        failed_episode=_host(states.failed_episode)[keep],
+        failed_episode=runs.failed_episode[keep],
         finished_at=finished_at[keep],
-        env_steps=_host(states.env_steps)[keep],
-        updates=_host(states.total_updates)[keep],
+        env_steps=runs.env_steps[keep],
+        updates=runs.total_updates[keep],
         compile_seconds=compile_seconds,
         run_seconds=run_seconds,
         chunks=chunk,
-        params=jax.tree.map(lambda x: _host(x)[keep], states.params),
+        moves=moves,
+        lane_steps=int(runs.lane_steps.astype(np.int64).sum()),
+        params=jax.tree.map(lambda x: x[keep], runs.params),
     )
 
 

@@ -164,7 +164,7 @@ def test_compute_seconds__group_cost_times_the_run_steps(smoke_runs):
     res = figures.load_results(smoke_runs)
     for arm in res.arms.values():
         group = arm.run["group"]
-        per_step = group["run_seconds"] / (group["lockstep_steps"] * group["runs"])
+        per_step = group["run_seconds"] / group["lane_steps"]
         seconds = figures.compute_seconds(arm)
         assert seconds.shape == (len(arm.seeds), len(arm.stage_names))
         np.testing.assert_allclose(seconds.sum(axis=1), per_step * arm.results["env_steps"])

@@ -148,17 +148,38 @@ class Fits(NamedTuple):
     two_devices: T.FitResult
     again: T.FitResult
     one_device: T.FitResult
+    alone: list[T.FitResult]
+
+
+FIT_SEEDS = [0, 1, 2, 3]
 
 
 @pytest.fixture(scope="module")
 def fits() -> Fits:
-    """Two healthy runs (seeds 0 and 1): on both devices, again, and on one device."""
-    configs, seeds = [HEALTHY_CONFIG] * 2, [0, 1]
+    """Four healthy runs (seeds 0-3): on both devices (two runs each), again, on one
+    device (four runs), and each run alone on one device."""
+    configs = [HEALTHY_CONFIG] * len(FIT_SEEDS)
     assert len(jax.devices()) == 2, "conftest forces two host devices"
+    one = jax.devices()[:1]
     return Fits(
-        T.fit(configs, seeds, progress=False),
-        T.fit(configs, seeds, progress=False),
-        T.fit(configs, seeds, progress=False, devices=jax.devices()[:1]),
+        T.fit(configs, FIT_SEEDS, progress=False),
+        T.fit(configs, FIT_SEEDS, progress=False),
+        T.fit(configs, FIT_SEEDS, progress=False, devices=one),
+        [T.fit([HEALTHY_CONFIG], [s], progress=False, devices=one) for s in FIT_SEEDS],
+    )
+
+
+@pytest.fixture(scope="module")
+def moved() -> tuple[T.FitResult, T.FitResult]:
+    """Runs 0 and 2 short, 1 and 3 long, in tiles of one run (tile=1) and untiled.
+
+    Dealt round-robin, the short runs share device 0; once they end, the long runs are
+    moved one to each device, and each device steps one tile instead of two."""
+    short = C.apply_overrides(HEALTHY_CONFIG, {"easy.episodes": 2})
+    configs = [short, HEALTHY_CONFIG, short, HEALTHY_CONFIG]
+    return (
+        T.fit(configs, FIT_SEEDS, progress=False, tile=1),
+        T.fit(configs, FIT_SEEDS, progress=False, tile=None),
     )
 
 
@@ -552,12 +573,44 @@ def test_sweep__failed_run_is_marked_in_results_and_warned_naming_arm_and_seed(r
 
 def test_fit__same_config_and_seed_bit_identical_when_run_again(fits):
     assert_fits_equal(fits.two_devices, fits.again)
-    # Not vacuous: the two seeds differ.
-    assert not np.array_equal(*fits.two_devices.metrics["mean_max_q"])
+    # Not vacuous: the seeds differ.
+    q = fits.two_devices.metrics["mean_max_q"]
+    assert not np.array_equal(q[0], q[1])
 
 
 def test_fit__one_device_and_two_devices_bit_identical(fits):
+    # Four runs on one device against two on each of two: the arithmetic of a run must
+    # not depend on how many runs share its device, nor on the sharded program.
     assert_fits_equal(fits.two_devices, fits.one_device)
+
+
+def test_fit__moving_active_runs_into_fewer_tiles_changes_no_bit(moved):
+    tiled, untiled = moved
+    assert tiled.moves >= 1 and untiled.moves == 0
+    assert_fits_equal(tiled, untiled)
+    # The work each computed: in tiles of one, a lane steps exactly while its run is
+    # active; untiled, both lanes of a device step until the device's last run ends.
+    steps = untiled.env_steps
+    assert tiled.lane_steps == steps.sum()
+    assert untiled.lane_steps == 2 * max(steps[0], steps[2]) + 2 * max(steps[1], steps[3])
+
+
+def test_fit__a_run_alone_is_bit_identical_to_the_same_run_beside_others(fits):
+    together = fits.two_devices
+    for i, alone in enumerate(fits.alone):
+        for group in ("metrics", "final"):
+            for name, values in getattr(alone, group).items():
+                np.testing.assert_array_equal(
+                    values[0], getattr(together, group)[name][i], err_msg=f"{group}.{name}"
+                )
+        leaves = zip(jax.tree.leaves(alone.params), jax.tree.leaves(together.params), strict=True)
+        for x, y in leaves:
+            np.testing.assert_array_equal(x[0], y[i])
+        # Alone, a run may end in fewer chunks; its evaluations up to then are the same.
+        for name, values in alone.evals.items():
+            np.testing.assert_array_equal(
+                values[0], together.evals[name][i, : alone.chunks], err_msg=f"evals.{name}"
+            )
 
 
 def test_sweep__run_json_records_config_seeds_versions_and_devices(reference):
