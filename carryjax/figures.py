@@ -871,9 +871,9 @@ CLAIMS = (
         "actions-time",
         "actions",
         "reduced actions are faster in wall time (paper: 556 + 3297 s vs 820 + 5897 s)",
-        "compute time per run, both stages: the group's run seconds / (lockstep steps × "
-        "runs in the group), times the run's steps (arms run in lockstep groups of "
-        "different sizes, so a run's own wall clock is not comparable)",
+        "compute time per run, both stages: the group's run seconds / the run-steps it "
+        "computed (tiles of 8 runs in every program), times the run's steps (arms run in "
+        "groups of different sizes, so a run's own wall clock is not comparable)",
         "reduced",
         "joint",
         -1,
@@ -1151,10 +1151,10 @@ def _caveats(res: Results) -> list[str]:
         + ("With so few seeds the intervals are wide, and the percentile bootstrap still "
            "tends to make them too narrow (it under-covers for small samples)." if n < 10
            else "IQM over 10 or more seeds trims outliers; intervals are per claim."),
-        "- Compute time per run divides a program's run time evenly over the runs it "
-        "carried in lockstep; arms in wider groups share more per-step overhead, and an arm "
-        "with another action count is a program of its own, so the comparison is of "
-        "programs as the sweep ran them, not of isolated runs.",
+        "- Compute time per run divides a program's run time evenly over the run-steps it "
+        "computed (idle lanes of busy tiles included); every program steps tiles of the "
+        "same width, but an arm with another action count is a program of its own, so the "
+        "comparison is of programs as the sweep ran them, not of isolated runs.",
         "- Training-curve metrics are of the ε-greedy behaviour policy (ε ends at 0.1), "
         "so even a converged run stays below V*(start) on average.",
     ]  # fmt: skip

@@ -12,7 +12,10 @@ A run is a list of stages (curriculum: easy then hard, weights carried over; buf
 epsilon and Adam state start afresh). Every run is padded to ``N_STAGES`` stages; a
 stage with a zero episode budget ends the run, so one program serves "easy", "hard" and
 "curriculum" runs side by side. Budgets are in episodes, as in the paper: a run stops
-learning once its own budget is spent, while runs beside it in the vmap go on.
+learning once its own budget is spent, while runs beside it in the vmap go on; ``fit``
+steps runs in tiles and moves the active ones into fewer tiles between chunks, so a
+finished run soon stops costing steps. A run's numbers never depend on its neighbours,
+its tile or its device.
 """
 
 from __future__ import annotations
@@ -668,7 +671,7 @@ def fingerprint_of(configs: Sequence[C.TrainConfig], seeds: Sequence[int]) -> st
     return hashlib.sha256(text.encode()).hexdigest()
 
 
-TILE = 4  # most runs stepped together in one vmap; see ``fit``'s ``tile``
+TILE = 8  # most runs stepped together in one vmap; see ``fit``'s ``tile``
 
 
 def _tiling(n_runs: int, n_dev: int, tile: int | None) -> tuple[int, int]:
