@@ -309,8 +309,7 @@ def run_sweep(
             "runs": len(configs),
             "lockstep_steps": int(np.max(result.env_steps)) // arms[0].config.n_envs,
             # Run-steps computed (idle lanes of busy tiles included): with run_seconds,
-            # the cost of one run-step of this program at the tile width every program
-            # shares, comparable across programs (Fig. 9's wall time).
+            # the cost of one run-step of this program (Fig. 9's wall time).
             "lane_steps": result.lane_steps,
             "moves": result.moves,
         }
