@@ -11,13 +11,14 @@ import jax.numpy as jnp
 
 @jax.custom_vjp
 def add_bias(y: jax.Array, bias: jax.Array) -> jax.Array:
-    """``y + bias``, whose bias gradient is a dot with ones instead of a reduction.
+    """``y + bias``, whose bias gradient is a pairwise sum written out in adds.
 
     XLA on CPU lowers a reduction over the batch axis (``g.sum(0)``, autodiff's bias
     gradient) with a loop order that depends on how many runs are vmapped on a device,
-    so a run's weights would differ in their last bits between device layouts. A dot
-    lowers the same way at every vmap size, which keeps a run bit-identical however
-    the runs are laid out (tests/test_reliability.py).
+    so a run's weights would differ in their last bits between device layouts.
+    Element-wise adds in a fixed pairwise order give the same bits at every vmap size
+    (tests/test_reliability.py), and cost no more than the reduction (a dot with ones,
+    also layout-independent, cost 5-13% of a training step).
     """
     return y + bias
 
@@ -28,7 +29,13 @@ def _add_bias_fwd(y, bias):
 
 def _add_bias_bwd(_, g):
     rows = g.reshape(-1, g.shape[-1])
-    return g, (jnp.ones((1, rows.shape[0]), g.dtype) @ rows)[0]
+    n = rows.shape[0]
+    width = 1 << max(n - 1, 0).bit_length()  # zero rows up to a power of two
+    rows = jnp.pad(rows, ((0, width - n), (0, 0)))
+    while rows.shape[0] > 1:
+        half = rows.shape[0] // 2
+        rows = rows[:half] + rows[half:]
+    return g, rows[0]
 
 
 add_bias.defvjp(_add_bias_fwd, _add_bias_bwd)

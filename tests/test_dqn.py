@@ -247,18 +247,19 @@ def _flax_mlp(n_actions: int):
     return Reference()
 
 
-def test_q_network__same_init_and_forward_bits_as_flax_dense_and_same_gradients():
+@pytest.mark.parametrize("batch", [(), (1,), (3,), (50,), (64,), (4, 5)])
+def test_q_network__same_init_and_forward_bits_as_flax_dense_and_same_gradients(batch):
     net, ref = QNetwork(n_actions=25), _flax_mlp(25)
     x = jnp.zeros((10,))
     params = net.init(jax.random.key(3), x)
     chex.assert_trees_all_equal(params, ref.init(jax.random.key(3), x))
-    obs = jax.random.normal(jax.random.key(4), (50, 10))
+    obs = jax.random.normal(jax.random.key(4), (*batch, 10))
     chex.assert_trees_all_equal(net.apply(params, obs), ref.apply(params, obs))
 
     def loss(module):
         return lambda p: jnp.sum(jnp.sin(module.apply(p, obs)))
 
-    # Only the bias gradient's summation order differs (a dot instead of a reduce).
+    # Only the bias gradient's summation order differs (pairwise adds, not a reduce).
     chex.assert_trees_all_close(
         jax.grad(loss(net))(params), jax.grad(loss(ref))(params), rtol=1e-5, atol=1e-6
     )
