@@ -619,20 +619,17 @@ def read_checkpoint(path: Path, fingerprint: str, n_runs: int) -> dict[str, np.n
     """Every array of a checkpoint, after checking it is whole and is this fit's.
 
     Raises:
-      io.CorruptFileError: the file is truncated or corrupt, belongs to another config or
-        seed set, or was laid out for another device count (naming the file).
+      io.CorruptFileError: the file is truncated or corrupt, or belongs to another config
+        or seed set (naming the file).
     """
     from carryjax import io
 
     arrays = io.load_npz(path)
     if str(arrays.get("fingerprint")) != fingerprint:
         raise io.CorruptFileError(f"{path}: checkpoint belongs to another config or seed set")
-    written = int(arrays.get("host_padded_runs", n_runs))
+    written = int(arrays.get("host_runs", n_runs))
     if written != n_runs:
-        raise io.CorruptFileError(
-            f"{path}: checkpoint holds {written} padded runs, this fit {n_runs}: "
-            "resume on the same number of devices"
-        )
+        raise io.CorruptFileError(f"{path}: checkpoint holds {written} runs, this fit {n_runs}")
     return arrays
 
 
@@ -787,7 +784,7 @@ def fit(
     # A damaged or foreign checkpoint is named before anything is compiled.
     fingerprint = fingerprint_of(configs, seeds)
     path = Path(checkpoint) if checkpoint else None
-    saved = read_checkpoint(path, fingerprint, n_slots) if path and path.exists() else None
+    saved = read_checkpoint(path, fingerprint, n_runs) if path and path.exists() else None
 
     t0 = time.perf_counter()
     order = layout(specs_host.episodes[:, 0] > 0, n_dev)
@@ -803,14 +800,22 @@ def fit(
     elapsed_before = 0.0
     finished_at = np.full(n_slots, np.nan)
     chunk = 0
-    if saved is not None:  # checkpoints hold runs in run order, whatever the layout
-        loaded, host = restore_checkpoint(path, saved, states)
+    if saved is not None:
+        # Checkpoints hold the runs alone, in run order: the pads of this layout start
+        # afresh, so a fit resumes on any device count or tile (results do not depend
+        # on either).
+        runs_like = jax.tree.map(
+            lambda x: jax.ShapeDtypeStruct((n_runs, *x.shape[1:]), x.dtype), states
+        )
+        loaded, host = restore_checkpoint(path, saved, runs_like)
         del saved
+        fresh = in_run_order(states)
+        loaded = jax.tree.map(lambda f, x: np.concatenate([x, f[n_runs:]]), fresh, loaded)
         order = layout(np.asarray(loaded.active), n_dev)
         states, specs = place(loaded, order), place(specs_host, order)
         chunk = int(host["chunk"])
         elapsed_before = float(host["elapsed"])
-        finished_at = np.asarray(host["finished_at"], np.float64)
+        finished_at[:n_runs] = np.asarray(host["finished_at"], np.float64)
         history = [{k: host[f"eval_{k}"][i] for k in _EVAL_KEYS} for i in range(int(host["chunk"]))]
 
     total = int(sum(c.total_episodes for c in configs))
@@ -823,7 +828,7 @@ def fit(
         states = compiled(states, specs, n_steps)
         evals = in_run_order(eval_compiled(states.params, specs))
         evals["env_steps"] = in_run_order(states.env_steps)
-        history.append({k: evals[k] for k in _EVAL_KEYS})
+        history.append({k: evals[k][:n_runs] for k in _EVAL_KEYS})
         chunk += 1
         now = time.perf_counter() - t_start
         active = in_run_order(states.active)
@@ -832,13 +837,18 @@ def fit(
         bar.update(episodes - done_episodes)
         done_episodes = episodes
         due = chunk == 1 or now - last_saved >= checkpoint_every or not active.any()
+        if jax.process_count() > 1:  # clocks differ: process 0 decides for all
+            from jax.experimental import multihost_utils
+
+            due = bool(multihost_utils.broadcast_one_to_all(np.asarray(due)))
         if path is not None and due:
             last_saved = now
-            host = {"chunk": chunk, "elapsed": now, "finished_at": finished_at}
-            host["padded_runs"] = n_slots
+            host = {"chunk": chunk, "elapsed": now, "finished_at": finished_at[:n_runs]}
+            host["runs"] = n_runs
             for k in _EVAL_KEYS:
                 host[f"eval_{k}"] = np.stack([h[k] for h in history])
-            save_checkpoint(path, in_run_order(states), host, fingerprint)
+            runs_only = jax.tree.map(lambda x: x[:n_runs], in_run_order(states))
+            save_checkpoint(path, runs_only, host, fingerprint)
         if on_chunk is not None:
             on_chunk(chunk)
         # Move the active runs into fewer tiles once that shortens the next chunk.

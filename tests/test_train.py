@@ -385,6 +385,21 @@ def test_fit__resumed_after_kill_equals_uninterrupted_bit_for_bit(lockstep, resu
         np.testing.assert_array_equal(result.evals[name], lockstep.evals[name], name)
 
 
+def test_fit__resumed_on_another_device_count_and_tile_equals_uninterrupted(
+    lockstep, interrupted, tmp_path
+):
+    # Written on two devices (two runs each, no pads); resumed on one device in tiles of
+    # three, so two pads start afresh beside the four restored runs.
+    _, data = interrupted
+    path = tmp_path / "moved.npz"
+    path.write_bytes(data)
+    result = fit(LOCKSTEP, SEEDS, checkpoint=path, devices=jax.devices()[:1], tile=3)
+    assert result.chunks == lockstep.chunks
+    assert_results_equal(lockstep, result)
+    for name in lockstep.evals:
+        np.testing.assert_array_equal(result.evals[name], lockstep.evals[name], name)
+
+
 def test_fit__truncated_checkpoint_raises_corrupt_file_error_naming_it(interrupted, tmp_path):
     _, data = interrupted
     path = tmp_path / "cut.npz"
