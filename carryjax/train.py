@@ -615,7 +615,7 @@ def save_checkpoint(path: Path, state: TrainState, host: dict, fingerprint: str)
         io.atomic_savez(path, arrays)
 
 
-def read_checkpoint(path: Path, fingerprint: str, n_runs: int) -> dict[str, np.ndarray]:
+def read_checkpoint(path: Path, fingerprint: str) -> dict[str, np.ndarray]:
     """Every array of a checkpoint, after checking it is whole and is this fit's.
 
     Raises:
@@ -627,9 +627,6 @@ def read_checkpoint(path: Path, fingerprint: str, n_runs: int) -> dict[str, np.n
     arrays = io.load_npz(path)
     if str(arrays.get("fingerprint")) != fingerprint:
         raise io.CorruptFileError(f"{path}: checkpoint belongs to another config or seed set")
-    written = int(arrays.get("host_runs", n_runs))
-    if written != n_runs:
-        raise io.CorruptFileError(f"{path}: checkpoint holds {written} runs, this fit {n_runs}")
     return arrays
 
 
@@ -657,8 +654,7 @@ def load_checkpoint(path: Path, like: TrainState, fingerprint: str) -> tuple[Tra
     Raises:
       io.CorruptFileError: the file is truncated, corrupt or from another config.
     """
-    n_runs = int(jax.tree.leaves(like)[0].shape[0])
-    return restore_checkpoint(path, read_checkpoint(path, fingerprint, n_runs), like)
+    return restore_checkpoint(path, read_checkpoint(path, fingerprint), like)
 
 
 def fingerprint_of(configs: Sequence[C.TrainConfig], seeds: Sequence[int]) -> str:
@@ -759,8 +755,11 @@ def fit(
         """Host arrays in run order onto the devices in slot order."""
         return _to_devices(jax.tree.map(lambda x: np.asarray(x)[order], tree), sharding)
 
-    def in_run_order(tree: Any) -> Any:
-        return jax.tree.map(lambda x: _host(x)[np.argsort(order)], tree)
+    def on_host(tree: Any, pads: bool = False) -> Any:
+        """Device arrays in slot order as host arrays in run order: the runs, then (with
+        ``pads``) the idle pads."""
+        slots = np.argsort(order)[: None if pads else n_runs]
+        return jax.tree.map(lambda x: _host(x)[slots], tree)
 
     # Runs are independent: no collectives, so the varying-axis checks have nothing to
     # find and would only demand casts on every loop carry.
@@ -784,7 +783,7 @@ def fit(
     # A damaged or foreign checkpoint is named before anything is compiled.
     fingerprint = fingerprint_of(configs, seeds)
     path = Path(checkpoint) if checkpoint else None
-    saved = read_checkpoint(path, fingerprint, n_runs) if path and path.exists() else None
+    saved = read_checkpoint(path, fingerprint) if path and path.exists() else None
 
     t0 = time.perf_counter()
     order = layout(specs_host.episodes[:, 0] > 0, n_dev)
@@ -798,7 +797,7 @@ def fit(
     history: list[dict[str, np.ndarray]] = []
     moves = 0
     elapsed_before = 0.0
-    finished_at = np.full(n_slots, np.nan)
+    finished_at = np.full(n_runs, np.nan)
     chunk = 0
     if saved is not None:
         # Checkpoints hold the runs alone, in run order: the pads of this layout start
@@ -809,13 +808,13 @@ def fit(
         )
         loaded, host = restore_checkpoint(path, saved, runs_like)
         del saved
-        fresh = in_run_order(states)
-        loaded = jax.tree.map(lambda f, x: np.concatenate([x, f[n_runs:]]), fresh, loaded)
+        fresh = on_host(states, pads=True)
+        loaded = jax.tree.map(lambda x, f: np.concatenate([x, f[n_runs:]]), loaded, fresh)
         order = layout(np.asarray(loaded.active), n_dev)
         states, specs = place(loaded, order), place(specs_host, order)
         chunk = int(host["chunk"])
         elapsed_before = float(host["elapsed"])
-        finished_at[:n_runs] = np.asarray(host["finished_at"], np.float64)
+        finished_at = np.asarray(host["finished_at"], np.float64)
         history = [{k: host[f"eval_{k}"][i] for k in _EVAL_KEYS} for i in range(int(host["chunk"]))]
 
     total = int(sum(c.total_episodes for c in configs))
@@ -824,18 +823,20 @@ def fit(
     bar.update(done_episodes)
     t_start = time.perf_counter() - elapsed_before
     last_saved = elapsed_before
-    while bool(_host(states.active).any()):
+    active = on_host(states.active, pads=True)
+    while active.any():
         states = compiled(states, specs, n_steps)
-        evals = in_run_order(eval_compiled(states.params, specs))
-        evals["env_steps"] = in_run_order(states.env_steps)
-        history.append({k: evals[k][:n_runs] for k in _EVAL_KEYS})
+        evals = on_host(eval_compiled(states.params, specs))
+        evals["env_steps"] = on_host(states.env_steps)
+        history.append({k: evals[k] for k in _EVAL_KEYS})
         chunk += 1
         now = time.perf_counter() - t_start
-        active = in_run_order(states.active)
-        finished_at = np.where(~active & np.isnan(finished_at), now, finished_at)
+        active = on_host(states.active, pads=True)
+        finished_at = np.where(~active[:n_runs] & np.isnan(finished_at), now, finished_at)
         episodes = int(_host(states.episodes).sum())
         bar.update(episodes - done_episodes)
         done_episodes = episodes
+        snapshot = None  # the whole state on the host, gathered at most once a chunk
         due = chunk == 1 or now - last_saved >= checkpoint_every or not active.any()
         if jax.process_count() > 1:  # clocks differ: process 0 decides for all
             from jax.experimental import multihost_utils
@@ -843,48 +844,43 @@ def fit(
             due = bool(multihost_utils.broadcast_one_to_all(np.asarray(due)))
         if path is not None and due:
             last_saved = now
-            host = {"chunk": chunk, "elapsed": now, "finished_at": finished_at[:n_runs]}
-            host["runs"] = n_runs
+            snapshot = on_host(states, pads=True)
+            host = {"chunk": chunk, "elapsed": now, "finished_at": finished_at}
             for k in _EVAL_KEYS:
                 host[f"eval_{k}"] = np.stack([h[k] for h in history])
-            runs_only = jax.tree.map(lambda x: x[:n_runs], in_run_order(states))
+            runs_only = jax.tree.map(lambda x: x[:n_runs], snapshot)
             save_checkpoint(path, runs_only, host, fingerprint)
         if on_chunk is not None:
             on_chunk(chunk)
         # Move the active runs into fewer tiles once that shortens the next chunk.
-        packed = layout(active, n_dev)
         if n_tiles > 1 and active.any():
+            packed = layout(active, n_dev)
             busy = _busy_tiles(active[order], n_dev, tile_size)
             if _busy_tiles(active[packed], n_dev, tile_size) < busy:
-                runs = in_run_order(states)
+                if snapshot is None:
+                    snapshot = on_host(states, pads=True)
                 order, moves = packed, moves + 1
-                states, specs = place(runs, order), place(specs_host, order)
+                states, specs = place(snapshot, order), place(specs_host, order)
     bar.close()
     run_seconds = time.perf_counter() - t_start
     finished_at = np.where(np.isnan(finished_at), run_seconds, finished_at)
-    final = in_run_order(eval_compiled(states.params, specs))
-    all_starts = in_run_order(all_fn(states.params, specs))
-    runs = in_run_order(states)
-
-    keep = slice(0, n_runs)
-    stacked = (
-        {k: np.stack([h[k] for h in history], axis=1)[keep] for k in _EVAL_KEYS} if history else {}
-    )
+    final = on_host(eval_compiled(states.params, specs))
+    runs = on_host(states)
     return FitResult(
-        metrics=metrics_dict(runs.metrics[keep]),
-        evals=stacked,
-        final={k: v[keep] for k, v in final.items()},
-        all_starts_success=all_starts[keep],
-        failed_episode=runs.failed_episode[keep],
-        finished_at=finished_at[keep],
-        env_steps=runs.env_steps[keep],
-        updates=runs.total_updates[keep],
+        metrics=metrics_dict(runs.metrics),
+        evals={k: np.stack([h[k] for h in history], axis=1) for k in _EVAL_KEYS} if history else {},
+        final=final,
+        all_starts_success=on_host(all_fn(states.params, specs)),
+        failed_episode=runs.failed_episode,
+        finished_at=finished_at,
+        env_steps=runs.env_steps,
+        updates=runs.total_updates,
         compile_seconds=compile_seconds,
         run_seconds=run_seconds,
         chunks=chunk,
         moves=moves,
-        lane_steps=int(runs.lane_steps.astype(np.int64).sum()),
-        params=jax.tree.map(lambda x: x[keep], runs.params),
+        lane_steps=int(_host(states.lane_steps).astype(np.int64).sum()),
+        params=runs.params,
     )
 
 
