@@ -872,8 +872,8 @@ CLAIMS = (
         "actions",
         "reduced actions are faster in wall time (paper: 556 + 3297 s vs 820 + 5897 s)",
         "compute time per run, both stages: the group's run seconds / the run-steps it "
-        "computed (tiles of up to 8 runs), times the run's steps (arms run in "
-        "groups of different sizes, so a run's own wall clock is not comparable)",
+        "computed (idle lanes of its busy tiles included), times the run's steps (arms run "
+        "in groups of different sizes, so a run's own wall clock is not comparable)",
         "reduced",
         "joint",
         -1,
@@ -1152,10 +1152,10 @@ def _caveats(res: Results) -> list[str]:
            "tends to make them too narrow (it under-covers for small samples)." if n < 10
            else "IQM over 10 or more seeds trims outliers; intervals are per claim."),
         "- Compute time per run divides a program's run time evenly over the run-steps it "
-        "computed (idle lanes of busy tiles included); a 10-run program steps tiles of 5 "
-        "runs a device, a 50-run one tiles of 8, and an arm with another action count is a "
-        "program of its own, so the comparison is of programs as the sweep ran them, not "
-        "of isolated runs.",
+        "computed (idle lanes of busy tiles included); a program with fewer runs a device "
+        "steps narrower tiles, and an arm with another action count is a program of its "
+        "own, so the comparison is of programs as the sweep ran them, not of isolated "
+        "runs.",
         "- Training-curve metrics are of the ε-greedy behaviour policy (ε ends at 0.1), "
         "so even a converged run stays below V*(start) on average.",
     ]  # fmt: skip
