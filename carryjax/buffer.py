@@ -26,6 +26,8 @@ import chex
 import jax
 import jax.numpy as jnp
 
+from carryjax import rng
+
 
 class Transition(NamedTuple):
     """One transition, compact storage. Leaves may carry leading batch axes."""
@@ -274,14 +276,11 @@ def make_buffer(
           0``) yields all-zero rows; gate training with ``can_sample``.
         """
         chex.assert_shape(revised, ())
-        uniform_key, success_key = jax.random.split(key)
-        # maximum(., 1) keeps randint's range non-empty; empty buffers are zeroed below.
-        idx = jax.random.randint(
-            uniform_key, (batch_size,), 0, jnp.maximum(state.size, 1), dtype=jnp.int32
-        )
-        success_idx = jax.random.randint(
-            success_key, (), 0, jnp.maximum(state.success_size, 1), dtype=jnp.int32
-        )
+        # One threefry call for every index, two words each (see ``carryjax.rng``). An
+        # empty range gives index 0; empty buffers are zeroed below.
+        words = jax.random.bits(key, (2, batch_size + 1), jnp.uint32)
+        idx = rng.randint(words[0, :batch_size], words[1, :batch_size], state.size)
+        success_idx = rng.randint(words[0, batch_size], words[1, batch_size], state.success_size)
         use_success = jnp.logical_and(revised, state.success_size > 0)
         has_data = state.size > 0
 

@@ -14,6 +14,8 @@ import chex
 import jax
 import jax.numpy as jnp
 
+from carryjax import rng
+
 
 def q_learning_td(
     q_tm1: jax.Array, a_tm1: jax.Array, r_t: jax.Array, discount_t: jax.Array, q_t: jax.Array
@@ -73,10 +75,12 @@ def epsilon(
 
 
 def epsilon_greedy(key: chex.PRNGKey, q: jax.Array, eps: jax.Array) -> jax.Array:
-    """`[]` int32 action: uniform with probability ``eps``, else ``argmax q`` (`q`: `[A]`)."""
-    explore_key, action_key = jax.random.split(key)
-    random_action = jax.random.randint(action_key, (), 0, q.shape[-1], jnp.int32)
-    explore = jax.random.uniform(explore_key) < eps
+    """`[]` int32 action: uniform with probability ``eps``, else ``argmax q`` (`q`: `[A]`).
+
+    One threefry call draws the three words it needs (see ``carryjax.rng``)."""
+    words = jax.random.bits(key, (3,), jnp.uint32)
+    random_action = rng.randint(words[1], words[2], q.shape[-1])
+    explore = rng.uniform(words[0]) < eps
     return jnp.where(explore, random_action, jnp.argmax(q).astype(jnp.int32))
 
 

@@ -30,6 +30,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from carryjax import rng
+
 # Moves in cell units, paper order: UP, DOWN, LEFT, RIGHT, STOP.
 # numpy, not jnp: importing carryjax must not start a JAX backend before XLA_FLAGS is set.
 MOVES = np.array([[0, 1], [0, -1], [-1, 0], [1, 0], [0, 0]], dtype=np.int32)  # (5, 2)
@@ -392,10 +394,11 @@ def reset(key: chex.PRNGKey, params: EnvParams) -> tuple[jax.Array, EnvState]:
 
 
 def _executed_action(key: chex.PRNGKey, action: jax.Array, params: EnvParams) -> jax.Array:
-    """With probability ``slip`` the action is replaced by a uniform one (paper's noise)."""
-    slip_key, action_key = jax.random.split(key)
-    random_action = jax.random.randint(action_key, (), 0, params.n_actions, jnp.int32)
-    slipped = jax.random.bernoulli(slip_key, params.slip)
+    """With probability ``slip`` the action is replaced by a uniform one (paper's noise).
+    One threefry call draws the three words it needs (see ``carryjax.rng``)."""
+    words = jax.random.bits(key, (3,), jnp.uint32)
+    random_action = rng.randint(words[1], words[2], params.n_actions)
+    slipped = rng.uniform(words[0]) < params.slip
     return jnp.where(slipped, random_action, jnp.asarray(action, jnp.int32))
 
 
@@ -435,9 +438,10 @@ def step_autoreset(
     truncated; the step's own outcome stays in ``info["final_obs"]`` `[10]` and
     ``info["final_state"]``, which a replay buffer needs.
     """
-    step_key, reset_key = jax.random.split(key)
-    obs, next_state, reward, terminated, truncated, info = step(step_key, state, action, params)
-    reset_obs, reset_state = reset(reset_key, params)
+    # ``reset`` draws nothing (the start is fixed), so the step's key serves both; a
+    # random reset would need a split here.
+    obs, next_state, reward, terminated, truncated, info = step(key, state, action, params)
+    reset_obs, reset_state = reset(key, params)
     done = terminated | truncated
     info = {**info, "final_obs": obs, "final_state": next_state}
     obs = jnp.where(done, reset_obs, obs)

@@ -9,41 +9,55 @@ import jax
 import jax.numpy as jnp
 
 
-@jax.custom_vjp
-def add_bias(y: jax.Array, bias: jax.Array) -> jax.Array:
-    """``y + bias``, whose bias gradient is a pairwise sum written out in adds.
+def _pairwise_sum(rows: jax.Array) -> jax.Array:
+    """Sum over the leading axis in a fixed pairwise order of element-wise adds.
 
-    XLA on CPU lowers a reduction over the batch axis (``g.sum(0)``, autodiff's bias
-    gradient) with a loop order that depends on how many runs are vmapped on a device,
-    so a run's weights would differ in their last bits between device layouts.
-    Element-wise adds in a fixed pairwise order give the same bits at every vmap size
-    (tests/test_reliability.py), and cost no more than the reduction (a dot with ones,
-    also layout-independent, cost 5-13% of a training step).
-    """
-    return y + bias
-
-
-def _add_bias_fwd(y, bias):
-    return y + bias, None
-
-
-def _add_bias_bwd(_, g):
-    rows = g.reshape(-1, g.shape[-1])
+    XLA on CPU lowers a reduction over the batch axis (``g.sum(0)``) with a loop order
+    that depends on how many runs are vmapped on a device, so a run's weights would
+    differ in their last bits between device layouts; element-wise adds in a fixed order
+    give the same bits at every vmap size (tests/test_reliability.py)."""
     n = rows.shape[0]
     width = 1 << max(n - 1, 0).bit_length()  # zero rows up to a power of two
     rows = jnp.pad(rows, ((0, width - n), (0, 0)))
     while rows.shape[0] > 1:
         half = rows.shape[0] // 2
         rows = rows[:half] + rows[half:]
-    return g, rows[0]
+    return rows[0]
 
 
-add_bias.defvjp(_add_bias_fwd, _add_bias_bwd)
+@jax.custom_vjp
+def dense(x: jax.Array, kernel: jax.Array, bias: jax.Array) -> jax.Array:
+    """``x @ kernel + bias`` (flax's Dense, same bits forward) with a hand-written VJP.
+
+    The backward pass hands XLA its products in the plain ``[m, k] @ [k, n]`` form, the
+    transposes made explicit (an optimisation barrier keeps XLA from folding them back
+    into the dot): autodiff's ``x^T g`` contracts both operands over their major axis,
+    which XLA on CPU lowers to a loop of small Eigen products, twice as slow at the
+    paper's sizes. The bias gradient is a pairwise sum (``_pairwise_sum``).
+    """
+    return x @ kernel + bias
+
+
+def _dense_fwd(x, kernel, bias):
+    return dense(x, kernel, bias), (x, kernel)
+
+
+def _dense_bwd(res, g):
+    x, kernel = res
+    rows_x = x.reshape(-1, x.shape[-1])
+    rows_g = g.reshape(-1, g.shape[-1])
+    kernel_t, rows_x_t = jax.lax.optimization_barrier((kernel.T, rows_x.T))
+    d_x = g @ kernel_t
+    d_kernel = rows_x_t @ rows_g
+    return d_x, d_kernel, _pairwise_sum(rows_g)
+
+
+dense.defvjp(_dense_fwd, _dense_bwd)
 
 
 class Dense(nn.Module):
-    """``flax.linen.Dense`` (same parameters, initialisers and forward bits) with the
-    bias added by ``add_bias``."""
+    """``flax.linen.Dense`` (same parameters, initialisers and forward bits) computed by
+    ``dense``, whose gradient is layout-independent and faster on CPU."""
 
     features: int
 
@@ -51,7 +65,7 @@ class Dense(nn.Module):
     def __call__(self, x: jax.Array) -> jax.Array:
         kernel = self.param("kernel", nn.initializers.lecun_normal(), (x.shape[-1], self.features))
         bias = self.param("bias", nn.initializers.zeros_init(), (self.features,))
-        return add_bias(x @ kernel, bias)
+        return dense(x, kernel, bias)
 
 
 class QNetwork(nn.Module):

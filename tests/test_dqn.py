@@ -259,7 +259,7 @@ def test_q_network__same_init_and_forward_bits_as_flax_dense_and_same_gradients(
     def loss(module):
         return lambda p: jnp.sum(jnp.sin(module.apply(p, obs)))
 
-    # Only the bias gradient's summation order differs (pairwise adds, not a reduce).
+    # The gradients are summed in other orders (plain products, pairwise bias adds).
     chex.assert_trees_all_close(
         jax.grad(loss(net))(params), jax.grad(loss(ref))(params), rtol=1e-5, atol=1e-6
     )

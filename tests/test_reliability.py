@@ -540,8 +540,12 @@ def test_fit__non_finite_loss_marks_the_run_failed_at_its_episode_and_stops_it(f
     assert np.isfinite(length[:failed]).all(), "the episodes before the fault are kept"
     for name, values in faulty.metrics.items():
         assert np.isnan(values[1, failed:]).all(), f"{name} recorded after the fault"
-    assert faulty.env_steps[1] < faulty.env_steps[0]
-    assert faulty.updates[1] < faulty.updates[0]
+    # The first update (at transition 200) is finite, the second's loss is not: the run
+    # stops on that step, while the healthy run spends its whole budget.
+    starts = DIVERGING["dqn.learning_starts"]
+    assert faulty.env_steps[1] == starts + 1 and faulty.updates[1] == 2
+    assert np.isfinite(faulty.metrics["length"][0]).sum() == HEALTHY_CONFIG.total_episodes
+    assert faulty.updates[0] == faulty.env_steps[0] - TINY["dqn.learning_starts"] + 1
 
 
 def test_fit__healthy_run_beside_a_failing_one_is_unaffected(faulty, fits):
