@@ -15,6 +15,7 @@ import shutil
 
 import chex
 import jax
+import jax.extend.core
 import numpy as np
 import pytest
 
@@ -187,6 +188,27 @@ def test_step__only_successes_are_stored_as_terminal_not_truncations(stepped):
     np.testing.assert_array_equal(data.terminated, success)
     n_truncated = int(state.episodes) - int(success.sum())
     assert n_truncated >= 3, "want truncated episodes to check"
+
+
+def _random_draws(jaxpr) -> int:
+    """Threefry calls in a jaxpr: ``random_bits`` and ``random_split`` equations, nested
+    jaxprs (jit, vmap, custom VJPs, loops) included."""
+    count = 0
+    for eqn in jaxpr.eqns:
+        count += eqn.primitive.name in ("random_bits", "random_split", "random_fold_in")
+        for sub in jax.extend.core.jaxprs_in_params(eqn.params):
+            count += _random_draws(sub)
+    return count
+
+
+def test_step__draws_its_random_numbers_in_four_threefry_calls():
+    # On CPU each threefry call is a loop of ~60 small XLA ops whatever its size; the
+    # step once made 19 (jax.random.randint alone makes 3). One split of the run's key,
+    # then one draw each for acting, slip noise and the minibatch (carryjax.rng).
+    trainer = T.make_train(STEPPED)
+    spec = T.make_spec(STEPPED)
+    state = trainer.init(jax.random.PRNGKey(0), spec)
+    assert _random_draws(jax.make_jaxpr(trainer.step)(state, spec).jaxpr) == 4
 
 
 def test_make_train__network_has_one_output_per_action():
