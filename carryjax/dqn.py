@@ -77,11 +77,8 @@ def epsilon(
 def epsilon_greedy(key: chex.PRNGKey, q: jax.Array, eps: jax.Array) -> jax.Array:
     """`[]` int32 action: uniform with probability ``eps``, else ``argmax q`` (`q`: `[A]`).
 
-    One threefry call draws the three words it needs (see ``carryjax.rng``)."""
-    words = jax.random.bits(key, (3,), jnp.uint32)
-    random_action = rng.randint(words[1], words[2], q.shape[-1])
-    explore = rng.uniform(words[0]) < eps
-    return jnp.where(explore, random_action, jnp.argmax(q).astype(jnp.int32))
+    One threefry call draws the words it needs (``carryjax.rng.replace_uniformly``)."""
+    return rng.replace_uniformly(key, eps, jnp.argmax(q), q.shape[-1])
 
 
 def periodic_target(online: Any, target: Any, updates: jax.Array, period: jax.Array) -> Any:

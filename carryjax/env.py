@@ -395,11 +395,8 @@ def reset(key: chex.PRNGKey, params: EnvParams) -> tuple[jax.Array, EnvState]:
 
 def _executed_action(key: chex.PRNGKey, action: jax.Array, params: EnvParams) -> jax.Array:
     """With probability ``slip`` the action is replaced by a uniform one (paper's noise).
-    One threefry call draws the three words it needs (see ``carryjax.rng``)."""
-    words = jax.random.bits(key, (3,), jnp.uint32)
-    random_action = rng.randint(words[1], words[2], params.n_actions)
-    slipped = rng.uniform(words[0]) < params.slip
-    return jnp.where(slipped, random_action, jnp.asarray(action, jnp.int32))
+    One threefry call draws the words it needs (``carryjax.rng.replace_uniformly``)."""
+    return rng.replace_uniformly(key, params.slip, action, params.n_actions)
 
 
 def step(

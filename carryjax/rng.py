@@ -6,9 +6,9 @@ and two draws) where ``uniform`` makes one. A training step made 19 of them. Eac
 function of the step now draws every word it needs with one ``jax.random.bits`` call
 and maps the words to numbers with JAX's own formulas:
 
-    words = jax.random.bits(key, (3,), jnp.uint32)
-    explore = rng.uniform(words[0]) < eps
-    action = rng.randint(words[1], words[2], n_actions)
+    words = jax.random.bits(key, (2, batch), jnp.uint32)
+    idx = rng.randint(words[0], words[1], size)              # minibatch indices
+    action = rng.replace_uniformly(key, eps, greedy, n_actions)  # epsilon-greedy, slip
 
 ``uniform`` and ``randint`` return exactly what ``jax.random.uniform`` and
 ``jax.random.randint`` return when those draw the same words (tests/test_rng.py), so
@@ -47,3 +47,11 @@ def randint(higher: jax.Array, lower: jax.Array, maxval: jax.Array | int) -> jax
     multiplier = jax.lax.rem(multiplier * multiplier, span)
     offset = jax.lax.rem(higher, span) * multiplier + jax.lax.rem(lower, span)
     return jax.lax.rem(offset, span).astype(jnp.int32)
+
+
+def replace_uniformly(key: jax.Array, p: jax.Array | float, value: jax.Array, n: int) -> jax.Array:
+    """`[]` int32: ``value``, replaced with probability ``p`` by an integer uniform in
+    ``[0, n)``; one threefry call draws its three words (epsilon-greedy acting, slip)."""
+    words = jax.random.bits(key, (3,), jnp.uint32)
+    replaced = uniform(words[0]) < p
+    return jnp.where(replaced, randint(words[1], words[2], n), jnp.asarray(value, jnp.int32))

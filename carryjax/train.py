@@ -865,22 +865,31 @@ def fit(
     run_seconds = time.perf_counter() - t_start
     finished_at = np.where(np.isnan(finished_at), run_seconds, finished_at)
     final = on_host(eval_compiled(states.params, specs))
-    runs = on_host(states)
+    # The fields the result keeps, not the whole state: the buffers stay on the devices.
+    runs = on_host(
+        {
+            "metrics": states.metrics,
+            "failed_episode": states.failed_episode,
+            "env_steps": states.env_steps,
+            "updates": states.total_updates,
+            "params": states.params,
+        }
+    )
     return FitResult(
-        metrics=metrics_dict(runs.metrics),
+        metrics=metrics_dict(runs["metrics"]),
         evals={k: np.stack([h[k] for h in history], axis=1) for k in _EVAL_KEYS} if history else {},
         final=final,
         all_starts_success=on_host(all_fn(states.params, specs)),
-        failed_episode=runs.failed_episode,
+        failed_episode=runs["failed_episode"],
         finished_at=finished_at,
-        env_steps=runs.env_steps,
-        updates=runs.total_updates,
+        env_steps=runs["env_steps"],
+        updates=runs["updates"],
         compile_seconds=compile_seconds,
         run_seconds=run_seconds,
         chunks=chunk,
         moves=moves,
         lane_steps=int(_host(states.lane_steps).astype(np.int64).sum()),
-        params=runs.params,
+        params=runs["params"],
     )
 
 

@@ -48,3 +48,18 @@ def test_randint__traced_bounds_under_vmap_and_empty_range_gives_zero():
     np.testing.assert_array_equal(got[1], 0)
     for row, bound in zip(np.asarray(got[2:]), (3, 7), strict=True):
         assert set(np.unique(row)) == set(range(bound))
+
+
+@pytest.mark.parametrize("key", KEYS)
+@pytest.mark.parametrize("p", [0.0, 0.3, 1.0])
+def test_replace_uniformly__keeps_the_value_or_draws_from_its_own_words(key, p):
+    keys = jax.random.split(key, 256)
+    got = jax.vmap(rng.replace_uniformly, (0, None, None, None))(keys, p, jnp.int32(30), 25)
+    words = jax.vmap(lambda k: jax.random.bits(k, (3,), jnp.uint32))(keys)
+    replaced = np.asarray(rng.uniform(words[:, 0]) < p)
+    drawn = rng.randint(words[:, 1], words[:, 2], 25)
+    np.testing.assert_array_equal(got, np.where(replaced, drawn, 30))
+    # 30 lies outside [0, 25): kept and drawn values cannot be confused.
+    assert (got == 30).sum() == (~replaced).sum()
+    expected_replaced = {0.0: (0, 0), 0.3: (1, 255), 1.0: (256, 256)}[p]
+    assert expected_replaced[0] <= replaced.sum() <= expected_replaced[1]

@@ -76,6 +76,14 @@ def assert_results_equal(a: T.FitResult, b: T.FitResult, rows_a=slice(None), row
     np.testing.assert_array_equal(a.all_starts_success[rows_a], b.all_starts_success[rows_b])
 
 
+def assert_same_fit(a: T.FitResult, b: T.FitResult) -> None:
+    """Bit-identical results, chunk count and per-chunk evaluations of two fits."""
+    assert a.chunks == b.chunks
+    assert_results_equal(a, b)
+    for name in a.evals:
+        np.testing.assert_array_equal(b.evals[name], a.evals[name], name)
+
+
 def recorded(result: T.FitResult, run: int) -> np.ndarray:
     return ~np.isnan(result.metrics["length"][run])
 
@@ -400,11 +408,8 @@ def test_fit__resumed_after_kill_equals_uninterrupted_bit_for_bit(lockstep, resu
     assert lockstep.chunks > 2, "the kill must fall before the end"
     # It carried on from chunk 3, not from scratch...
     assert chunks == list(range(3, lockstep.chunks + 1))
-    assert result.chunks == lockstep.chunks
     # ...and ended exactly where the uninterrupted run did.
-    assert_results_equal(lockstep, result)
-    for name in lockstep.evals:
-        np.testing.assert_array_equal(result.evals[name], lockstep.evals[name], name)
+    assert_same_fit(lockstep, result)
 
 
 def test_fit__resumed_on_another_device_count_and_tile_equals_uninterrupted(
@@ -416,10 +421,7 @@ def test_fit__resumed_on_another_device_count_and_tile_equals_uninterrupted(
     path = tmp_path / "moved.npz"
     path.write_bytes(data)
     result = fit(LOCKSTEP, SEEDS, checkpoint=path, devices=jax.devices()[:1], tile=3)
-    assert result.chunks == lockstep.chunks
-    assert_results_equal(lockstep, result)
-    for name in lockstep.evals:
-        np.testing.assert_array_equal(result.evals[name], lockstep.evals[name], name)
+    assert_same_fit(lockstep, result)
 
 
 def test_fit__truncated_checkpoint_raises_corrupt_file_error_naming_it(interrupted, tmp_path):
