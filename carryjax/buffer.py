@@ -276,9 +276,9 @@ def make_buffer(
           0``) yields all-zero rows; gate training with ``can_sample``.
         """
         chex.assert_shape(revised, ())
-        # One threefry call for every index, two words each (see ``carryjax.rng``). An
+        # One draw for every index, two words each (see ``carryjax.rng``). An
         # empty range gives index 0; empty buffers are zeroed below.
-        words = jax.random.bits(key, (2, batch_size + 1), jnp.uint32)
+        words = rng.bits(key, (2, batch_size + 1))
         idx = rng.randint(words[0, :batch_size], words[1, :batch_size], state.size)
         success_idx = rng.randint(words[0, batch_size], words[1, batch_size], state.success_size)
         use_success = jnp.logical_and(revised, state.success_size > 0)

@@ -1,18 +1,26 @@
-"""Uniform floats and bounded integers from raw threefry words, one draw per function.
+"""Random words, uniform floats and bounded integers for the training step.
 
-On CPU, XLA lowers each threefry call to a rolled while loop of about sixty small ops,
-whatever the size of its output, and ``jax.random.randint`` makes three calls (a split
-and two draws) where ``uniform`` makes one. A training step made 19 of them. Each
-function of the step now draws every word it needs with one ``jax.random.bits`` call
-and maps the words to numbers with JAX's own formulas:
+JAX's samplers cost the step twice on CPU. ``jax.random.randint`` makes three threefry
+calls (a split and two draws) where ``uniform`` makes one, and XLA lowers each threefry
+call on CPU to a rolled while loop of about sixty small ops that runs op by op, whatever
+the size of its output. A training step made 19 such loops.
 
-    words = jax.random.bits(key, (2, batch), jnp.uint32)
-    idx = rng.randint(words[0], words[1], size)              # minibatch indices
+So the step draws with this module. ``split`` and ``bits`` compute the very words of
+``jax.random.split`` and ``jax.random.bits`` (threefry-2x32, JAX's default key layout)
+as straight-line ``jax.numpy`` ops that XLA fuses into one loop over the words. Each
+consumer draws every word it needs in one ``bits`` call and maps words to numbers with
+JAX's own formulas:
+
+    words = rng.bits(key, (2, batch))
+    idx = rng.randint(words[0], words[1], size)                  # minibatch indices
     action = rng.replace_uniformly(key, eps, greedy, n_actions)  # epsilon-greedy, slip
 
 ``uniform`` and ``randint`` return exactly what ``jax.random.uniform`` and
-``jax.random.randint`` return when those draw the same words (tests/test_rng.py), so
-the numbers have the distributions, and the bias, of JAX's.
+``jax.random.randint`` return when those draw the same words, and ``bits``/``split``
+return exactly JAX's words (tests/test_rng.py), so the numbers have the distributions,
+and the bias, of JAX's. Keys are raw ``uint32[2]`` keys (``jax.random.PRNGKey``) or
+typed threefry keys; any other key, or ``jax_threefry_partitionable=False``, is handed
+to ``jax.random`` itself.
 """
 
 from __future__ import annotations
@@ -22,6 +30,73 @@ import jax.numpy as jnp
 import numpy as np
 
 _ONE_BITS = np.array(1.0, np.float32).view(np.uint32)
+_ROTATIONS = ((13, 15, 26, 6), (17, 29, 16, 24))  # threefry-2x32's, as in JAX
+_PARITY = np.uint32(0x1BD11BDA)
+
+
+def threefry2x32(k1: jax.Array, k2: jax.Array, x1: jax.Array, x2: jax.Array):
+    """The threefry-2x32 hash (20 rounds) of counter words ``x1, x2`` under the key
+    ``k1, k2``, all uint32 and broadcastable; JAX's ``threefry2x32`` primitive, unrolled."""
+
+    def rotate_left(x, d):
+        return jax.lax.shift_left(x, np.uint32(d)) | jax.lax.shift_right_logical(
+            x, np.uint32(32 - d)
+        )
+
+    ks = (k1, k2, k1 ^ k2 ^ _PARITY)
+    x1, x2 = x1 + ks[0], x2 + ks[1]
+    for i in range(5):
+        for r in _ROTATIONS[i % 2]:
+            x1 = x1 + x2
+            x2 = x1 ^ rotate_left(x2, r)
+        x1 = x1 + ks[(i + 1) % 3]
+        x2 = x2 + ks[(i + 2) % 3] + np.uint32(i + 1)
+    return x1, x2
+
+
+def _key_words(key: jax.Array) -> jax.Array | None:
+    """``uint32[2]`` data of a raw or typed threefry key; None where JAX must draw."""
+    if not jax.config.jax_threefry_partitionable:
+        return None
+    if jax.dtypes.issubdtype(key.dtype, jax.dtypes.prng_key):
+        if str(jax.random.key_impl(key)) != "threefry2x32":
+            return None
+        key = jax.random.key_data(key)
+    if key.shape != (2,) or key.dtype != jnp.uint32:
+        raise ValueError(f"expected one uint32[2] PRNG key, got {key.dtype}{list(key.shape)}")
+    return key
+
+
+def _hash_iota(key: jax.Array, n: int) -> tuple[jax.Array, jax.Array]:
+    # JAX's counters for n < 2**32 words: a 64-bit iota, high word 0, low word 0..n-1.
+    lower = jnp.arange(n, dtype=jnp.uint32)
+    return threefry2x32(key[0], key[1], jnp.zeros_like(lower), lower)
+
+
+def _once(words: jax.Array) -> jax.Array:
+    # Integer ops are cheap to XLA, so it fuses the whole hash into each consumer of the
+    # words and computes it again in every one; one array behind a barrier curbs that
+    # (a training step then hashes 7 times for its 4 draws, 11 times without).
+    return jax.lax.optimization_barrier(words)
+
+
+def bits(key: jax.Array, shape: tuple[int, ...]) -> jax.Array:
+    """uint32 words of ``shape``: exactly ``jax.random.bits(key, shape, jnp.uint32)``."""
+    words = _key_words(key)
+    if words is None:
+        return jax.random.bits(key, shape, jnp.uint32)
+    first, second = _hash_iota(words, int(np.prod(shape, dtype=np.int64)))
+    return _once(first ^ second).reshape(shape)
+
+
+def split(key: jax.Array, num: int = 2) -> jax.Array:
+    """``num`` new keys: exactly ``jax.random.split(key, num)`` (same type as ``key``)."""
+    words = _key_words(key)
+    if words is None:
+        return jax.random.split(key, num)
+    new = _once(jnp.stack(_hash_iota(words, num), axis=-1))
+    typed = jax.dtypes.issubdtype(key.dtype, jax.dtypes.prng_key)
+    return jax.random.wrap_key_data(new) if typed else new
 
 
 def uniform(words: jax.Array) -> jax.Array:
@@ -51,7 +126,7 @@ def randint(higher: jax.Array, lower: jax.Array, maxval: jax.Array | int) -> jax
 
 def replace_uniformly(key: jax.Array, p: jax.Array | float, value: jax.Array, n: int) -> jax.Array:
     """`[]` int32: ``value``, replaced with probability ``p`` by an integer uniform in
-    ``[0, n)``; one threefry call draws its three words (epsilon-greedy acting, slip)."""
-    words = jax.random.bits(key, (3,), jnp.uint32)
+    ``[0, n)``; one ``bits`` call draws its three words (epsilon-greedy acting, slip)."""
+    words = bits(key, (3,))
     replaced = uniform(words[0]) < p
     return jnp.where(replaced, randint(words[1], words[2], n), jnp.asarray(value, jnp.int32))

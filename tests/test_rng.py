@@ -63,3 +63,53 @@ def test_replace_uniformly__keeps_the_value_or_draws_from_its_own_words(key, p):
     assert (got == 30).sum() == (~replaced).sum()
     expected_replaced = {0.0: (0, 0), 0.3: (1, 255), 1.0: (256, 256)}[p]
     assert expected_replaced[0] <= replaced.sum() <= expected_replaced[1]
+
+
+@pytest.mark.parametrize("key", KEYS)
+@pytest.mark.parametrize("shape", [(), (1,), (3,), (2, 51), (7, 5), (4_097,)])
+def test_bits__equals_jax_random_bits(key, shape):
+    got = jax.jit(rng.bits, static_argnums=1)(key, shape)
+    assert got.dtype == jnp.uint32 and got.shape == shape
+    np.testing.assert_array_equal(got, jax.random.bits(key, shape, jnp.uint32))
+
+
+@pytest.mark.parametrize("key", KEYS)
+@pytest.mark.parametrize("num", [1, 2, 4, 7])
+def test_split__equals_jax_random_split(key, num):
+    got = jax.jit(rng.split, static_argnums=1)(key, num)
+    assert got.dtype == jnp.uint32 and got.shape == (num, 2)
+    np.testing.assert_array_equal(got, jax.random.split(key, num))
+
+
+def test_bits_and_split__vmapped_over_keys_and_typed_keys_match_jax():
+    keys = jax.random.split(jax.random.PRNGKey(9), 16)
+    np.testing.assert_array_equal(
+        jax.jit(jax.vmap(lambda k: rng.bits(k, (2, 51))))(keys),
+        jax.vmap(lambda k: jax.random.bits(k, (2, 51), jnp.uint32))(keys),
+    )
+    np.testing.assert_array_equal(
+        jax.vmap(lambda k: rng.split(k, 4))(keys), jax.vmap(lambda k: jax.random.split(k, 4))(keys)
+    )
+    typed = jax.random.key(5)
+    np.testing.assert_array_equal(rng.bits(typed, (6,)), jax.random.bits(typed, (6,), jnp.uint32))
+    np.testing.assert_array_equal(
+        jax.random.key_data(rng.split(typed, 3)), jax.random.key_data(jax.random.split(typed, 3))
+    )
+
+
+def test_bits__other_key_impls_and_layouts_are_left_to_jax():
+    philox = jax.random.key(5, impl="philox4x32")
+    np.testing.assert_array_equal(rng.bits(philox, (6,)), jax.random.bits(philox, (6,), jnp.uint32))
+    with pytest.raises(ValueError, match="one uint32\\[2\\] PRNG key"):
+        rng.bits(jnp.zeros((3,), jnp.uint32), (2,))
+    key = KEYS[1]
+    with jax.threefry_partitionable(False):
+        np.testing.assert_array_equal(rng.bits(key, (5,)), jax.random.bits(key, (5,), jnp.uint32))
+
+
+def test_threefry2x32__known_answer():
+    # The Threefry-2x32 (20 rounds) test vector of Salmon et al., as in JAX's own tests.
+    k = np.uint32(0x13198A2E), np.uint32(0x03707344)
+    x = np.uint32(0x243F6A88), np.uint32(0x85A308D3)
+    got = rng.threefry2x32(*map(jnp.asarray, (*k, *x)))
+    assert [int(w) for w in got] == [0xC4923A9C, 0x483DF7A0]
