@@ -43,7 +43,7 @@ from flax import struct
 
 from carryjax import buffer as B
 from carryjax import config as C
-from carryjax import dqn, optimal
+from carryjax import dqn, optimal, rng
 from carryjax import env as E
 from carryjax.networks import QNetwork
 
@@ -123,7 +123,7 @@ class Trainer(NamedTuple):
     """The pure functions of one compiled program (see ``make_train``)."""
 
     init: Callable[[chex.PRNGKey, RunSpec], TrainState]
-    step: Callable[[TrainState, RunSpec], TrainState]
+    step: Callable[..., TrainState]  # (state, spec, axis_name=None)
     run_chunk: Callable[..., TrainState]  # (states, specs, n_steps, tile=None)
     train: Callable[[chex.PRNGKey, RunSpec], TrainState]
     evaluate: Callable[[Any, RunSpec], dict]
@@ -290,10 +290,24 @@ def make_train(config: C.TrainConfig, max_episodes: int | None = None) -> Traine
             q_tm1, batch.action.astype(jnp.int32), batch.reward, discount_t, q_t
         )
 
-    def step(state: TrainState, spec: RunSpec) -> TrainState:
-        """One vector step of ``n_envs`` environments and one gradient update, one run."""
-        # One split per step for every subkey: each split is a threefry call.
-        keys = jax.random.split(state.key, 2 + 2 * n_envs)
+    def learns(state: TrainState, spec: RunSpec) -> jax.Array:
+        """`[]` bool: the run's next step makes a gradient update (it is active, and once
+        the step's transitions are in, its buffer holds ``learning_starts``)."""
+        stored = jnp.minimum(state.buffer.size + n_envs, static.capacity)  # as buffer.add
+        return state.active & (stored >= spec.learning_starts)
+
+    def step(state: TrainState, spec: RunSpec, axis_name: str | None = None) -> TrainState:
+        """One vector step of ``n_envs`` environments and one gradient update, one run.
+
+        A step in which the run does not learn (``learns``: the first
+        ``learning_starts`` of a stage) leaves out the loss, its gradient and Adam, at a
+        quarter of the cost. Vmapped over runs with ``axis_name`` (the vmap's), the
+        update is left out where no run of the vmap learns: a ``lax.cond`` on a
+        predicate shared by the runs stays a branch under vmap (not both sides and a
+        select).
+        """
+        # One split per step for every subkey (carryjax.rng: the words of jax.random.split).
+        keys = rng.split(state.key, 2 + 2 * n_envs)
         key, sample_key = keys[0], keys[1]
         act_keys, env_keys = keys[2 : 2 + n_envs], keys[2 + n_envs :]
         stage = jnp.minimum(state.stage, N_STAGES - 1)
@@ -317,14 +331,25 @@ def make_train(config: C.TrainConfig, max_episodes: int | None = None) -> Traine
         transitions = B.to_transition(cells, actions, reward, info["final_state"].cells, terminated)
         buf = buffer.add(state.buffer, transitions)
         batch = buffer.sample(buf, sample_key, spec.revised)
-        loss, grads = jax.value_and_grad(loss_fn)(
-            state.params, state.target_params, batch, env_params
+        do_update = learns(state, spec)
+        if axis_name is None:
+            any_learns = do_update
+        else:
+            any_learns = jax.lax.psum(do_update.astype(jnp.int32), axis_name) > 0
+
+        def learn(params, target_params, opt_state, batch):
+            loss, grads = jax.value_and_grad(loss_fn)(params, target_params, batch, env_params)
+            param_updates, new_opt_state = optimizer(spec).update(grads, opt_state, params)
+            return loss, optax.apply_updates(params, param_updates), new_opt_state
+
+        def skip(params, target_params, opt_state, batch):
+            return jnp.zeros((), jnp.float32), params, opt_state
+
+        loss, new_params, new_opt_state = jax.lax.cond(
+            any_learns, learn, skip, state.params, state.target_params, state.opt_state, batch
         )
-        param_updates, new_opt_state = optimizer(spec).update(grads, state.opt_state, state.params)
-        new_params = optax.apply_updates(state.params, param_updates)
         # Non-finite weights make the next loss non-finite, so the loss alone is checked.
         finite = jnp.isfinite(loss)
-        do_update = active & (buf.size >= spec.learning_starts)
         params = _where_tree(do_update, new_params, state.params)
         opt_state = _where_tree(do_update, new_opt_state, state.opt_state)
         updates = state.updates + do_update.astype(jnp.int32)
@@ -413,7 +438,7 @@ def make_train(config: C.TrainConfig, max_episodes: int | None = None) -> Traine
         tiles as it can between chunks. A run's numbers do not depend on the tiling:
         its arithmetic is the same at every vmap size (tests/test_reliability.py).
         """
-        vstep = jax.vmap(step)
+        vstep = jax.vmap(partial(step, axis_name=_TILE_AXIS), axis_name=_TILE_AXIS)
 
         def steps(s: TrainState, sp: RunSpec) -> TrainState:
             def cond(carry):
@@ -523,6 +548,9 @@ def make_train(config: C.TrainConfig, max_episodes: int | None = None) -> Traine
 def metrics_dict(metrics: np.ndarray) -> dict[str, np.ndarray]:
     """``TrainState.metrics`` `[..., episode, len(METRICS)]` as name -> `[..., episode]`."""
     return {name: metrics[..., i] for i, name in enumerate(METRICS)}
+
+
+_TILE_AXIS = "tile"  # the vmap over the runs of a tile (shard_map's mesh axis is "runs")
 
 
 def _where_tree(pred: jax.Array, new: Any, old: Any) -> Any:

@@ -198,25 +198,42 @@ def test_step__only_successes_are_stored_as_terminal_not_truncations(stepped):
     assert n_truncated >= 3, "want truncated episodes to check"
 
 
-def _random_draws(jaxpr) -> int:
-    """Threefry calls in a jaxpr: ``random_bits`` and ``random_split`` equations, nested
-    jaxprs (jit, vmap, custom VJPs, loops) included."""
+def test_run_chunk__leaves_out_no_update_and_equals_the_state_step_by_step(stepped):
+    # run_chunk skips the loss, gradient and Adam in steps where no run learns (here the
+    # first learning_starts - 1 = 9): the states must still be those of trainer.step.
+    trainer = T.make_train(STEPPED)
+    spec = T.stack([T.make_spec(STEPPED)])
+    first = jax.jit(jax.vmap(trainer.init))(jax.random.PRNGKey(0)[None], spec)
+    chunk = jax.jit(trainer.run_chunk)
+    for n_steps in (9, 10, 11, N_STEPS):
+        state = jax.device_get(chunk(first, spec, n_steps))
+        expected = stepped[n_steps]
+        assert int(state.updates[0]) == int(expected.updates) == max(n_steps - 9, 0)
+        chex.assert_trees_all_equal(jax.tree.map(lambda x: x[0], state), expected)
+
+
+def _random_primitives(jaxpr) -> int:
+    """``jax.random`` draws in a jaxpr (``random_bits``, ``random_split``, ``random_fold_in``
+    and the ``threefry2x32`` hash), nested jaxprs (jit, vmap, custom VJPs, loops) included."""
+    names = ("random_bits", "random_split", "random_fold_in", "threefry2x32")
     count = 0
     for eqn in jaxpr.eqns:
-        count += eqn.primitive.name in ("random_bits", "random_split", "random_fold_in")
+        count += eqn.primitive.name in names
         for sub in jax.extend.core.jaxprs_in_params(eqn.params):
-            count += _random_draws(sub)
+            count += _random_primitives(sub)
     return count
 
 
-def test_step__draws_its_random_numbers_in_four_threefry_calls():
-    # On CPU each threefry call is a loop of ~60 small XLA ops whatever its size; the
-    # step once made 19 (jax.random.randint alone makes 3). One split of the run's key,
-    # then one draw each for acting, slip noise and the minibatch (carryjax.rng).
+def test_step__draws_its_random_numbers_without_jax_random_primitives():
+    # On CPU each threefry call of jax.random is a rolled loop of ~60 small XLA ops run
+    # one by one; the step once made 19 (jax.random.randint alone makes 3). It draws
+    # with carryjax.rng instead, JAX's words as straight-line ops XLA fuses.
     trainer = T.make_train(STEPPED)
     spec = T.make_spec(STEPPED)
     state = trainer.init(jax.random.PRNGKey(0), spec)
-    assert _random_draws(jax.make_jaxpr(trainer.step)(state, spec).jaxpr) == 4
+    assert _random_primitives(jax.make_jaxpr(trainer.step)(state, spec).jaxpr) == 0
+    # The count sees jax.random where it is used: init splits the seed's key.
+    assert _random_primitives(jax.make_jaxpr(trainer.init)(jax.random.PRNGKey(0), spec).jaxpr) > 0
 
 
 def test_make_train__network_has_one_output_per_action():
