@@ -77,8 +77,8 @@ def epsilon(
 def epsilon_greedy(key: chex.PRNGKey, q: jax.Array, eps: jax.Array) -> jax.Array:
     """`[]` int32 action: uniform with probability ``eps``, else ``argmax q`` (`q`: `[A]`).
 
-    One threefry call draws the words it needs (``carryjax.rng.replace_uniformly``)."""
-    return rng.replace_uniformly(key, eps, jnp.argmax(q), q.shape[-1])
+    One ``carryjax.rng.bits`` call draws the three words it needs."""
+    return rng.replace_uniformly(rng.bits(key, (3,)), eps, jnp.argmax(q), q.shape[-1])
 
 
 def periodic_target(online: Any, target: Any, updates: jax.Array, period: jax.Array) -> Any:

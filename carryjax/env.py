@@ -395,8 +395,12 @@ def reset(key: chex.PRNGKey, params: EnvParams) -> tuple[jax.Array, EnvState]:
 
 def _executed_action(key: chex.PRNGKey, action: jax.Array, params: EnvParams) -> jax.Array:
     """With probability ``slip`` the action is replaced by a uniform one (paper's noise).
-    One threefry call draws the words it needs (``carryjax.rng.replace_uniformly``)."""
-    return rng.replace_uniformly(key, params.slip, action, params.n_actions)
+    One ``jax.random.bits`` call draws the three words it needs. Not ``carryjax.rng``:
+    the environment is also stepped over thousands of episodes at once, and there XLA
+    would compute a straight-line hash again in each fused consumer of the words, where
+    JAX's own threefry loop computes them once (1.6x more env steps/s at 16,384)."""
+    words = jax.random.bits(key, (3,), jnp.uint32)
+    return rng.replace_uniformly(words, params.slip, action, params.n_actions)
 
 
 def step(

@@ -13,7 +13,7 @@ JAX's own formulas:
 
     words = rng.bits(key, (2, batch))
     idx = rng.randint(words[0], words[1], size)                  # minibatch indices
-    action = rng.replace_uniformly(key, eps, greedy, n_actions)  # epsilon-greedy, slip
+    action = rng.replace_uniformly(rng.bits(key, (3,)), eps, greedy, n_actions)
 
 ``uniform`` and ``randint`` return exactly what ``jax.random.uniform`` and
 ``jax.random.randint`` return when those draw the same words, and ``bits``/``split``
@@ -124,9 +124,10 @@ def randint(higher: jax.Array, lower: jax.Array, maxval: jax.Array | int) -> jax
     return jax.lax.rem(offset, span).astype(jnp.int32)
 
 
-def replace_uniformly(key: jax.Array, p: jax.Array | float, value: jax.Array, n: int) -> jax.Array:
+def replace_uniformly(
+    words: jax.Array, p: jax.Array | float, value: jax.Array, n: int
+) -> jax.Array:
     """`[]` int32: ``value``, replaced with probability ``p`` by an integer uniform in
-    ``[0, n)``; one ``bits`` call draws its three words (epsilon-greedy acting, slip)."""
-    words = bits(key, (3,))
+    ``[0, n)``, from three uint32 ``words`` (epsilon-greedy acting, slip noise)."""
     replaced = uniform(words[0]) < p
     return jnp.where(replaced, randint(words[1], words[2], n), jnp.asarray(value, jnp.int32))

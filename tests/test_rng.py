@@ -54,8 +54,8 @@ def test_randint__traced_bounds_under_vmap_and_empty_range_gives_zero():
 @pytest.mark.parametrize("p", [0.0, 0.3, 1.0])
 def test_replace_uniformly__keeps_the_value_or_draws_from_its_own_words(key, p):
     keys = jax.random.split(key, 256)
-    got = jax.vmap(rng.replace_uniformly, (0, None, None, None))(keys, p, jnp.int32(30), 25)
     words = jax.vmap(lambda k: jax.random.bits(k, (3,), jnp.uint32))(keys)
+    got = jax.vmap(rng.replace_uniformly, (0, None, None, None))(words, p, jnp.int32(30), 25)
     replaced = np.asarray(rng.uniform(words[:, 0]) < p)
     drawn = rng.randint(words[:, 1], words[:, 2], 25)
     np.testing.assert_array_equal(got, np.where(replaced, drawn, 30))

@@ -224,16 +224,20 @@ def _random_primitives(jaxpr) -> int:
     return count
 
 
-def test_step__draws_its_random_numbers_without_jax_random_primitives():
+def test_step__makes_one_jax_random_draw_the_environments_slip_noise():
     # On CPU each threefry call of jax.random is a rolled loop of ~60 small XLA ops run
     # one by one; the step once made 19 (jax.random.randint alone makes 3). It draws
-    # with carryjax.rng instead, JAX's words as straight-line ops XLA fuses.
+    # with carryjax.rng instead (JAX's words as straight-line ops XLA fuses), but for the
+    # environment's slip noise: the environment is also stepped over thousands of
+    # episodes at once, where JAX's loop is the faster (carryjax.env._executed_action).
     trainer = T.make_train(STEPPED)
     spec = T.make_spec(STEPPED)
     state = trainer.init(jax.random.PRNGKey(0), spec)
-    assert _random_primitives(jax.make_jaxpr(trainer.step)(state, spec).jaxpr) == 0
-    # The count sees jax.random where it is used: init splits the seed's key.
-    assert _random_primitives(jax.make_jaxpr(trainer.init)(jax.random.PRNGKey(0), spec).jaxpr) > 0
+    assert _random_primitives(jax.make_jaxpr(trainer.step)(state, spec).jaxpr) == 1
+    params = C.env_params(STEPPED.env, STEPPED.easy)
+    env_state = jax.tree.map(lambda x: x[0], state.env_state)  # one of its n_envs
+    env_step = jax.make_jaxpr(E.step)(state.key, env_state, 0, params).jaxpr
+    assert _random_primitives(env_step) == 1
 
 
 def test_make_train__network_has_one_output_per_action():
