@@ -55,28 +55,6 @@ def _dense_bwd(res, g):
 dense.defvjp(_dense_fwd, _dense_bwd)
 
 
-def _opaque_zero(dtype) -> jax.Array:
-    """A scalar 0 that XLA cannot see is a constant (an optimisation barrier hides it)."""
-    return jax.lax.optimization_barrier(jnp.zeros((), dtype))
-
-
-@jax.custom_jvp
-def relu(x: jax.Array) -> jax.Array:
-    """``jax.nn.relu``: the same values and the same gradient (0 at 0), bit for bit.
-
-    Its zeros are scalars XLA cannot fold: a literal 0 becomes a broadcast constant that
-    XLA shares between every op of one shape and materialises as a full tensor, which
-    the YNNPACK fusions of the network then read element by element. A broadcast scalar
-    stays inside the fusion; a step of 16 runs is about 7% faster
-    (tests/test_dqn.py checks the bits against ``flax.linen.relu``)."""
-    return jnp.maximum(x, _opaque_zero(x.dtype))
-
-
-relu.defjvps(
-    lambda g, ans, x: jax.lax.select(x > 0, g, jnp.broadcast_to(_opaque_zero(g.dtype), g.shape))
-)
-
-
 class Dense(nn.Module):
     """``flax.linen.Dense`` (same parameters, initialisers and forward bits) computed by
     ``dense``, whose gradient is layout-independent and faster on CPU."""
@@ -104,5 +82,5 @@ class QNetwork(nn.Module):
     def __call__(self, obs: jax.Array) -> jax.Array:
         x = obs
         for width in self.hidden:
-            x = relu(Dense(width)(x))
+            x = nn.relu(Dense(width)(x))
         return Dense(self.n_actions)(x)

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from carryjax import dqn
-from carryjax.networks import QNetwork, relu
+from carryjax.networks import QNetwork
 
 GAMMA = 0.98  # SPEC: discount
 
@@ -231,24 +231,6 @@ def test_q_network__relu_between_layers():
     assert set(p) == set(params["params"])
     out = net.apply({"params": p}, jnp.array([1.0, 2.0]))
     np.testing.assert_array_equal(out, [1.0, 2.0, 3.0])
-
-
-def test_relu__same_bits_and_gradient_as_jax_nn_relu_including_zeros_and_infinities():
-    x = jnp.array([-jnp.inf, -2.5, -1e-30, -0.0, 0.0, 1e-30, 0.75, 3.0, jnp.inf], jnp.float32)
-    x = jnp.stack([x, -x[::-1]])  # a batch, both signs at every position
-
-    def bits(a):
-        return np.asarray(a).view(np.uint32)
-
-    np.testing.assert_array_equal(bits(jax.jit(relu)(x)), bits(jax.nn.relu(x)))
-    weights = jnp.arange(1, x.size + 1, dtype=jnp.float32).reshape(x.shape)
-
-    def grad(f):
-        return jax.jit(jax.grad(lambda x: jnp.sum(f(x) * weights)))(x)
-
-    # The gradient at 0 is 0 (jnp.maximum's own would be 0.5), as jax.nn.relu's.
-    np.testing.assert_array_equal(bits(grad(relu)), bits(grad(jax.nn.relu)))
-    assert float(grad(relu)[0, 4]) == 0.0
 
 
 def _flax_mlp(n_actions: int):
