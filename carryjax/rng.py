@@ -5,7 +5,8 @@ calls (a split and two draws) where ``uniform`` makes one, and XLA lowers each t
 call on CPU to a rolled while loop of about sixty small ops that runs op by op, whatever
 the size of its output. A training step made 19 such loops.
 
-So the step draws with this module. ``split`` and ``bits`` compute the very words of
+So the trainer draws with this module (the environment's slip noise aside, see
+``carryjax.env._executed_action``). ``split`` and ``bits`` compute the very words of
 ``jax.random.split`` and ``jax.random.bits`` (threefry-2x32, JAX's default key layout)
 as straight-line ``jax.numpy`` ops that XLA fuses into one loop over the words. Each
 consumer draws every word it needs in one ``bits`` call and maps words to numbers with
@@ -76,7 +77,7 @@ def _hash_iota(key: jax.Array, n: int) -> tuple[jax.Array, jax.Array]:
 def _once(words: jax.Array) -> jax.Array:
     # Integer ops are cheap to XLA, so it fuses the whole hash into each consumer of the
     # words and computes it again in every one; one array behind a barrier curbs that
-    # (a training step then hashes 7 times for its 4 draws, 11 times without).
+    # (the compiled training step holds 41% fewer of the hash's ops with it).
     return jax.lax.optimization_barrier(words)
 
 
