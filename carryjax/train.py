@@ -302,10 +302,9 @@ def make_train(config: C.TrainConfig, max_episodes: int | None = None) -> Traine
         A step in which the run does not learn (``learns``: the first
         ``learning_starts`` of a stage) leaves out the loss, its gradient and Adam, at a
         tenth of the cost (17 vs 169 us, 8 runs on one core). Vmapped over runs with
-        ``axis_name`` (the vmap's), the
-        update is left out where no run of the vmap learns: a ``lax.cond`` on a
-        predicate shared by the runs stays a branch under vmap (not both sides and a
-        select).
+        ``axis_name`` (the vmap's), the update is left out where no run of the vmap
+        learns: a ``lax.cond`` on a predicate shared by the runs stays a branch under
+        vmap (not both sides and a select).
         """
         # One split per step for every subkey (carryjax.rng: the words of jax.random.split).
         keys = rng.split(state.key, 2 + 2 * n_envs)
