@@ -290,21 +290,15 @@ def make_train(config: C.TrainConfig, max_episodes: int | None = None) -> Traine
             q_tm1, batch.action.astype(jnp.int32), batch.reward, discount_t, q_t
         )
 
-    def learns(state: TrainState, spec: RunSpec) -> jax.Array:
-        """`[]` bool: the run's next step makes a gradient update (it is active, and once
-        the step's transitions are in, its buffer holds ``learning_starts``)."""
-        stored = jnp.minimum(state.buffer.size + n_envs, static.capacity)  # as buffer.add
-        return state.active & (stored >= spec.learning_starts)
-
     def step(state: TrainState, spec: RunSpec, axis_name: str | None = None) -> TrainState:
         """One vector step of ``n_envs`` environments and one gradient update, one run.
 
-        A step in which the run does not learn (``learns``: the first
-        ``learning_starts`` of a stage) leaves out the loss, its gradient and Adam, at a
-        tenth of the cost (17 vs 169 us, 8 runs on one core). Vmapped over runs with
-        ``axis_name`` (the vmap's), the update is left out where no run of the vmap
-        learns: a ``lax.cond`` on a predicate shared by the runs stays a branch under
-        vmap (not both sides and a select).
+        A step in which the run does not learn (its buffer holds fewer than
+        ``learning_starts`` transitions: the first steps of a stage) leaves out the
+        loss, its gradient and Adam, at a tenth of the cost (17 vs 169 us, 8 runs on one
+        core). Vmapped over runs with ``axis_name`` (the vmap's), the update is left out
+        where no run of the vmap learns: a ``lax.cond`` on a predicate shared by the
+        runs stays a branch under vmap (not both sides and a select).
         """
         # One split per step for every subkey (carryjax.rng: the words of jax.random.split).
         keys = rng.split(state.key, 2 + 2 * n_envs)
@@ -331,7 +325,7 @@ def make_train(config: C.TrainConfig, max_episodes: int | None = None) -> Traine
         transitions = B.to_transition(cells, actions, reward, info["final_state"].cells, terminated)
         buf = buffer.add(state.buffer, transitions)
         batch = buffer.sample(buf, sample_key, spec.revised)
-        do_update = learns(state, spec)
+        do_update = active & (buf.size >= spec.learning_starts)
         if axis_name is None:
             any_learns = do_update
         else:
