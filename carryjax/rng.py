@@ -16,6 +16,9 @@ JAX's own formulas:
     idx = rng.randint(words[0], words[1], size)                  # minibatch indices
     action = rng.replace_uniformly(rng.bits(key, (3,)), eps, greedy, n_actions)
 
+``randint`` reduces words with ``urem``, an exact remainder by float32 reciprocal,
+because XLA on CPU divides integers one lane at a time.
+
 ``uniform`` and ``randint`` return exactly what ``jax.random.uniform`` and
 ``jax.random.randint`` return when those draw the same words, and ``bits``/``split``
 return exactly JAX's words (tests/test_rng.py), so the numbers have the distributions,
@@ -119,10 +122,37 @@ def randint(higher: jax.Array, lower: jax.Array, maxval: jax.Array | int) -> jax
     """
     maxval = jnp.asarray(maxval, jnp.int32)
     span = jnp.where(maxval <= 0, 1, maxval).astype(jnp.uint32)
-    multiplier = jax.lax.rem(jnp.uint32(1 << 16), span)
-    multiplier = jax.lax.rem(multiplier * multiplier, span)
-    offset = jax.lax.rem(higher, span) * multiplier + jax.lax.rem(lower, span)
-    return jax.lax.rem(offset, span).astype(jnp.int32)
+    multiplier = urem(jnp.uint32(1 << 16), span)
+    multiplier = urem(multiplier * multiplier, span)
+    offset = urem(higher, span) * multiplier + urem(lower, span)
+    return urem(offset, span).astype(jnp.int32)
+
+
+# Shrinks 1/d by more than the five float32 roundings of a quotient estimate (each at
+# most 2**-24 relative), so that the estimate never exceeds the true quotient.
+_UNDER = np.float32(1.0 - 2.0**-20)
+
+
+def urem(x: jax.Array, d: jax.Array) -> jax.Array:
+    """``x % d`` for uint32 ``x`` and ``d >= 1``: exactly ``jax.lax.rem``, without an
+    integer division. XLA on CPU runs a uint32 ``rem`` one lane at a time, a scalar
+    division each, and a minibatch's indices take three each (6 of a 160 us step).
+
+    Twice ``r -= floor(r * (1/d)') * d``, with the float32 reciprocal shrunk by
+    ``_UNDER``: the quotient estimate is never too large, so ``r`` stays in ``[0, x]``
+    and no product wraps. The first pass leaves ``r < 2d + 5,400``, the second
+    ``r < 2d``, and one conditional subtraction of ``d`` finishes (tests/test_rng.py:
+    edge words, and divisors up to 2**32 - 1)."""
+    x = jnp.asarray(x, jnp.uint32)
+    d = jnp.asarray(d, jnp.uint32)
+    reciprocal = (1.0 / d.astype(jnp.float32)) * _UNDER
+
+    def reduce(r):
+        quotient = jnp.floor(r.astype(jnp.float32) * reciprocal).astype(jnp.uint32)
+        return r - quotient * d
+
+    r = reduce(reduce(x))
+    return jnp.where(r >= d, r - d, r)
 
 
 def replace_uniformly(

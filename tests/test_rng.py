@@ -50,6 +50,48 @@ def test_randint__traced_bounds_under_vmap_and_empty_range_gives_zero():
         assert set(np.unique(row)) == set(range(bound))
 
 
+def _urem_cases() -> tuple[np.ndarray, np.ndarray]:
+    """Words and divisors where a quotient estimate is likeliest off: every divisor
+    below 3,000, powers of two and their neighbours, random ones up to 2**32 - 1; words
+    at 0 and 2**32 - 1, at multiples of the divisor and just below them."""
+    gen = np.random.default_rng(7)
+    powers = 2 ** np.arange(33, dtype=np.uint64)
+    divisors = np.unique(
+        np.concatenate(
+            [np.arange(1, 3_000), powers, powers - 1, powers + 1, gen.integers(1, 2**32, 4_000)]
+        )
+    )
+    divisors = divisors[(divisors >= 1) & (divisors < 2**32)][:, None]
+    top = (2**32 - 1) // divisors  # the largest quotient a word can have
+    edges = np.array([0, 1, 2**24 + 1, 2**31, 2**32 - 1], np.uint64)
+    words = np.concatenate(
+        [
+            gen.integers(0, 2**32, (len(divisors), 64), dtype=np.uint64),
+            np.broadcast_to(edges, (len(divisors), len(edges))),
+            top * divisors,
+            top * divisors - 1,
+            np.minimum(top * divisors + divisors - 1, 2**32 - 1),
+            gen.integers(0, top + 1, (len(divisors), 8)) * divisors,
+        ],
+        axis=1,
+    )
+    return words.astype(np.uint32), divisors.astype(np.uint32)
+
+
+def test_urem__equals_the_integer_remainder_for_all_uint32_divisors():
+    words, divisors = _urem_cases()
+    got = jax.jit(rng.urem)(words, divisors)
+    assert got.dtype == jnp.uint32
+    np.testing.assert_array_equal(got, words % divisors)
+
+
+def test_urem__scalar_divisor_under_vmap_equals_lax_rem():
+    words = jax.random.bits(jax.random.PRNGKey(4), (3, 512), jnp.uint32)
+    divisors = jnp.array([1, 1_000, 99_999], jnp.uint32)
+    got = jax.vmap(rng.urem)(words, divisors)
+    np.testing.assert_array_equal(got, jax.lax.rem(words, divisors[:, None]))
+
+
 @pytest.mark.parametrize("key", KEYS)
 @pytest.mark.parametrize("p", [0.0, 0.3, 1.0])
 def test_replace_uniformly__keeps_the_value_or_draws_from_its_own_words(key, p):
