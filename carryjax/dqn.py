@@ -53,6 +53,23 @@ def squared_td_loss(
     return jnp.mean(td**2)
 
 
+def squared_td_loss_of_taken(
+    qa_tm1: jax.Array, r_t: jax.Array, discount_t: jax.Array, q_t: jax.Array
+) -> jax.Array:
+    """``squared_td_loss`` from the online values of the taken actions alone,
+    ``qa_tm1[i] = q_tm1[i, a_tm1[i]]`` (``QNetwork(obs, actions)``): the same bits.
+
+    Args:
+      qa_tm1, r_t, discount_t: `[B]`; q_t: `[B, A]`.
+
+    Returns:
+      `[]` mean of the squared TD errors.
+    """
+    chex.assert_rank([qa_tm1, r_t, discount_t, q_t], [1, 1, 1, 2])
+    target = jax.lax.stop_gradient(r_t + discount_t * jnp.max(q_t, axis=-1))
+    return jnp.mean((target - qa_tm1) ** 2)
+
+
 def epsilon(
     episode: jax.Array,
     budget: jax.Array,

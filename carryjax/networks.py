@@ -55,6 +55,36 @@ def _dense_bwd(res, g):
 dense.defvjp(_dense_fwd, _dense_bwd)
 
 
+@jax.custom_vjp
+def dense_taken(x: jax.Array, kernel: jax.Array, bias: jax.Array, columns: jax.Array) -> jax.Array:
+    """``(x @ kernel + bias)[i, columns[i]]``: one output per row `[M, K] -> [M]`, with
+    ``dense``'s bits forward and backward and one product fewer in the backward pass.
+
+    The cotangent of a column gather is one-hot in each row, so ``dense``'s input
+    gradient ``g @ kernel.T`` sums one product and zeros: it is the gathered column
+    ``g[i] * kernel[:, columns[i]]``, bit for bit, at no product's cost. The kernel
+    gradient stays ``dense``'s product (its sums over rows round as the product's do),
+    the bias gradient ``dense``'s pairwise sum.
+    """
+    return jnp.take_along_axis(dense(x, kernel, bias), columns[:, None], axis=1)[:, 0]
+
+
+def _dense_taken_fwd(x, kernel, bias, columns):
+    return dense_taken(x, kernel, bias, columns), (x, kernel, columns)
+
+
+def _dense_taken_bwd(res, g):
+    x, kernel, columns = res
+    rows = jnp.arange(x.shape[0])
+    g_out = jnp.zeros((x.shape[0], kernel.shape[1]), g.dtype).at[rows, columns].set(g)
+    d_x = g[:, None] * kernel.T[columns]
+    _, d_kernel, d_bias = _dense_bwd((x, kernel), g_out)
+    return d_x, d_kernel, d_bias, None
+
+
+dense_taken.defvjp(_dense_taken_fwd, _dense_taken_bwd)
+
+
 class Dense(nn.Module):
     """``flax.linen.Dense`` (same parameters, initialisers and forward bits) computed by
     ``dense``, whose gradient is layout-independent and faster on CPU."""
@@ -62,25 +92,33 @@ class Dense(nn.Module):
     features: int
 
     @nn.compact
-    def __call__(self, x: jax.Array) -> jax.Array:
+    def __call__(self, x: jax.Array, columns: jax.Array | None = None) -> jax.Array:
+        """`[..., K] -> [..., features]`; with integer ``columns`` `[...]`, only those
+        outputs `[...]` (``dense_taken``: the same bits, a cheaper gradient)."""
         kernel = self.param("kernel", nn.initializers.lecun_normal(), (x.shape[-1], self.features))
         bias = self.param("bias", nn.initializers.zeros_init(), (self.features,))
-        return dense(x, kernel, bias)
+        if columns is None:
+            return dense(x, kernel, bias)
+        rows = x.reshape(-1, x.shape[-1])
+        taken = dense_taken(rows, kernel, bias, columns.reshape(-1).astype(jnp.int32))
+        return taken.reshape(columns.shape)
 
 
 class QNetwork(nn.Module):
     """MLP ``obs -> hidden... -> n_actions`` with ReLU (paper: widths 16 and 32).
 
     Call on one observation `[obs_dim]` or a batch `[..., obs_dim]`; returns
-    `[..., n_actions]` action values.
+    `[..., n_actions]` action values, or with ``actions`` `[...]` the value of each
+    observation's action `[...]`: the same bits as indexing the full values, and the
+    gradient a TD loss needs at a lower cost (``dense_taken``).
     """
 
     n_actions: int
     hidden: Sequence[int] = (16, 32)
 
     @nn.compact
-    def __call__(self, obs: jax.Array) -> jax.Array:
+    def __call__(self, obs: jax.Array, actions: jax.Array | None = None) -> jax.Array:
         x = obs
         for width in self.hidden:
             x = nn.relu(Dense(width)(x))
-        return Dense(self.n_actions)(x)
+        return Dense(self.n_actions)(x, actions)

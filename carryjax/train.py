@@ -283,12 +283,11 @@ def make_train(config: C.TrainConfig, max_episodes: int | None = None) -> Traine
 
     def loss_fn(params, target_params, batch: B.Transition, env_params: E.EnvParams):
         observe = jax.vmap(E.observation, (0, None))
-        q_tm1 = network.apply(params, observe(batch.cells.astype(jnp.int32), env_params))
+        obs_tm1 = observe(batch.cells.astype(jnp.int32), env_params)
+        qa_tm1 = network.apply(params, obs_tm1, batch.action.astype(jnp.int32))
         q_t = network.apply(target_params, observe(batch.next_cells.astype(jnp.int32), env_params))
         discount_t = jnp.where(batch.terminated, 0.0, env_params.discount)
-        return dqn.squared_td_loss(
-            q_tm1, batch.action.astype(jnp.int32), batch.reward, discount_t, q_t
-        )
+        return dqn.squared_td_loss_of_taken(qa_tm1, batch.reward, discount_t, q_t)
 
     def step(state: TrainState, spec: RunSpec, axis_name: str | None = None) -> TrainState:
         """One vector step of ``n_envs`` environments and one gradient update, one run.

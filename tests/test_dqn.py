@@ -122,6 +122,17 @@ def test_squared_td_loss__no_gradient_through_next_values():
     np.testing.assert_array_equal(grad_r, np.zeros(3, np.float32))
 
 
+def test_squared_td_loss_of_taken__same_loss_and_gradient_bits_as_squared_td_loss():
+    q_tm1, a_tm1, r_t, discount_t, q_t = td_arrays(range(3), [GAMMA, GAMMA, 0.0])
+    qa_tm1 = jnp.take_along_axis(q_tm1, a_tm1[:, None], axis=1)[:, 0]
+    loss, grad = jax.value_and_grad(dqn.squared_td_loss_of_taken)(qa_tm1, r_t, discount_t, q_t)
+    ref_loss, ref_grad = jax.value_and_grad(dqn.squared_td_loss)(q_tm1, a_tm1, r_t, discount_t, q_t)
+    np.testing.assert_array_equal(loss, ref_loss)
+    np.testing.assert_array_equal(grad, jnp.take_along_axis(ref_grad, a_tm1[:, None], axis=1)[:, 0])
+    grad_q_t = jax.grad(dqn.squared_td_loss_of_taken, argnums=3)(qa_tm1, r_t, discount_t, q_t)
+    np.testing.assert_array_equal(grad_q_t, np.zeros((3, 3), np.float32))
+
+
 def test_squared_td_loss__gradient_only_at_taken_action():
     # d/dq_tm1[b, a_b] of mean_b (y_b - q_tm1[b, a_b])^2 = -2 td_b / B; 0 elsewhere.
     discounts = [GAMMA, GAMMA, 0.0]
@@ -263,6 +274,38 @@ def test_q_network__same_init_and_forward_bits_as_flax_dense_and_same_gradients(
     chex.assert_trees_all_close(
         jax.grad(loss(net))(params), jax.grad(loss(ref))(params), rtol=1e-5, atol=1e-6
     )
+
+
+@pytest.mark.parametrize("batch", [(), (1,), (50,), (4, 5)])
+def test_q_network__taken_actions_have_the_indexed_values_and_their_gradient_bits(batch):
+    # QNetwork(obs, actions) gathers the action's weight column for the input gradient
+    # where the full values' gradient multiplies a one-hot cotangent by the whole kernel.
+    net = QNetwork(n_actions=25)
+    runs = 8  # vmapped over runs, as the trainer uses it
+    params = jax.vmap(lambda k: net.init(k, jnp.zeros((10,))))(
+        jax.random.split(jax.random.key(8), runs)
+    )
+    obs = jax.random.normal(jax.random.key(9), (runs, *batch, 10))
+    actions = jax.random.randint(jax.random.key(10), (runs, *batch), 0, 25)  # repeats
+    target = jax.random.normal(jax.random.key(11), (runs, *batch))
+
+    def indexed(p, o, a):
+        return jnp.take_along_axis(net.apply(p, o), a[..., None], axis=-1)[..., 0]
+
+    def taken(p, o, a):
+        return net.apply(p, o, a)
+
+    def value_and_grad(q):
+        def loss(p, o, a, t):
+            return jnp.mean((t - q(p, o, a)) ** 2)
+
+        return jax.jit(jax.vmap(lambda p, o, a, t: (q(p, o, a), jax.grad(loss)(p, o, a, t))))
+
+    values, grads = value_and_grad(taken)(params, obs, actions, target)
+    ref_values, ref_grads = value_and_grad(indexed)(params, obs, actions, target)
+    chex.assert_shape(values, (runs, *batch))
+    np.testing.assert_array_equal(values, ref_values)
+    chex.assert_trees_all_equal(grads, ref_grads)
 
 
 def test_q_network__a_runs_gradient_has_the_same_bits_at_every_vmap_size():
