@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import flax.linen as nn
 import jax
@@ -85,6 +85,21 @@ def _dense_taken_bwd(res, g):
 dense_taken.defvjp(_dense_taken_fwd, _dense_taken_bwd)
 
 
+@jax.custom_jvp
+def opaque_relu(x: jax.Array) -> jax.Array:
+    """``jax.nn.relu`` (same values, same gradient) against a zero that XLA cannot see
+    is constant, for a forward pass without a gradient (the TD target's).
+
+    XLA hands such a pass to YNNPACK as one fusion and materialises each zero operand as
+    a tensor, written afresh every step; an opaque scalar zero is passed as it is. It
+    saves 5.5 of a 160 us training step (8 runs, one core); the online network, whose
+    ReLUs XLA fuses itself, keeps ``nn.relu`` (there it measured 1-4 us slower)."""
+    return jnp.maximum(x, jax.lax.optimization_barrier(jnp.zeros((), x.dtype)))
+
+
+opaque_relu.defjvps(lambda g, ans, x: jax.lax.select(x > 0, g, jnp.zeros_like(g)))
+
+
 class Dense(nn.Module):
     """``flax.linen.Dense`` (same parameters, initialisers and forward bits) computed by
     ``dense``, whose gradient is layout-independent and faster on CPU."""
@@ -105,7 +120,8 @@ class Dense(nn.Module):
 
 
 class QNetwork(nn.Module):
-    """MLP ``obs -> hidden... -> n_actions`` with ReLU (paper: widths 16 and 32).
+    """MLP ``obs -> hidden... -> n_actions`` with ReLU (paper: widths 16 and 32);
+    ``activation`` may be any function with ``nn.relu``'s values (``opaque_relu``).
 
     Call on one observation `[obs_dim]` or a batch `[..., obs_dim]`; returns
     `[..., n_actions]` action values, or with ``actions`` `[...]` the value of each
@@ -115,10 +131,11 @@ class QNetwork(nn.Module):
 
     n_actions: int
     hidden: Sequence[int] = (16, 32)
+    activation: Callable[[jax.Array], jax.Array] = nn.relu
 
     @nn.compact
     def __call__(self, obs: jax.Array, actions: jax.Array | None = None) -> jax.Array:
         x = obs
         for width in self.hidden:
-            x = nn.relu(Dense(width)(x))
+            x = self.activation(Dense(width)(x))
         return Dense(self.n_actions)(x, actions)

@@ -45,7 +45,7 @@ from carryjax import buffer as B
 from carryjax import config as C
 from carryjax import dqn, optimal, rng
 from carryjax import env as E
-from carryjax.networks import QNetwork
+from carryjax.networks import QNetwork, opaque_relu
 
 N_STAGES = 2
 
@@ -237,6 +237,8 @@ def make_train(config: C.TrainConfig, max_episodes: int | None = None) -> Traine
         n_actions=E.num_actions(static.action_set),
         hidden=static.hidden,
     )
+    # The TD target's forward pass: the same network and bits, compiled faster.
+    target_network = network.clone(activation=opaque_relu)
     buffer = B.make_buffer(static.capacity, static.batch_size)
     obs_dim = 2 * (3 + static.n_obstacles)
 
@@ -285,7 +287,9 @@ def make_train(config: C.TrainConfig, max_episodes: int | None = None) -> Traine
         observe = jax.vmap(E.observation, (0, None))
         obs_tm1 = observe(batch.cells.astype(jnp.int32), env_params)
         qa_tm1 = network.apply(params, obs_tm1, batch.action.astype(jnp.int32))
-        q_t = network.apply(target_params, observe(batch.next_cells.astype(jnp.int32), env_params))
+        q_t = target_network.apply(
+            target_params, observe(batch.next_cells.astype(jnp.int32), env_params)
+        )
         discount_t = jnp.where(batch.terminated, 0.0, env_params.discount)
         return dqn.squared_td_loss_of_taken(qa_tm1, batch.reward, discount_t, q_t)
 

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from carryjax import dqn
-from carryjax.networks import QNetwork
+from carryjax.networks import QNetwork, opaque_relu
 
 GAMMA = 0.98  # SPEC: discount
 
@@ -306,6 +306,23 @@ def test_q_network__taken_actions_have_the_indexed_values_and_their_gradient_bit
     chex.assert_shape(values, (runs, *batch))
     np.testing.assert_array_equal(values, ref_values)
     chex.assert_trees_all_equal(grads, ref_grads)
+
+
+def test_opaque_relu__has_relus_values_and_gradient_and_the_same_network_bits():
+    x = jnp.array([-2.0, -0.0, 0.0, 1e-30, 3.5], jnp.float32)
+    np.testing.assert_array_equal(opaque_relu(x), jax.nn.relu(x))
+    relu_grad = jax.vmap(jax.grad(jax.nn.relu))
+    np.testing.assert_array_equal(jax.vmap(jax.grad(opaque_relu))(x), relu_grad(x))
+    # The TD target's network: same parameters, same values to the bit, vmapped and jitted.
+    net = QNetwork(n_actions=25)
+    params = jax.vmap(lambda k: net.init(k, jnp.zeros((10,))))(
+        jax.random.split(jax.random.key(12), 8)
+    )
+    obs = jax.random.normal(jax.random.key(13), (8, 50, 10))
+    opaque = net.clone(activation=opaque_relu)
+    got = jax.jit(jax.vmap(lambda p, o: opaque.apply(p, o).max(-1)))(params, obs)
+    want = jax.jit(jax.vmap(lambda p, o: net.apply(p, o).max(-1)))(params, obs)
+    np.testing.assert_array_equal(got, want)
 
 
 def test_q_network__a_runs_gradient_has_the_same_bits_at_every_vmap_size():
