@@ -28,13 +28,15 @@ def test_uniform__spans_zero_to_one_exclusive():
 
 @pytest.mark.parametrize("key", KEYS)
 @pytest.mark.parametrize("maxval", [1, 2, 25, 1_000, 100_000, 2**31 - 1])
-def test_randint__equals_jax_random_randint_on_the_same_words(key, maxval):
+@pytest.mark.parametrize("bound", [int, jnp.int32], ids=["constant", "array"])
+def test_randint__equals_jax_random_randint_on_the_same_words(key, maxval, bound):
     # jax.random.randint splits its key: the first half's words are the higher bits.
+    # A constant bound divides with lax.rem, an array bound with urem.
     first, second = jax.random.split(key)
     shape = (64,)
     higher = jax.random.bits(first, shape, jnp.uint32)
     lower = jax.random.bits(second, shape, jnp.uint32)
-    got = rng.randint(higher, lower, maxval)
+    got = rng.randint(higher, lower, bound(maxval))
     assert got.dtype == jnp.int32
     np.testing.assert_array_equal(got, jax.random.randint(key, shape, 0, maxval, jnp.int32))
 
