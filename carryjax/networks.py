@@ -15,13 +15,17 @@ def _pairwise_sum(rows: jax.Array) -> jax.Array:
     XLA on CPU lowers a reduction over the batch axis (``g.sum(0)``) with a loop order
     that depends on how many runs are vmapped on a device, so a run's weights would
     differ in their last bits between device layouts; element-wise adds in a fixed order
-    give the same bits at every vmap size (tests/test_reliability.py)."""
-    n = rows.shape[0]
-    width = 1 << max(n - 1, 0).bit_length()  # zero rows up to a power of two
-    rows = jnp.pad(rows, ((0, width - n), (0, 0)))
+    give the same bits at every vmap size (tests/test_reliability.py).
+
+    The order is that of the rows padded with zero rows to a power of two and halved
+    until one is left, without the padding: at each level the rows above the largest
+    power of two below ``n`` are added to the first rows, and the others pass up as
+    they are (``x + 0`` is ``x``, but for the sign of a zero, which Adam's moments do
+    not keep: the same weights; a padded copy cost 4-6 us of a 150 us step)."""
     while rows.shape[0] > 1:
-        half = rows.shape[0] // 2
-        rows = rows[:half] + rows[half:]
+        n = rows.shape[0]
+        half = 1 << ((n - 1).bit_length() - 1)  # the largest power of two below n
+        rows = jnp.concatenate([rows[: n - half] + rows[half:], rows[n - half : half]])
     return rows[0]
 
 

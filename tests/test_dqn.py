@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from carryjax import dqn
-from carryjax.networks import QNetwork, opaque_relu
+from carryjax.networks import QNetwork, _pairwise_sum, opaque_relu
 
 GAMMA = 0.98  # SPEC: discount
 
@@ -323,6 +323,18 @@ def test_opaque_relu__has_relus_values_and_gradient_and_the_same_network_bits():
     got = jax.jit(jax.vmap(lambda p, o: opaque.apply(p, o).max(-1)))(params, obs)
     want = jax.jit(jax.vmap(lambda p, o: net.apply(p, o).max(-1)))(params, obs)
     np.testing.assert_array_equal(got, want)
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 7, 18, 50, 64, 65])
+def test_pairwise_sum__is_the_tree_of_rows_padded_to_a_power_of_two(n):
+    # The bias gradient's order of adds: the rows padded with zero rows to a power of
+    # two, then halved; written without the padding, it must keep that tree's bits.
+    rows = np.random.default_rng(n).normal(size=(n, 5)).astype(np.float32)
+    width = 1 << max(n - 1, 0).bit_length()
+    tree = np.concatenate([rows, np.zeros((width - n, 5), np.float32)])
+    while len(tree) > 1:
+        tree = tree[: len(tree) // 2] + tree[len(tree) // 2 :]
+    np.testing.assert_array_equal(jax.jit(_pairwise_sum)(jnp.asarray(rows)), tree[0])
 
 
 def test_q_network__a_runs_gradient_has_the_same_bits_at_every_vmap_size():
