@@ -298,8 +298,8 @@ def make_train(config: C.TrainConfig, max_episodes: int | None = None) -> Traine
 
         A step in which the run does not learn (its buffer holds fewer than
         ``learning_starts`` transitions: the first steps of a stage) leaves out the
-        loss, its gradient and Adam, at a tenth of the cost (17 vs 169 us, 8 runs on one
-        core). Vmapped over runs with ``axis_name`` (the vmap's), the update is left out
+        loss, its gradient and Adam, at an eighth of the cost (about 20 vs 150 us, 8 runs
+        on one core). Vmapped over runs with ``axis_name`` (the vmap's), the update is left out
         where no run of the vmap learns: a ``lax.cond`` on a predicate shared by the
         runs stays a branch under vmap (not both sides and a select).
         """
