@@ -33,8 +33,13 @@ def q_learning_td(
       `[]` TD error; the target is held fixed (no gradient through ``q_t``).
     """
     chex.assert_rank([q_tm1, a_tm1, r_t, discount_t, q_t], [1, 0, 0, 0, 1])
+    return _td_of_taken(q_tm1[a_tm1], r_t, discount_t, q_t)
+
+
+def _td_of_taken(qa_tm1, r_t, discount_t, q_t):
+    """``q_learning_td`` from the taken action's value ``qa_tm1 = q_tm1[a_tm1]``."""
     target = jax.lax.stop_gradient(r_t + discount_t * jnp.max(q_t))
-    return target - q_tm1[a_tm1]
+    return target - qa_tm1
 
 
 def squared_td_loss(
@@ -49,8 +54,8 @@ def squared_td_loss(
       `[]` mean of the squared TD errors.
     """
     chex.assert_rank([q_tm1, a_tm1, r_t, discount_t, q_t], [2, 1, 1, 1, 2])
-    td = jax.vmap(q_learning_td)(q_tm1, a_tm1, r_t, discount_t, q_t)
-    return jnp.mean(td**2)
+    qa_tm1 = jnp.take_along_axis(q_tm1, a_tm1[:, None], axis=1)[:, 0]
+    return squared_td_loss_of_taken(qa_tm1, r_t, discount_t, q_t)
 
 
 def squared_td_loss_of_taken(
@@ -66,8 +71,7 @@ def squared_td_loss_of_taken(
       `[]` mean of the squared TD errors.
     """
     chex.assert_rank([qa_tm1, r_t, discount_t, q_t], [1, 1, 1, 2])
-    target = jax.lax.stop_gradient(r_t + discount_t * jnp.max(q_t, axis=-1))
-    return jnp.mean((target - qa_tm1) ** 2)
+    return jnp.mean(jax.vmap(_td_of_taken)(qa_tm1, r_t, discount_t, q_t) ** 2)
 
 
 def epsilon(

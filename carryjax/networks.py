@@ -48,12 +48,16 @@ def _dense_fwd(x, kernel, bias):
 
 def _dense_bwd(res, g):
     x, kernel = res
+    (kernel_t,) = jax.lax.optimization_barrier((kernel.T,))
+    return g @ kernel_t, *_weight_grads(x, g)
+
+
+def _weight_grads(x, g):
+    """The kernel and bias gradients of ``dense`` for rows ``x`` and cotangents ``g``."""
     rows_x = x.reshape(-1, x.shape[-1])
     rows_g = g.reshape(-1, g.shape[-1])
-    kernel_t, rows_x_t = jax.lax.optimization_barrier((kernel.T, rows_x.T))
-    d_x = g @ kernel_t
-    d_kernel = rows_x_t @ rows_g
-    return d_x, d_kernel, _pairwise_sum(rows_g)
+    (rows_x_t,) = jax.lax.optimization_barrier((rows_x.T,))
+    return rows_x_t @ rows_g, _pairwise_sum(rows_g)
 
 
 dense.defvjp(_dense_fwd, _dense_bwd)
@@ -82,8 +86,7 @@ def _dense_taken_bwd(res, g):
     rows = jnp.arange(x.shape[0])
     g_out = jnp.zeros((x.shape[0], kernel.shape[1]), g.dtype).at[rows, columns].set(g)
     d_x = g[:, None] * kernel.T[columns]
-    _, d_kernel, d_bias = _dense_bwd((x, kernel), g_out)
-    return d_x, d_kernel, d_bias, None
+    return d_x, *_weight_grads(x, g_out), None
 
 
 dense_taken.defvjp(_dense_taken_fwd, _dense_taken_bwd)
