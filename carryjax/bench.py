@@ -99,6 +99,8 @@ class Sizes:
     max_steps: int = 100_000  # per run
     repeats: int = 3  # timed fits after the calibration fit (0: report the calibration)
     peak_n: int = 4_096  # square matmul for the machine's peak
+    floor_steps: int = 5_000  # per timed call of the matrix products alone
+    floor_repeats: int = 5
     peer_steps: int = 5_000
     peer_repeats: int = 3
     rejax_seeds_per_process: int = 4
@@ -120,6 +122,8 @@ QUICK = Sizes(
     max_steps=1_500,
     repeats=0,
     peak_n=256,
+    floor_steps=20,
+    floor_repeats=1,
     peer_steps=1_500,
     peer_repeats=1,
     rejax_seeds_per_process=2,
@@ -312,6 +316,109 @@ def measure_peak(n: int, repeats: int = 3) -> dict[str, float]:
         out[f"jax_{k}_devices"] = best(lambda: many(sa, sb).block_until_ready(), k * flops)
     out["peak"] = max(out.values())
     return out
+
+
+def _update_products(kernels: Sequence[jax.Array], x, x_next, obs, g_out) -> jax.Array:
+    """The matrix products of one run's DQN update, as ``train.step`` lowers them, and
+    nothing else (no bias, ReLU, loss, optimiser, environment or replay): the online
+    network's forward products on the batch ``x``, the target network's on ``x_next``,
+    the acting forward on one observation ``obs``; one weight gradient per layer and one
+    input gradient per layer but the first (the observation needs none) and the last
+    (``networks.dense_taken`` gathers it). Transposed operands are made behind an
+    optimisation barrier, as ``networks.dense``'s backward pass does. Returns a scalar
+    that depends on every product."""
+    bar = jax.lax.optimization_barrier
+
+    def forward(h):
+        acts = [h]
+        for kernel in kernels:
+            h = h @ kernel
+            acts.append(h)
+        return acts
+
+    acts = forward(x)
+    total = acts[-1].sum() + forward(x_next)[-1].sum() + forward(obs)[-1].sum()
+    g = acts[-2] * g_out[:, :1]  # the last layer's input gradient is a gather
+    g_rows = g_out
+    for i in reversed(range(len(kernels))):
+        (x_t,) = bar((acts[i].T,))
+        total += (x_t @ g_rows).sum()  # weight gradient of layer i
+        if i == len(kernels) - 1:
+            g_rows = g
+        elif i > 0:
+            (kernel_t,) = bar((kernels[i].T,))
+            g_rows = g_rows @ kernel_t  # input gradient of layer i
+    return total
+
+
+def update_product_flops(
+    obs_dim: int = OBS_DIM,
+    hidden: Sequence[int] = HIDDEN,
+    n_actions: int = N_ACTIONS,
+    batch: int = BATCH,
+) -> tuple[int, int]:
+    """``(count, flops)`` of the products in ``_update_products`` (a multiply-add is 2)."""
+    sizes = (obs_dim, *hidden, n_actions)
+    layers = list(zip(sizes[:-1], sizes[1:], strict=True))
+    forward = sum(2 * i * o for i, o in layers)
+    inner = layers[1:-1]
+    flops = (2 * batch + 1) * forward + batch * forward + batch * sum(2 * i * o for i, o in inner)
+    return 3 * len(layers) + len(layers) + len(inner), flops
+
+
+def measure_products(runs_per_device: int, steps: int, repeats: int) -> dict[str, Any]:
+    """Updates/s of the update's matrix products alone (``_update_products``), vmapped
+    over ``runs_per_device`` runs on every device, ``steps`` updates a call: the rate
+    ``fit`` would reach if everything else in a step cost nothing."""
+    from jax.sharding import NamedSharding
+    from jax.sharding import PartitionSpec as P
+
+    devices = jax.devices()
+    n_runs = runs_per_device * len(devices)
+    sizes = (OBS_DIM, *HIDDEN, N_ACTIONS)
+    rng = np.random.default_rng(0)
+
+    def normal(*shape):
+        return rng.standard_normal((n_runs, *shape), dtype=np.float32) * 0.1
+
+    kernels = [normal(i, o) for i, o in zip(sizes[:-1], sizes[1:], strict=True)]
+    inputs = [normal(BATCH, OBS_DIM), normal(BATCH, OBS_DIM), normal(1, OBS_DIM)]
+    g_out = normal(BATCH, N_ACTIONS)
+    mesh = jax.sharding.Mesh(np.array(devices), ("d",))
+
+    def per_device(kernels, x, x_next, obs, g_out):
+        def body(_, c):
+            total = jax.vmap(_update_products)(kernels, x + c[:, None, None], x_next, obs, g_out)
+            return c + total * 1e-30  # each step depends on the last: nothing is hoisted
+
+        return jax.lax.fori_loop(0, steps, body, jnp.zeros(x.shape[0], jnp.float32))
+
+    call = jax.jit(
+        jax.shard_map(per_device, mesh=mesh, in_specs=P("d"), out_specs=P("d"), check_vma=False)
+    )
+    args = jax.device_put((kernels, *inputs, g_out), NamedSharding(mesh, P("d")))
+    t0 = time.perf_counter()
+    call(*args).block_until_ready()
+    first = time.perf_counter() - t0
+    times = []
+    for _ in range(max(repeats, 1)):
+        t0 = time.perf_counter()
+        call(*args).block_until_ready()
+        times.append(time.perf_counter() - t0)
+    count, flops = update_product_flops()
+    rate = n_runs * steps / _median(times)
+    return {
+        "runs_per_device": runs_per_device,
+        "devices": len(devices),
+        "steps_per_call": steps,
+        "products_per_update": count,
+        "flops_per_update": flops,
+        "first_call_seconds": first,
+        "repeats": [n_runs * steps / t for t in times],
+        "updates_per_s": rate,
+        "us_per_update_per_device": 1e6 * len(devices) / rate,
+        "gflops": _gflops(flops * rate, 1.0),
+    }
 
 
 # ------------------------------------------------------------- environment steps/s
@@ -936,6 +1043,16 @@ def format_table(report: dict[str, Any]) -> str:
         + ", ".join(f"{k} {v:.1f}" for k, v in peak.items() if k != "peak"),
         f"best carryjax {f['achieved_gflops']:.2f} GFLOP/s = {100 * f['fraction_of_peak']:.3f}% "
         f"of peak {peak['peak']:.1f}",
+    ]
+    products = f.get("products_alone")
+    if products:
+        lines.append(
+            f"the update's {products['products_per_update']} matrix products alone "
+            f"({products['runs_per_device']} runs a device, {products['devices']} devices): "
+            f"{products['updates_per_s']:,.0f} updates/s, {products['gflops']:.1f} GFLOP/s; "
+            f"best carryjax is {100 * f['fraction_of_products_alone']:.0f}% of that"
+        )
+    lines += [
         f"peak RSS of this process {report['memory']['main_peak_rss_mib']:,.0f} MiB; "
         f"total {report['total_seconds']:.0f} s",
         "load average (1 min) at start {:.2f}, at end {:.2f} ({} cores)".format(
@@ -965,6 +1082,13 @@ def run(sizes: Sizes, *, peers: bool, python: str, quick: bool) -> dict[str, Any
         _say(f"peak matmul {peak['peak']:.1f} GFLOP/s")
         env_rows = bench_env_steps(sizes, sizes.repeats)
         train_rows = bench_train(sizes)
+        from carryjax import train as T
+
+        products = measure_products(T.TILE, sizes.floor_steps, sizes.floor_repeats)
+        _say(
+            f"matrix products alone  {products['updates_per_s']:>10,.0f} updates/s"
+            f"  ({products['us_per_update_per_device']:.2f} us an update on a device)"
+        )
     finally:
         shutil.rmtree(cache_dir, ignore_errors=True)
     main_rss = peak_rss_mib()
@@ -997,6 +1121,8 @@ def run(sizes: Sizes, *, peers: bool, python: str, quick: bool) -> dict[str, Any
             "peak_gflops": peak,
             "achieved_gflops": achieved,
             "fraction_of_peak": achieved / peak["peak"],
+            "products_alone": products,
+            "fraction_of_products_alone": best / products["updates_per_s"],
         },
         "memory": {
             "main_peak_rss_mib": main_rss,

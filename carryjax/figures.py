@@ -1219,6 +1219,19 @@ def bench_chart(report: dict[str, Any], path: Path) -> None:
             colors.append(peer_colors.get(name.split("_")[0], "tab:red"))
     bars = ax_train.bar(labels, values, color=colors)
     ax_train.bar_label(bars, labels=[f"{v:,.0f}" for v in values], fontsize=7)
+    products = report.get("flops", {}).get("products_alone")
+    if products:  # the ceiling if all but the update's matrix products cost nothing
+        ax_train.axhline(products["updates_per_s"], color="tab:blue", ls="--", lw=1)
+        ax_train.annotate(
+            f"the update's matrix products alone, {products['devices']} dev: "
+            f"{products['updates_per_s']:,.0f}",
+            (0.99, products["updates_per_s"]),
+            xycoords=("axes fraction", "data"),
+            ha="right",
+            va="bottom",
+            fontsize=7,
+            color="tab:blue",
+        )
     ax_train.set_yscale("log")
     ax_train.set_ylabel("DQN updates / s (whole machine)")
     ax_train.set_title("training, paper settings (MLP 16-32, batch 50, 1 update/step)")

@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -58,8 +59,62 @@ def test_bench__quick_run_writes_well_formed_json(tmp_path):
     flops = report["flops"]
     assert flops["per_update"]["network"] == bench.update_flops()["network"]
     assert 0 < flops["fraction_of_peak"] < 1 and math.isfinite(flops["peak_gflops"]["peak"])
+    products = flops["products_alone"]
+    assert products["products_per_update"] == 13 and products["devices"] == 2
+    assert products["updates_per_s"] > 0 and flops["fraction_of_products_alone"] > 0
     assert report["memory"]["main_peak_rss_mib"] > 0
-    assert "updates/s" in proc.stdout  # the printed table
+    assert "updates/s" in proc.stdout and "matrix products alone" in proc.stdout
+
+
+def _compiled_dot_shapes(fn, *args) -> list[tuple[int, ...]]:
+    """Output shapes of the matrix products in ``fn``'s compiled program (what runs)."""
+    text = jax.jit(fn).lower(*args).compile().as_text()
+    found = re.findall(r"= f32\[([\d,]*)\]\{[\d,]*\} dot\(", text)
+    return sorted(tuple(int(d) for d in dims.split(",")) for dims in found)
+
+
+def _products_args(runs: tuple[int, ...] = ()):
+    sizes = (bench.OBS_DIM, *bench.HIDDEN, bench.N_ACTIONS)
+    kernels = [jnp.ones((*runs, i, o)) for i, o in zip(sizes[:-1], sizes[1:], strict=True)]
+    rows = [(bench.BATCH, bench.OBS_DIM), (bench.BATCH, bench.OBS_DIM), (1, bench.OBS_DIM)]
+    xs = [jnp.ones((*runs, *shape)) for shape in rows]
+    return kernels, *xs, jnp.ones((*runs, bench.BATCH, bench.N_ACTIONS))
+
+
+def test_products_alone__are_the_products_of_the_compiled_training_step():
+    # The benchmark's ceiling is only a ceiling if it runs the step's own products: the
+    # same count and shapes as XLA's program for train.step (which drops the unused
+    # gradient of the observation). A product added to or dropped from either fails.
+    from carryjax import train as T
+
+    config = bench.workload_config(2_000)
+    trainer = T.make_train(config, max_episodes=10)
+    spec = T.make_spec(config)
+    state = trainer.init(jax.random.PRNGKey(0), spec)
+    step_dots = _compiled_dot_shapes(trainer.step, state, spec)
+    floor_dots = _compiled_dot_shapes(bench._update_products, *_products_args())
+    assert len(step_dots) == bench.update_product_flops()[0] == 13
+    assert floor_dots == step_dots
+
+
+def test_update_product_flops__counts_the_products_two_flops_a_multiply_add():
+    jaxpr = jax.make_jaxpr(bench._update_products)(*_products_args())
+    flops = [
+        2 * math.prod(e.outvars[0].aval.shape) * e.invars[0].aval.shape[-1]
+        for e in jaxpr.jaxpr.eqns
+        if e.primitive.name == "dot_general"
+    ]
+    assert (len(flops), sum(flops)) == bench.update_product_flops()
+    # By hand: forward 2*(10*16 + 16*32 + 32*25) = 2,944 per row, on 50 + 50 + 1 rows;
+    # weight gradients 2,944 per row on 50 rows; one input gradient 2*32*16 on 50 rows.
+    assert bench.update_product_flops() == (13, 2_944 * 101 + 2_944 * 50 + 1_024 * 50)
+
+
+def test_measure_products__runs_each_device_and_reports_a_rate():
+    out = bench.measure_products(runs_per_device=2, steps=3, repeats=1)
+    assert out["devices"] == len(jax.devices()) and out["runs_per_device"] == 2
+    assert out["updates_per_s"] > 0 and out["gflops"] > 0
+    assert out["flops_per_update"] == bench.update_product_flops()[1]
 
 
 # ----------------------------------------------------------------- gymnax adapter
