@@ -15,7 +15,10 @@ environment step, one env per run, hard task):
   Stable-Baselines3 (DQN, through ``carryjax.compat.gymnasium``, one process per core)
   and in a plain sequential numpy DQN loop, each peer in its own process;
 - the ratios carryjax / peer, the FLOPs of one update against the machine's measured
-  peak (a large float32 matmul), and peak resident memory.
+  peak (a large float32 matmul), and peak resident memory;
+- the update's matrix products alone (``measure_products``: the compiled step's 13
+  products, at its shapes, on a tile of runs on every device): the rate a fit would
+  reach if all else in a step were free, and the fraction of it the best fit reaches.
 
 Fixed work per run: every training workload runs ``steps`` environment steps in
 episodes of ``EPISODE_STEPS`` (the hard task's start, target period and network, a
