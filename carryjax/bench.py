@@ -234,6 +234,12 @@ def machine_info() -> dict[str, Any]:
 # ---------------------------------------------------------------------------- FLOPs
 
 
+def _layers(obs_dim: int, hidden: Sequence[int], n_actions: int) -> list[tuple[int, int]]:
+    """``(in, out)`` of each dense layer of the Q-network."""
+    sizes = (obs_dim, *hidden, n_actions)
+    return list(zip(sizes[:-1], sizes[1:], strict=True))
+
+
 def update_flops(
     obs_dim: int = OBS_DIM,
     hidden: Sequence[int] = HIDDEN,
@@ -254,8 +260,7 @@ def update_flops(
       ``forward``, ``backward``, ``target_forward``, ``act_forward``, ``network``
       (their sum: the count used for the peak fraction), ``adam``, ``params``.
     """
-    sizes = (obs_dim, *hidden, n_actions)
-    layers = list(zip(sizes[:-1], sizes[1:], strict=True))
+    layers = _layers(obs_dim, hidden, n_actions)
     fwd = sum(2 * i * o + o for i, o in layers) + sum(hidden)
     bwd = sum(2 * i * o + o for i, o in layers) + sum(2 * i * o for i, o in layers[1:])
     bwd += sum(hidden)
@@ -276,6 +281,31 @@ def _gflops(flops: float, seconds: float) -> float:
     return flops / seconds / 1e9
 
 
+def _call_times(fn: Callable[[], Any], repeats: int) -> tuple[float, list[float]]:
+    """Seconds of a first call of ``fn`` (compiling, for a jitted one) and of ``repeats``
+    more; ``fn`` blocks until its result is ready."""
+    t0 = time.perf_counter()
+    fn()
+    first = time.perf_counter() - t0
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return first, times
+
+
+def _on_every_device(fn: Callable) -> tuple[Callable, Any]:
+    """``fn`` jitted over every device, each on its slice of every argument's leading
+    axis (``shard_map``), and the sharding that puts arguments there."""
+    from jax.sharding import NamedSharding
+    from jax.sharding import PartitionSpec as P
+
+    mesh = jax.sharding.Mesh(np.array(jax.devices()), ("d",))
+    call = jax.jit(jax.shard_map(fn, mesh=mesh, in_specs=P("d"), out_specs=P("d"), check_vma=False))
+    return call, NamedSharding(mesh, P("d"))
+
+
 def measure_peak(n: int, repeats: int = 3) -> dict[str, float]:
     """Best float32 matmul rate, GFLOP/s: numpy (its BLAS threads), jax on one device,
     and jax on every device at once (one matmul each)."""
@@ -285,37 +315,17 @@ def measure_peak(n: int, repeats: int = 3) -> dict[str, float]:
     flops = 2.0 * n**3
 
     def best(fn: Callable[[], Any], work: float) -> float:
-        fn()
-        times = []
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            fn()
-            times.append(time.perf_counter() - t0)
-        return _gflops(work, min(times))
+        return _gflops(work, min(_call_times(fn, repeats)[1]))
 
     out = {"numpy": best(lambda: a @ b, flops)}
     dot = jax.jit(jnp.dot)
     ja, jb = jax.device_put(a), jax.device_put(b)
     out["jax_1_device"] = best(lambda: dot(ja, jb).block_until_ready(), flops)
-    devices = jax.devices()
-    if len(devices) > 1:
-        from jax.sharding import NamedSharding
-        from jax.sharding import PartitionSpec as P
-
-        mesh = jax.sharding.Mesh(np.array(devices), ("d",))
-        k = len(devices)
-        sharding = NamedSharding(mesh, P("d"))
+    k = len(jax.devices())
+    if k > 1:
+        many, sharding = _on_every_device(lambda x, y: jnp.einsum("kij,kjl->kil", x, y))
         sa = jax.device_put(np.broadcast_to(a, (k, n, n)), sharding)
         sb = jax.device_put(np.broadcast_to(b, (k, n, n)), sharding)
-        many = jax.jit(
-            jax.shard_map(
-                lambda x, y: jnp.einsum("kij,kjl->kil", x, y),
-                mesh=mesh,
-                in_specs=(P("d"), P("d")),
-                out_specs=P("d"),
-                check_vma=False,
-            )
-        )
         out[f"jax_{k}_devices"] = best(lambda: many(sa, sb).block_until_ready(), k * flops)
     out["peak"] = max(out.values())
     return out
@@ -341,13 +351,12 @@ def _update_products(kernels: Sequence[jax.Array], x, x_next, obs, g_out) -> jax
 
     acts = forward(x)
     total = acts[-1].sum() + forward(x_next)[-1].sum() + forward(obs)[-1].sum()
-    g = acts[-2] * g_out[:, :1]  # the last layer's input gradient is a gather
     g_rows = g_out
     for i in reversed(range(len(kernels))):
         (x_t,) = bar((acts[i].T,))
         total += (x_t @ g_rows).sum()  # weight gradient of layer i
         if i == len(kernels) - 1:
-            g_rows = g
+            g_rows = acts[i] * g_rows[:, :1]  # its input gradient is a gather, no product
         elif i > 0:
             (kernel_t,) = bar((kernels[i].T,))
             g_rows = g_rows @ kernel_t  # input gradient of layer i
@@ -361,8 +370,7 @@ def update_product_flops(
     batch: int = BATCH,
 ) -> tuple[int, int]:
     """``(count, flops)`` of the products in ``_update_products`` (a multiply-add is 2)."""
-    sizes = (obs_dim, *hidden, n_actions)
-    layers = list(zip(sizes[:-1], sizes[1:], strict=True))
+    layers = _layers(obs_dim, hidden, n_actions)
     forward = sum(2 * i * o for i, o in layers)
     inner = layers[1:-1]
     flops = (2 * batch + 1) * forward + batch * forward + batch * sum(2 * i * o for i, o in inner)
@@ -373,21 +381,16 @@ def measure_products(runs_per_device: int, steps: int, repeats: int) -> dict[str
     """Updates/s of the update's matrix products alone (``_update_products``), vmapped
     over ``runs_per_device`` runs on every device, ``steps`` updates a call: the rate
     ``fit`` would reach if everything else in a step cost nothing."""
-    from jax.sharding import NamedSharding
-    from jax.sharding import PartitionSpec as P
-
-    devices = jax.devices()
-    n_runs = runs_per_device * len(devices)
-    sizes = (OBS_DIM, *HIDDEN, N_ACTIONS)
+    n_dev = len(jax.devices())
+    n_runs = runs_per_device * n_dev
     rng = np.random.default_rng(0)
 
     def normal(*shape):
         return rng.standard_normal((n_runs, *shape), dtype=np.float32) * 0.1
 
-    kernels = [normal(i, o) for i, o in zip(sizes[:-1], sizes[1:], strict=True)]
+    kernels = [normal(i, o) for i, o in _layers(OBS_DIM, HIDDEN, N_ACTIONS)]
     inputs = [normal(BATCH, OBS_DIM), normal(BATCH, OBS_DIM), normal(1, OBS_DIM)]
     g_out = normal(BATCH, N_ACTIONS)
-    mesh = jax.sharding.Mesh(np.array(devices), ("d",))
 
     def per_device(kernels, x, x_next, obs, g_out):
         def body(_, c):
@@ -396,30 +399,21 @@ def measure_products(runs_per_device: int, steps: int, repeats: int) -> dict[str
 
         return jax.lax.fori_loop(0, steps, body, jnp.zeros(x.shape[0], jnp.float32))
 
-    call = jax.jit(
-        jax.shard_map(per_device, mesh=mesh, in_specs=P("d"), out_specs=P("d"), check_vma=False)
-    )
-    args = jax.device_put((kernels, *inputs, g_out), NamedSharding(mesh, P("d")))
-    t0 = time.perf_counter()
-    call(*args).block_until_ready()
-    first = time.perf_counter() - t0
-    times = []
-    for _ in range(max(repeats, 1)):
-        t0 = time.perf_counter()
-        call(*args).block_until_ready()
-        times.append(time.perf_counter() - t0)
+    call, sharding = _on_every_device(per_device)
+    args = jax.device_put((kernels, *inputs, g_out), sharding)
+    first, times = _call_times(lambda: call(*args).block_until_ready(), max(repeats, 1))
     count, flops = update_product_flops()
     rate = n_runs * steps / _median(times)
     return {
         "runs_per_device": runs_per_device,
-        "devices": len(devices),
+        "devices": n_dev,
         "steps_per_call": steps,
         "products_per_update": count,
         "flops_per_update": flops,
         "first_call_seconds": first,
         "repeats": [n_runs * steps / t for t in times],
         "updates_per_s": rate,
-        "us_per_update_per_device": 1e6 * len(devices) / rate,
+        "us_per_update_per_device": 1e6 * n_dev / rate,
         "gflops": _gflops(flops * rate, 1.0),
     }
 
