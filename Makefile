@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 BENCH_STAMP := $(VENV)/.bench-installed
 
-.PHONY: install test lint sweep quick figures bench clean
+.PHONY: install test test-all lint sweep quick figures bench clean
 .PHONY: bench-install
 
 install: $(STAMP)
@@ -16,7 +16,12 @@ $(STAMP): requirements.lock pyproject.toml
 	$(BIN)/pip install --quiet --disable-pip-version-check --no-deps -e .
 	touch $(STAMP)
 
+# The fast tier: every test but the slow end-to-end ones (marked `slow`).
 test: $(STAMP)
+	$(BIN)/python -m pytest -q -m "not slow"
+
+# The whole suite, the slow end-to-end tests included.
+test-all: $(STAMP)
 	$(BIN)/python -m pytest -q
 
 lint: $(STAMP)
