@@ -11,42 +11,22 @@ different programs. Every other number is traced and can vary across a vmapped g
 
 from __future__ import annotations
 
+import ast
 import dataclasses
 import difflib
+import functools
+import re
 import types
 import typing
 from dataclasses import dataclass, field
 from typing import Any
 
-from carryjax import env as E
+from carryjax import env
+from carryjax.env import EnvConfig
 
 
 class ConfigError(ValueError):
     """A config key, type or value is wrong; the message is one line naming the key."""
-
-
-@dataclass(frozen=True)
-class EnvConfig:
-    """The task geometry and rewards in map units (see ``env.EnvParams.create``)."""
-
-    width: float = 7.0
-    height: float = 7.0
-    cell: float = 0.5
-    target: tuple[float, float] = (6.0, 6.0)
-    obstacles: tuple[tuple[float, float], ...] = ((4.0, 5.0), (3.0, 3.0))
-    reach_radius: float = 0.5
-    max_separation: float = 2.0
-    obstacle_radius: float = 0.5
-    success_reward: float = 1000.0
-    shaping_scale: float = 100.0
-    separation_scale: float = 2.0
-    obstacle_penalty: float = 1.0
-    out_of_map_penalty: float = 50.0
-    slip: float = 0.0
-    discount: float = 0.98
-    bounds: str = "clamp"  # static: "clamp" | "penalty"
-    action_set: str = "joint"  # static: "joint" (25) | "reduced" (10)
-    scale_obs: bool = True  # static
 
 
 @dataclass(frozen=True)
@@ -59,9 +39,17 @@ class StageConfig:
     target_period: int  # updates between hard target-network copies
 
 
-EASY = StageConfig(start=((2.0, 5.0), (3.0, 6.0)), episodes=500, max_steps=2_000, target_period=100)
+EASY = StageConfig(
+    start=env.TASKS["easy"].start,
+    episodes=500,
+    max_steps=env.TASKS["easy"].max_steps,
+    target_period=100,
+)
 HARD = StageConfig(
-    start=((2.0, 4.0), (2.0, 5.0)), episodes=3_000, max_steps=10_000, target_period=1_000
+    start=env.TASKS["hard"].start,
+    episodes=3_000,
+    max_steps=env.TASKS["hard"].max_steps,
+    target_period=1_000,
 )
 
 
@@ -111,30 +99,9 @@ class TrainConfig:
         return sum(s.episodes for s in self.stages)
 
 
-def env_params(env: EnvConfig, stage: StageConfig) -> E.EnvParams:
+def env_params(env_cfg: EnvConfig, stage: StageConfig) -> env.EnvParams:
     """``EnvParams`` for one stage of a run."""
-    return E.EnvParams.create(
-        width=env.width,
-        height=env.height,
-        cell=env.cell,
-        target=env.target,
-        obstacles=env.obstacles,
-        start=stage.start,
-        max_steps=stage.max_steps,
-        reach_radius=env.reach_radius,
-        max_separation=env.max_separation,
-        obstacle_radius=env.obstacle_radius,
-        success_reward=env.success_reward,
-        shaping_scale=env.shaping_scale,
-        separation_scale=env.separation_scale,
-        obstacle_penalty=env.obstacle_penalty,
-        out_of_map_penalty=env.out_of_map_penalty,
-        slip=env.slip,
-        discount=env.discount,
-        bounds=env.bounds,
-        action_set=env.action_set,
-        scale_obs=env.scale_obs,
-    )
+    return env.EnvParams.from_config(env_cfg, stage.start, stage.max_steps)
 
 
 # ------------------------------------------------------------------------ overrides
@@ -154,8 +121,6 @@ def _coerce(value: Any, hint: Any, key: str) -> Any:
     """``value`` (a Python value or a string from the command line) as type ``hint``."""
     origin = typing.get_origin(hint)
     if isinstance(value, str) and hint is not str:
-        import ast
-
         try:
             value = ast.literal_eval(value)
         except (ValueError, SyntaxError):
@@ -247,7 +212,21 @@ def apply_overrides(config: TrainConfig, overrides: dict[str, Any] | list[str]) 
 
 
 def validate(config: TrainConfig) -> TrainConfig:
-    """Check every value's range; raise ``ConfigError`` naming the first wrong key."""
+    """Check every value's range; raise ``ConfigError`` naming the first wrong key.
+
+    Returns ``config``. A config that passed once is not checked again (configs are
+    frozen; an unhashable one, e.g. with a list for a tuple, is checked every time).
+    """
+    try:
+        hash(config)
+    except TypeError:
+        _check(config)
+    else:
+        _check_once(config)
+    return config
+
+
+def _check(config: TrainConfig) -> None:
     d, e = config.dqn, config.env
 
     def need(ok: bool, key: str, message: str) -> None:
@@ -276,8 +255,8 @@ def validate(config: TrainConfig) -> TrainConfig:
     need(0 <= d.eps_end <= d.eps_start <= 1, "dqn.eps_start", "need 0 <= eps_end <= eps_start <= 1")
     need(0 < d.eps_fraction <= 1, "dqn.eps_fraction", "must be in (0, 1]")
     need(d.sampling in ("random", "revised"), "dqn.sampling", "must be 'random' or 'revised'")
-    need(e.bounds in E.BOUNDS, "env.bounds", f"must be one of {E.BOUNDS}")
-    need(e.action_set in E.ACTION_SETS, "env.action_set", f"must be one of {E.ACTION_SETS}")
+    need(e.bounds in env.BOUNDS, "env.bounds", f"must be one of {env.BOUNDS}")
+    need(e.action_set in env.ACTION_SETS, "env.action_set", f"must be one of {env.ACTION_SETS}")
     need(0 <= e.slip <= 1, "env.slip", f"must be in [0, 1], got {e.slip}")
     need(0 <= e.discount < 1, "env.discount", f"must be in [0, 1), got {e.discount}")
     for name in ("width", "height", "cell", "reach_radius", "max_separation"):
@@ -292,72 +271,36 @@ def validate(config: TrainConfig) -> TrainConfig:
             params = env_params(e, s)
         except ValueError as err:
             raise ConfigError(f"{_env_key(str(err), stage_name)}: {err}") from None
-        _validate_start(params, stage_name)
-        steps = _steps_to_reach(params)
-        need(
-            steps <= s.max_steps,
-            f"{stage_name}.max_steps",
-            f"{s.max_steps} steps cannot reach env.target from {stage_name}.start "
-            f"(at least {steps} needed)",
-        )
-    return config
+        try:
+            env.check_start(params)
+        except ValueError as err:
+            name, _, message = str(err).partition(": ")
+            raise ConfigError(
+                f"{_key(name, stage_name)}: {_keys_in(message, stage_name)}"
+            ) from None
 
 
-def _env_key(message: str, stage_name: str) -> str:
-    """The config key an ``EnvParams.create`` error is about: its message starts with the
-    argument's name (``target=...``, ``obstacles[1]=...``, ``start[0].x=...``)."""
-    import re
+_check_once = functools.lru_cache(maxsize=1024)(_check)
 
-    name = re.match(r"[a-z_]*", message).group(0)
+
+def _key(name: str, stage_name: str) -> str:
+    """The config key of an ``EnvParams.create`` argument: ``start`` and ``max_steps`` are
+    the stage's, the others ``env``'s."""
     if name in ("start", "max_steps"):
         return f"{stage_name}.{name}"
     return f"env.{name}" if name else "env"
 
 
-def _validate_start(params: E.EnvParams, stage_name: str) -> None:
-    """A start must be off the obstacles, not already a success, and able to reach the target."""
-    import numpy as np
-
-    cells = np.asarray(params.start)
-    obstacles = np.asarray(params.obstacles)
-    hits = ((cells[:, None, :] - obstacles[None]) ** 2).sum(-1) <= int(params.obstacle_q)
-    if hits.any():
-        raise ConfigError(f"{stage_name}.start: a robot starts on an obstacle")
-    doubled = cells.sum(0) - 2 * np.asarray(params.target)
-    if int((doubled**2).sum()) <= int(params.reach_q):
-        raise ConfigError(f"{stage_name}.start: already within env.reach_radius of env.target")
-    if not _target_reachable(params):
-        raise ConfigError("env.target: no pair of on-map cells puts the robots' midpoint in reach")
+def _env_key(message: str, stage_name: str) -> str:
+    """The config key an ``EnvParams.create`` error is about: its message starts with the
+    argument's name (``target=...``, ``obstacles[1]=...``, ``start[0].x=...``)."""
+    return _key(re.match(r"[a-z_]*", message).group(0), stage_name)
 
 
-def _steps_to_reach(params: E.EnvParams) -> int:
-    """A lower bound on the steps from the stage's start to a success.
-
-    A step moves each robot by at most one cell (L1), so the doubled midpoint
-    ``c1 + c2`` by at most 2 with joint actions and 1 with reduced ones (one robot
-    moves), and a success needs ``|c1 + c2 - 2 target|^2 <= reach_q``. Obstacles and
-    separation are penalties, not walls, so no start is cut off from the target: only a
-    step limit shorter than this bound makes every episode fail.
-    """
-    import math
-
-    import numpy as np
-
-    r = math.isqrt(int(params.reach_q))
-    ux, uy = np.meshgrid(np.arange(-r, r + 1), np.arange(-r, r + 1), indexing="ij")
-    inside = ux**2 + uy**2 <= int(params.reach_q)
-    offset = np.asarray(params.start).sum(0) - 2 * np.asarray(params.target)
-    l1 = np.abs(offset[0] - ux) + np.abs(offset[1] - uy)
-    per_step = 2 if params.action_set == "joint" else 1
-    return int(-(-int(l1[inside].min()) // per_step))
+_ARGUMENTS = ("start", "max_steps", *(f.name for f in dataclasses.fields(EnvConfig)))
 
 
-def _target_reachable(params: E.EnvParams) -> bool:
-    """Whether some on-map midpoint lies within the reach radius (a target near a corner
-    of a coarse lattice may have none)."""
-    import numpy as np
-
-    # Doubled midpoints c1 + c2 cover every integer in [0, 2(n-1)] per axis.
-    sx = np.arange(2 * params.nx - 1) - 2 * int(params.target[0])
-    sy = np.arange(2 * params.ny - 1) - 2 * int(params.target[1])
-    return bool((sx[:, None] ** 2 + sy[None, :] ** 2 <= int(params.reach_q)).any())
+def _keys_in(message: str, stage_name: str) -> str:
+    """``message`` with every ``EnvParams.create`` argument it names as its config key."""
+    names = "|".join(_ARGUMENTS)
+    return re.sub(rf"\b({names})\b", lambda m: _key(m.group(1), stage_name), message)

@@ -15,14 +15,18 @@ midpoint ``c1 + c2`` against the doubled target ``2 * target``.
     obs, state, reward, terminated, truncated, info = env.step(key, state, action, params)
 
 ``EnvParams`` is passed, never stored, so a curriculum is just another ``EnvParams``.
+The task's defaults live once, in ``EnvConfig`` (map units); the paper's named tasks
+(start and step limit) in ``TASKS``; ``check_start`` and ``valid_start`` say whether a
+start makes sense, for a config's validation and for measuring a policy from every state.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from fractions import Fraction
-from typing import Any
+from typing import Any, NamedTuple
 
 import chex
 import jax
@@ -40,10 +44,45 @@ N_MOVES = 5
 ACTION_SETS = ("joint", "reduced")
 BOUNDS = ("clamp", "penalty")
 
-# The paper's two tasks (Sec. IV-D): start positions in map units and the step limit.
-TASKS: dict[str, dict[str, Any]] = {
-    "easy": {"start": ((2.0, 5.0), (3.0, 6.0)), "max_steps": 2_000},
-    "hard": {"start": ((2.0, 4.0), (2.0, 5.0)), "max_steps": 10_000},
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    """The task's geometry, rewards and modes in map units: every default is SPEC.md's.
+
+    ``EnvParams.from_config`` turns it, with a start and a step limit, into the lattice
+    parameters the pure functions take.
+    """
+
+    width: float = 7.0
+    height: float = 7.0
+    cell: float = 0.5  # lattice spacing = velocity x dt
+    target: tuple[float, float] = (6.0, 6.0)
+    obstacles: tuple[tuple[float, float], ...] = ((4.0, 5.0), (3.0, 3.0))
+    reach_radius: float = 0.5
+    max_separation: float = 2.0
+    obstacle_radius: float = 0.5
+    success_reward: float = 1000.0
+    shaping_scale: float = 100.0
+    separation_scale: float = 2.0
+    obstacle_penalty: float = 1.0
+    out_of_map_penalty: float = 50.0
+    slip: float = 0.0  # probability the executed action is uniform
+    discount: float = 0.98
+    bounds: str = "clamp"  # static: "clamp" | "penalty"
+    action_set: str = "joint"  # static: "joint" (25) | "reduced" (10)
+    scale_obs: bool = True  # static: positions divided by the map size
+
+
+class Task(NamedTuple):
+    """A named task's start and step limit (paper Sec. IV-D)."""
+
+    start: tuple[tuple[float, float], tuple[float, float]]  # robot positions, map units
+    max_steps: int
+
+
+TASKS: dict[str, Task] = {
+    "easy": Task(start=((2.0, 5.0), (3.0, 6.0)), max_steps=2_000),
+    "hard": Task(start=((2.0, 4.0), (2.0, 5.0)), max_steps=10_000),
 }
 
 
@@ -72,45 +111,40 @@ def _squared_threshold(radius: float, cell: float, scale: int = 1) -> int:
 
 @struct.dataclass
 class EnvParams:
-    """Everything that defines the task. Build it with ``EnvParams.create``.
+    """Everything that defines the task, in lattice units. Build it with
+    ``EnvParams.create`` or ``EnvParams.from_config``: the defaults live in ``EnvConfig``.
 
     Static fields (``pytree_node=False``) change the program's shape; every other field
     is a traced leaf, so it can vary across a vmapped grid of runs.
     """
 
     # static: lattice shape and modes
-    nx: int = struct.field(pytree_node=False, default=15)  # cells along x
-    ny: int = struct.field(pytree_node=False, default=15)  # cells along y
-    bounds: str = struct.field(pytree_node=False, default="clamp")  # "clamp" | "penalty"
-    action_set: str = struct.field(pytree_node=False, default="joint")  # "joint" | "reduced"
-    scale_obs: bool = struct.field(pytree_node=False, default=True)  # positions / map size
+    nx: int = struct.field(pytree_node=False)  # cells along x
+    ny: int = struct.field(pytree_node=False)  # cells along y
+    bounds: str = struct.field(pytree_node=False)  # "clamp" | "penalty"
+    action_set: str = struct.field(pytree_node=False)  # "joint" | "reduced"
+    scale_obs: bool = struct.field(pytree_node=False)  # positions / map size
     # traced: geometry in cell units
-    cell: jax.Array | float = 0.5  # () map units per cell
-    width: jax.Array | float = 7.0  # () map units
-    height: jax.Array | float = 7.0  # () map units
-    target: jax.Array = struct.field(
-        default_factory=lambda: np.array([12, 12], np.int32)
-    )  # (2,) cells
-    obstacles: jax.Array = struct.field(  # (K, 2) cells
-        default_factory=lambda: np.array([[8, 10], [6, 6]], np.int32)
-    )
-    start: jax.Array = struct.field(  # (2, 2) cells [robot, (x, y)]
-        default_factory=lambda: np.array([[4, 10], [6, 12]], np.int32)
-    )
-    reach_q: jax.Array | int = 4  # () |c1 + c2 - 2 target|^2 <= reach_q: success
-    sep_q: jax.Array | int = 16  # () |c1 - c2|^2 > sep_q: separation penalty
-    obstacle_q: jax.Array | int = 1  # () |c_i - o_j|^2 <= obstacle_q: obstacle penalty
-    reach_radius: jax.Array | float = 0.5  # () map units, clips the shaping potential
+    cell: jax.Array | float  # () map units per cell
+    width: jax.Array | float  # () map units
+    height: jax.Array | float  # () map units
+    target: jax.Array  # (2,) int32 cells
+    obstacles: jax.Array  # (K, 2) int32 cells
+    start: jax.Array  # (2, 2) int32 cells [robot, (x, y)]
+    reach_q: jax.Array | int  # () |c1 + c2 - 2 target|^2 <= reach_q: success
+    sep_q: jax.Array | int  # () |c1 - c2|^2 > sep_q: separation penalty
+    obstacle_q: jax.Array | int  # () |c_i - o_j|^2 <= obstacle_q: obstacle penalty
+    reach_radius: jax.Array | float  # () map units, clips the shaping potential
     # traced: rewards
-    success_reward: jax.Array | float = 1000.0
-    shaping_scale: jax.Array | float = 100.0
-    separation_scale: jax.Array | float = 2.0
-    obstacle_penalty: jax.Array | float = 1.0
-    out_of_map_penalty: jax.Array | float = 50.0
+    success_reward: jax.Array | float
+    shaping_scale: jax.Array | float
+    separation_scale: jax.Array | float
+    obstacle_penalty: jax.Array | float
+    out_of_map_penalty: jax.Array | float
     # traced: dynamics and episode
-    slip: jax.Array | float = 0.0  # () probability the executed action is uniform
-    discount: jax.Array | float = 0.98
-    max_steps: jax.Array | int = 2_000
+    slip: jax.Array | float  # () probability the executed action is uniform
+    discount: jax.Array | float
+    max_steps: jax.Array | int
 
     @property
     def n_actions(self) -> int:
@@ -126,98 +160,102 @@ class EnvParams:
         cls,
         task: str | None = None,
         *,
-        width: float = 7.0,
-        height: float = 7.0,
-        cell: float = 0.5,
-        target: Sequence[float] = (6.0, 6.0),
-        obstacles: Sequence[Sequence[float]] = ((4.0, 5.0), (3.0, 3.0)),
         start: Sequence[Sequence[float]] | None = None,
         max_steps: int | None = None,
-        reach_radius: float = 0.5,
-        max_separation: float = 2.0,
-        obstacle_radius: float = 0.5,
-        success_reward: float = 1000.0,
-        shaping_scale: float = 100.0,
-        separation_scale: float = 2.0,
-        obstacle_penalty: float = 1.0,
-        out_of_map_penalty: float = 50.0,
-        slip: float = 0.0,
-        discount: float = 0.98,
-        bounds: str = "clamp",
-        action_set: str = "joint",
-        scale_obs: bool = True,
+        **fields: Any,
     ) -> EnvParams:
-        """Parameters from map-unit quantities (SPEC.md defaults; ``task`` picks a start).
+        """Parameters of a named task with ``EnvConfig`` fields overridden.
 
         Args:
-          task: "easy" or "hard" fills ``start`` and ``max_steps`` from the paper; an
-            explicit ``start`` or ``max_steps`` wins over the task's.
+          task: "easy" or "hard" (default "easy") fills ``start`` and ``max_steps`` from
+            ``TASKS``; an explicit ``start`` or ``max_steps`` wins over the task's.
           start: ``((x1, y1), (x2, y2))`` robot positions in map units, on the lattice.
-          Other arguments: as named, in map units; see SPEC.md.
+          **fields: ``EnvConfig`` fields (map units; see SPEC.md), e.g. ``slip=0.1``.
+
+        Raises:
+          TypeError: a field is not one of ``EnvConfig``'s.
+          ValueError: as ``from_config``, or the task is unknown.
+        """
+        config = EnvConfig(**fields)
+        if task is not None and task not in TASKS:
+            raise ValueError(f"task={task!r} is unknown; choose one of {sorted(TASKS)}")
+        named = TASKS[task or "easy"]
+        return cls.from_config(
+            config,
+            named.start if start is None else start,
+            named.max_steps if max_steps is None else max_steps,
+        )
+
+    @classmethod
+    def from_config(
+        cls, config: EnvConfig, start: Sequence[Sequence[float]], max_steps: int
+    ) -> EnvParams:
+        """Lattice parameters from map-unit ``config``, a start and a step limit.
+
+        Args:
+          config: geometry, rewards and modes in map units.
+          start: ``((x1, y1), (x2, y2))`` robot positions in map units, on the lattice.
+          max_steps: the episode's step limit, ``>= 1``.
 
         Raises:
           ValueError: a mode is unknown, a position is off the lattice or the map, or a
-            size is not positive.
+            size is not positive; the message starts with the argument's name.
         """
-        if task is not None and task not in TASKS:
-            raise ValueError(f"task={task!r} is unknown; choose one of {sorted(TASKS)}")
-        if bounds not in BOUNDS:
-            raise ValueError(f"bounds={bounds!r} is unknown; choose one of {BOUNDS}")
-        if action_set not in ACTION_SETS:
-            raise ValueError(f"action_set={action_set!r} is unknown; choose one of {ACTION_SETS}")
-        for name, value in (("width", width), ("height", height), ("cell", cell)):
+        c = config
+        if c.bounds not in BOUNDS:
+            raise ValueError(f"bounds={c.bounds!r} is unknown; choose one of {BOUNDS}")
+        if c.action_set not in ACTION_SETS:
+            raise ValueError(f"action_set={c.action_set!r} is unknown; choose one of {ACTION_SETS}")
+        for name, value in (("width", c.width), ("height", c.height), ("cell", c.cell)):
             if not value > 0:
                 raise ValueError(f"{name}={value} must be > 0")
-        if not 0.0 <= slip <= 1.0:
-            raise ValueError(f"slip={slip} must be in [0, 1]")
-        if not 0.0 <= discount < 1.0:
-            raise ValueError(f"discount={discount} must be in [0, 1)")
-        task_defaults = TASKS[task or "easy"]
-        start = task_defaults["start"] if start is None else start
-        max_steps = task_defaults["max_steps"] if max_steps is None else max_steps
+        if not 0.0 <= c.slip <= 1.0:
+            raise ValueError(f"slip={c.slip} must be in [0, 1]")
+        if not 0.0 <= c.discount < 1.0:
+            raise ValueError(f"discount={c.discount} must be in [0, 1)")
         if int(max_steps) < 1:
             raise ValueError(f"max_steps={max_steps} must be >= 1")
-        nx = _to_cells(width, cell, "width") + 1
-        ny = _to_cells(height, cell, "height") + 1
+        nx = _to_cells(c.width, c.cell, "width") + 1
+        ny = _to_cells(c.height, c.cell, "height") + 1
 
         def on_map(point: Sequence[float], what: str) -> list[int]:
             if len(point) != 2:
                 raise ValueError(f"{what}={tuple(point)} must be an (x, y) pair")
-            cx = _to_cells(point[0], cell, f"{what}.x")
-            cy = _to_cells(point[1], cell, f"{what}.y")
+            cx = _to_cells(point[0], c.cell, f"{what}.x")
+            cy = _to_cells(point[1], c.cell, f"{what}.y")
             if not (0 <= cx < nx and 0 <= cy < ny):
-                raise ValueError(f"{what}={tuple(point)} is off the {width}x{height} map")
+                raise ValueError(f"{what}={tuple(point)} is off the {c.width}x{c.height} map")
             return [cx, cy]
 
         if len(start) != 2:
             raise ValueError(f"start={start} must hold two robots' (x, y)")
-        if len(obstacles) < 1:
+        if len(c.obstacles) < 1:
             raise ValueError("obstacles must hold at least one (x, y)")
         return cls(
             nx=nx,
             ny=ny,
-            bounds=bounds,
-            action_set=action_set,
-            scale_obs=bool(scale_obs),
-            cell=float(cell),
-            width=float(width),
-            height=float(height),
-            target=jnp.array(on_map(target, "target"), jnp.int32),
+            bounds=c.bounds,
+            action_set=c.action_set,
+            scale_obs=bool(c.scale_obs),
+            cell=float(c.cell),
+            width=float(c.width),
+            height=float(c.height),
+            target=jnp.array(on_map(c.target, "target"), jnp.int32),
             obstacles=jnp.array(
-                [on_map(o, f"obstacles[{i}]") for i, o in enumerate(obstacles)], jnp.int32
+                [on_map(o, f"obstacles[{i}]") for i, o in enumerate(c.obstacles)], jnp.int32
             ),
             start=jnp.array([on_map(s, f"start[{i}]") for i, s in enumerate(start)], jnp.int32),
-            reach_q=_squared_threshold(reach_radius, cell, scale=2),
-            sep_q=_squared_threshold(max_separation, cell),
-            obstacle_q=_squared_threshold(obstacle_radius, cell),
-            reach_radius=float(reach_radius),
-            success_reward=float(success_reward),
-            shaping_scale=float(shaping_scale),
-            separation_scale=float(separation_scale),
-            obstacle_penalty=float(obstacle_penalty),
-            out_of_map_penalty=float(out_of_map_penalty),
-            slip=float(slip),
-            discount=float(discount),
+            reach_q=_squared_threshold(c.reach_radius, c.cell, scale=2),
+            sep_q=_squared_threshold(c.max_separation, c.cell),
+            obstacle_q=_squared_threshold(c.obstacle_radius, c.cell),
+            reach_radius=float(c.reach_radius),
+            success_reward=float(c.success_reward),
+            shaping_scale=float(c.shaping_scale),
+            separation_scale=float(c.separation_scale),
+            obstacle_penalty=float(c.obstacle_penalty),
+            out_of_map_penalty=float(c.out_of_map_penalty),
+            slip=float(c.slip),
+            discount=float(c.discount),
             max_steps=int(max_steps),
         )
 
@@ -299,10 +337,14 @@ def _separation_penalty(next_cells: jax.Array, params: EnvParams) -> jax.Array:
     return jnp.where(sep2 > params.sep_q, -params.separation_scale * separation, 0.0)
 
 
+def on_obstacle(cells: jax.Array, params: EnvParams) -> jax.Array:
+    """`[]` bool: some robot is within the obstacle radius of some obstacle."""
+    delta = cells[:, None, :] - params.obstacles[None, :, :]  # (2, K, 2)
+    return jnp.any(jnp.sum(delta * delta, axis=-1) <= params.obstacle_q)
+
+
 def _obstacle_penalty(next_cells: jax.Array, params: EnvParams) -> jax.Array:
-    delta = next_cells[:, None, :] - params.obstacles[None, :, :]  # (2, K, 2)
-    hit = jnp.any(jnp.sum(delta * delta, axis=-1) <= params.obstacle_q)
-    return jnp.where(hit, -params.obstacle_penalty, 0.0)
+    return jnp.where(on_obstacle(next_cells, params), -params.obstacle_penalty, 0.0)
 
 
 def _out_of_map_penalty(next_cells: jax.Array, params: EnvParams) -> jax.Array:
@@ -353,6 +395,68 @@ def transition(
     return next_cells, terms["reward"], terms["success"]
 
 
+# ---------------------------------------------------------------------- start checks
+
+
+def valid_start(cells: jax.Array, params: EnvParams) -> jax.Array:
+    """`[]` bool: whether ``cells`` count as a start when a policy is measured from every
+    state: no obstacle or separation penalty there, and not already a success.
+
+    Args:
+      cells: `[2, 2]` int32 lattice cells (vmap it over a batch).
+    """
+    terms = reward_terms(cells, cells, params)
+    return (terms["obstacle"] == 0) & (terms["separation"] == 0) & ~terms["success"]
+
+
+def steps_to_reach(params: EnvParams) -> int:
+    """A lower bound on the steps from ``params.start`` to a success (host, exact).
+
+    A step moves each robot by at most one cell (L1), so the doubled midpoint
+    ``c1 + c2`` by at most 2 with joint actions and 1 with reduced ones (one robot
+    moves), and a success needs ``|c1 + c2 - 2 target|^2 <= reach_q``. Obstacles and
+    separation are penalties, not walls, so no start is cut off from the target: only a
+    step limit shorter than this bound makes every episode fail.
+    """
+    r = math.isqrt(int(params.reach_q))
+    ux, uy = np.meshgrid(np.arange(-r, r + 1), np.arange(-r, r + 1), indexing="ij")
+    inside = ux**2 + uy**2 <= int(params.reach_q)
+    offset = np.asarray(params.start).sum(0) - 2 * np.asarray(params.target)
+    l1 = np.abs(offset[0] - ux) + np.abs(offset[1] - uy)
+    per_step = 2 if params.action_set == "joint" else 1
+    return int(-(-int(l1[inside].min()) // per_step))
+
+
+def target_reachable(params: EnvParams) -> bool:
+    """Whether some on-map midpoint lies within the reach radius of the target (host)."""
+    # Doubled midpoints c1 + c2 cover every integer in [0, 2(n-1)] per axis.
+    sx = np.arange(2 * params.nx - 1) - 2 * int(params.target[0])
+    sy = np.arange(2 * params.ny - 1) - 2 * int(params.target[1])
+    return bool((sx[:, None] ** 2 + sy[None, :] ** 2 <= int(params.reach_q)).any())
+
+
+def check_start(params: EnvParams) -> None:
+    """Raise ``ValueError`` when an episode from ``params.start`` is degenerate or can
+    never succeed within ``params.max_steps`` (host; ``EnvParams.create`` does not call it).
+
+    The message starts with the field it is about (``start``, ``target`` or
+    ``max_steps``) and a colon, and names other fields by their ``EnvParams.create`` names.
+    """
+    start = jnp.asarray(params.start, jnp.int32)
+    if bool(on_obstacle(start, params)):
+        raise ValueError("start: a robot starts on an obstacle")
+    if bool(is_success(start, params)):
+        raise ValueError("start: already within reach_radius of target")
+    if not target_reachable(params):
+        raise ValueError("target: no pair of on-map cells puts the robots' midpoint in reach")
+    steps = steps_to_reach(params)
+    if steps > int(params.max_steps):
+        raise ValueError(
+            f"max_steps: {int(params.max_steps)} steps cannot reach target from start "
+            f"(at least {steps} needed)"
+        )
+
+
 # ----------------------------------------------------------------------- observation
 
 
@@ -398,7 +502,7 @@ def _executed_action(key: chex.PRNGKey, action: jax.Array, params: EnvParams) ->
     One ``jax.random.bits`` call draws the three words it needs. Not ``carryjax.rng``:
     the environment is also stepped over thousands of episodes at once, and there XLA
     would compute a straight-line hash again in each fused consumer of the words, where
-    JAX's own threefry loop computes them once (1.6x more env steps/s at 16,384)."""
+    JAX's own threefry loop computes them once."""
     words = jax.random.bits(key, (3,), jnp.uint32)
     return rng.replace_uniformly(words, params.slip, action, params.n_actions)
 

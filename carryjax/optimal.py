@@ -14,14 +14,17 @@ is ignored: this is the infinite-horizon discounted optimum.
 
 from __future__ import annotations
 
+import dataclasses
+from collections.abc import Callable
 from functools import partial
 from typing import NamedTuple
 
 import chex
 import jax
 import jax.numpy as jnp
+import numpy as np
 
-from carryjax import env as E
+from carryjax import env
 
 
 class Solution(NamedTuple):
@@ -33,34 +36,39 @@ class Solution(NamedTuple):
 
 class Rollout(NamedTuple):
     cells: jax.Array  # (T + 1, 2, 2) int32 path, padded with the final cells
-    actions: jax.Array  # (T,) int32 greedy actions, -1 after the end
+    actions: jax.Array  # (T,) int32 the policy's actions, -1 after the end
     rewards: jax.Array  # (T,) float32, 0 after the end
     steps: jax.Array  # () int32 steps to success, -1 if not reached within T
     discounted_return: jax.Array  # () float32
 
+    @property
+    def success(self) -> jax.Array:
+        """`[]` bool: the rollout reached a success within its horizon."""
+        return self.steps >= 0
 
-def all_cells(params: E.EnvParams) -> jax.Array:
+
+def all_cells(params: env.EnvParams) -> jax.Array:
     """`[S, 2, 2]` int32 cells of every clamped lattice state, in ``lattice_shape`` order."""
     axes = [jnp.arange(n, dtype=jnp.int32) for n in params.lattice_shape]
     grid = jnp.stack(jnp.meshgrid(*axes, indexing="ij"), axis=-1)  # (nx, ny, nx, ny, 4)
     return grid.reshape(-1, 2, 2)
 
 
-def state_index(cells: jax.Array, params: E.EnvParams) -> jax.Array:
+def state_index(cells: jax.Array, params: env.EnvParams) -> jax.Array:
     """Flat index into a ``lattice_shape`` table for `[..., 2, 2]` cells (on the map)."""
     nx, ny = params.nx, params.ny
     c = cells.astype(jnp.int32)
     return ((c[..., 0, 0] * ny + c[..., 0, 1]) * nx + c[..., 1, 0]) * ny + c[..., 1, 1]
 
 
-def lookup(table: jax.Array, cells: jax.Array, params: E.EnvParams) -> jax.Array:
+def lookup(table: jax.Array, cells: jax.Array, params: env.EnvParams) -> jax.Array:
     """``table[cx1, cy1, cx2, cy2]`` for `[..., 2, 2]` cells; NaN where a robot is off the map.
 
     Args:
       table: `[nx, ny, nx, ny, ...]` values over clamped states.
       cells: `[..., 2, 2]` int cells (penalty-mode cells may be off the map).
     """
-    on_map = jnp.all(E._on_map(cells, params), axis=-1)
+    on_map = jnp.all(env._on_map(cells, params), axis=-1)
     hi = jnp.array([params.nx - 1, params.ny - 1], jnp.int32)
     flat = table.reshape((-1,) + table.shape[4:])
     values = flat[state_index(jnp.clip(cells, 0, hi), params)]
@@ -68,23 +76,23 @@ def lookup(table: jax.Array, cells: jax.Array, params: E.EnvParams) -> jax.Array
     return jnp.where(mask, values, jnp.nan)
 
 
-def _tabulate(params: E.EnvParams) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
+def _tabulate(params: env.EnvParams) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
     """Every (state, action) outcome: next index, reward, terminated `[S, A]`; terminal `[S]`."""
     cells = all_cells(params)
     actions = jnp.arange(params.n_actions)
-    outcome = jax.vmap(jax.vmap(E.transition, (None, 0, None)), (0, None, None))
+    outcome = jax.vmap(jax.vmap(env.transition, (None, 0, None)), (0, None, None))
     next_cells, reward, terminated = outcome(cells, actions, params)  # (S, A, ...)
-    terminal = jax.vmap(E.is_success, (0, None))(cells, params)
+    terminal = jax.vmap(env.is_success, (0, None))(cells, params)
     return state_index(next_cells, params), reward, terminated, terminal
 
 
-def _clamped(params: E.EnvParams) -> E.EnvParams:
+def _clamped(params: env.EnvParams) -> env.EnvParams:
     """The solver works on the clamped lattice (see ``solve``)."""
     return params if params.bounds == "clamp" else params.replace(bounds="clamp")
 
 
 @partial(jax.jit, static_argnames=("max_iters",))
-def _solve(params: E.EnvParams, tol: jax.Array, max_iters: int) -> Solution:
+def _solve(params: env.EnvParams, tol: jax.Array, max_iters: int) -> Solution:
     next_idx, reward, terminated, terminal = _tabulate(params)
     continues = params.discount * (1.0 - terminated.astype(jnp.float32))  # (S, A)
 
@@ -113,7 +121,7 @@ def _solve(params: E.EnvParams, tol: jax.Array, max_iters: int) -> Solution:
     )
 
 
-def solve(params: E.EnvParams, tol: float = 1e-3, max_iters: int = 5_000) -> Solution:
+def solve(params: env.EnvParams, tol: float = 1e-3, max_iters: int = 5_000) -> Solution:
     """Value iteration to a Bellman residual below ``tol`` (map reward units).
 
     The error of ``v`` against the true V* is at most ``residual * gamma / (1 - gamma)``
@@ -132,30 +140,72 @@ def solve(params: E.EnvParams, tol: float = 1e-3, max_iters: int = 5_000) -> Sol
     return _solve(_clamped(params), jnp.float32(tol), int(max_iters))
 
 
-def value_at_start(solution: Solution, params: E.EnvParams) -> jax.Array:
+_SOLUTIONS: dict[tuple, Solution] = {}
+
+
+def _geometry_key(params: env.EnvParams, tol: float, max_iters: int) -> tuple:
+    """What ``solve`` depends on: the clamped params' static fields but ``scale_obs``,
+    and the bytes of every traced leaf but ``start`` and ``max_steps``."""
+    key: list = [float(tol), int(max_iters)]
+    for f in dataclasses.fields(params):
+        if f.name in ("scale_obs", "start", "max_steps"):
+            continue
+        value = getattr(params, f.name)
+        if f.metadata.get("pytree_node", True):
+            a = np.asarray(value)
+            value = (a.dtype.str, a.shape, a.tobytes())
+        key.append((f.name, value))
+    return tuple(key)
+
+
+def solution(params: env.EnvParams, tol: float = 1e-3, max_iters: int = 5_000) -> Solution:
+    """``solve(params, tol, max_iters)``, cached per geometry (host; not under ``jit``).
+
+    Parameters that differ only in ``scale_obs``, ``start``, ``max_steps`` or ``bounds``
+    (solved on the clamped lattice) share one ``Solution``: none of them changes V*, so
+    many runs and stages share a solve.
+    """
+    params = _clamped(params)
+    key = _geometry_key(params, tol, max_iters)
+    if key not in _SOLUTIONS:
+        _SOLUTIONS[key] = solve(params.replace(scale_obs=True), tol, max_iters)
+    return _SOLUTIONS[key]
+
+
+def value_at_start(solution: Solution, params: env.EnvParams) -> jax.Array:
     """`[]` V* at the task's start cells."""
     return lookup(solution.v, jnp.asarray(params.start), _clamped(params))
 
 
-@partial(jax.jit, static_argnames=("horizon",))
-def greedy_rollout(
-    q: jax.Array, params: E.EnvParams, start: jax.Array | None = None, horizon: int = 200
+def rollout(
+    policy: Callable[[jax.Array], jax.Array],
+    start: jax.Array,
+    params: env.EnvParams,
+    horizon: int,
 ) -> Rollout:
-    """Follow ``argmax_a q`` deterministically (no slip) from ``start`` for up to ``horizon`` steps.
+    """Follow ``policy`` deterministically (no slip) from ``start`` for ``horizon`` steps.
+
+    Pure and traceable: jit or vmap it (over starts) in the caller. The path stops at the
+    first success; later steps repeat its cells, record action -1 and reward 0. The
+    return is ``sum_t gamma^t r_t`` over the steps taken.
 
     Args:
-      q: `[nx, ny, nx, ny, A]` action values, e.g. ``Solution.q``.
-      start: `[2, 2]` start cells; the task's start by default.
+      policy: `[2, 2]` int32 cells -> `[]` int32 action in ``[0, params.n_actions)``.
+      start: `[2, 2]` int start cells.
+      params: the environment; its bounds mode is used as given (clamp it for a table
+        policy over the lattice).
+      horizon: static number of steps.
+
+    Returns:
+      ``Rollout``; ``steps`` is 0 from a start that is already a success.
     """
-    params = _clamped(params)
-    cells0 = jnp.asarray(params.start if start is None else start, jnp.int32)
+    cells0 = jnp.asarray(start, jnp.int32)
     chex.assert_shape(cells0, (2, 2))
-    flat_q = q.reshape(-1, q.shape[-1])
 
     def body(carry, _):
         cells, done, t, ret, disc, steps = carry
-        action = jnp.argmax(flat_q[state_index(cells, params)]).astype(jnp.int32)
-        next_cells, reward, terminated = E.transition(cells, action, params)
+        action = policy(cells)
+        next_cells, reward, terminated = env.transition(cells, action, params)
         live = ~done
         new_cells = jnp.where(live, next_cells, cells)
         reward = jnp.where(live, reward, 0.0)
@@ -164,7 +214,7 @@ def greedy_rollout(
         carry = (new_cells, done | terminated, t + 1, ret, disc * params.discount, steps)
         return carry, (new_cells, jnp.where(live, action, -1), reward)
 
-    done0 = E.is_success(cells0, params)
+    done0 = env.is_success(cells0, params)
     init = (cells0, done0, jnp.int32(0), jnp.float32(0), jnp.float32(1), jnp.int32(-1))
     (_, _, _, ret, _, steps), (path, actions, rewards) = jax.lax.scan(
         body, init, None, length=horizon
@@ -177,3 +227,22 @@ def greedy_rollout(
         steps=steps,
         discounted_return=ret,
     )
+
+
+@partial(jax.jit, static_argnames=("horizon",))
+def greedy_rollout(
+    q: jax.Array, params: env.EnvParams, start: jax.Array | None = None, horizon: int = 200
+) -> Rollout:
+    """``rollout`` of ``argmax_a q`` on the clamped lattice from ``start`` (no slip).
+
+    Args:
+      q: `[nx, ny, nx, ny, A]` action values, e.g. ``Solution.q``.
+      start: `[2, 2]` start cells; the task's start by default.
+    """
+    params = _clamped(params)
+    flat_q = q.reshape(-1, q.shape[-1])
+
+    def policy(cells: jax.Array) -> jax.Array:
+        return jnp.argmax(flat_q[state_index(cells, params)]).astype(jnp.int32)
+
+    return rollout(policy, params.start if start is None else start, params, horizon)
