@@ -187,7 +187,8 @@ def rollout(
 
     Pure and traceable: jit or vmap it (over starts) in the caller. The path stops at the
     first success; later steps repeat its cells, record action -1 and reward 0. The
-    return is ``sum_t gamma^t r_t`` over the steps taken.
+    return is ``sum_t gamma^t r_t`` over the steps taken, in float32 with each product
+    and each sum rounded (no fused multiply-add).
 
     Args:
       policy: `[2, 2]` int32 cells -> `[]` int32 action in ``[0, params.n_actions)``.
@@ -208,8 +209,10 @@ def rollout(
         next_cells, reward, terminated = env.transition(cells, action, params)
         live = ~done
         new_cells = jnp.where(live, next_cells, cells)
+        # The select between product and sum keeps XLA from fusing them into one
+        # rounding (an FMA): each term is rounded to float32, then added.
+        ret = ret + jnp.where(live, disc * reward, 0.0)
         reward = jnp.where(live, reward, 0.0)
-        ret = ret + disc * reward
         steps = jnp.where(live & terminated, t + 1, steps)
         carry = (new_cells, done | terminated, t + 1, ret, disc * params.discount, steps)
         return carry, (new_cells, jnp.where(live, action, -1), reward)

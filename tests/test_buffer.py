@@ -6,10 +6,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from carryjax import buffer as buf
+from carryjax import buffer
 
 
-def make_batch(ids, terminated=None) -> buf.Transition:
+def make_batch(ids, terminated=None) -> buffer.Transition:
     """Transitions in storage dtypes whose every field derives from an integer id.
 
     The id is the reward; any leading shape works. ``check_rows`` recovers the id and
@@ -20,7 +20,7 @@ def make_batch(ids, terminated=None) -> buf.Transition:
     cells = np.broadcast_to((ids % 43 - 14)[..., None, None], (*ids.shape, 2, 2))
     if terminated is None:
         terminated = np.zeros(ids.shape, bool)
-    return buf.Transition(
+    return buffer.Transition(
         cells=cells.astype(np.int8),
         action=(ids % 25).astype(np.int8),
         reward=ids.astype(np.float32),
@@ -29,7 +29,7 @@ def make_batch(ids, terminated=None) -> buf.Transition:
     )
 
 
-def check_rows(batch: buf.Transition) -> None:
+def check_rows(batch: buffer.Transition) -> None:
     ids = np.asarray(batch.reward).astype(np.int64)
     cells = np.broadcast_to((ids % 43 - 14)[..., None, None], (*ids.shape, 2, 2))
     np.testing.assert_array_equal(batch.cells, cells)
@@ -38,13 +38,13 @@ def check_rows(batch: buf.Transition) -> None:
 
 
 # The sampling tests share one buffer shape so that they share compiled programs.
-SAMPLER = buf.make_buffer(capacity=100, batch_size=50)
+SAMPLER = buffer.make_buffer(capacity=100, batch_size=50)
 N_KEYS = 200  # 200 minibatches of 50: 10,000 sampled rows
 _add_one = jax.jit(SAMPLER.add)
 _sample_many = jax.jit(jax.vmap(SAMPLER.sample, in_axes=(None, 0, None)))
 
 
-def fill(ids, terminated=None, state: buf.BufferState | None = None) -> buf.BufferState:
+def fill(ids, terminated=None, state: buffer.BufferState | None = None) -> buffer.BufferState:
     """``SAMPLER`` state after adding ``ids`` one row at a time (one compiled add)."""
     state = SAMPLER.init() if state is None else state
     batch = make_batch(ids, terminated)
@@ -53,7 +53,7 @@ def fill(ids, terminated=None, state: buf.BufferState | None = None) -> buf.Buff
     return state
 
 
-def sample_many(state: buf.BufferState, revised: bool, seed: int = 0) -> buf.Transition:
+def sample_many(state: buffer.BufferState, revised: bool, seed: int = 0) -> buffer.Transition:
     """``N_KEYS`` minibatches from one ``SAMPLER`` state: leaves `[N_KEYS, 50, ...]`."""
     keys = jax.random.split(jax.random.key(seed), N_KEYS)
     # revised is traced: both arms run the same compiled program.
@@ -61,9 +61,9 @@ def sample_many(state: buf.BufferState, revised: bool, seed: int = 0) -> buf.Tra
 
 
 def test_add__ring_wraps_keeping_last_capacity_single_rows():
-    buffer = buf.make_buffer(capacity=5, batch_size=2)
-    state = buffer.init()
-    add = jax.jit(buffer.add)
+    replay = buffer.make_buffer(capacity=5, batch_size=2)
+    state = replay.init()
+    add = jax.jit(replay.add)
     for i in range(7):
         state = add(state, make_batch([10 + i]))
     # Rows 5 and 6 overwrote slots 0 and 1, the two oldest.
@@ -74,21 +74,21 @@ def test_add__ring_wraps_keeping_last_capacity_single_rows():
 
 
 def test_add__batch_across_wrap_boundary():
-    buffer = buf.make_buffer(capacity=5, batch_size=2)
-    state = buffer.add(buffer.init(), make_batch([1, 2, 3]))
+    replay = buffer.make_buffer(capacity=5, batch_size=2)
+    state = replay.add(replay.init(), make_batch([1, 2, 3]))
     assert (int(state.pos), int(state.size)) == (3, 3)
-    state = buffer.add(state, make_batch([4, 5, 6]))
+    state = replay.add(state, make_batch([4, 5, 6]))
     np.testing.assert_array_equal(state.data.reward, [6, 2, 3, 4, 5])
     assert (int(state.pos), int(state.size)) == (1, 5)
-    state = buffer.add(state, make_batch([7, 8, 9]))
+    state = replay.add(state, make_batch([7, 8, 9]))
     np.testing.assert_array_equal(state.data.reward, [6, 7, 8, 9, 5])
     assert (int(state.pos), int(state.size)) == (4, 5)
 
 
 def test_add__batch_larger_than_capacity_raises():
-    buffer = buf.make_buffer(capacity=3, batch_size=1)
+    replay = buffer.make_buffer(capacity=3, batch_size=1)
     with pytest.raises(ValueError, match="capacity"):
-        buffer.add(buffer.init(), make_batch([1, 2, 3, 4]))
+        replay.add(replay.init(), make_batch([1, 2, 3, 4]))
 
 
 def test_sample__only_filled_slots_and_every_one_appears():
@@ -141,16 +141,16 @@ def test_sample__revised_before_first_success_is_plain_uniform():
 
 
 def test_add__copies_every_success_at_non_adjacent_rows():
-    buffer = buf.make_buffer(capacity=20, batch_size=4, success_capacity=8)
+    replay = buffer.make_buffer(capacity=20, batch_size=4, success_capacity=8)
     ids = np.arange(1, 9)
-    state = buffer.add(buffer.init(), make_batch(ids, np.isin(ids, [2, 5, 7])))
+    state = replay.add(replay.init(), make_batch(ids, np.isin(ids, [2, 5, 7])))
     assert (int(state.success_size), int(state.success_pos)) == (3, 3)
     np.testing.assert_array_equal(state.success.reward[:3], [2, 5, 7])
     # Non-success rows are not written anywhere in the success ring.
     np.testing.assert_array_equal(state.success.reward[3:], 0)
     assert not np.asarray(state.success.terminated[3:]).any()
     ids = np.arange(9, 13)
-    state = buffer.add(state, make_batch(ids, np.isin(ids, [9, 12])))
+    state = replay.add(state, make_batch(ids, np.isin(ids, [9, 12])))
     np.testing.assert_array_equal(state.success.reward[:5], [2, 5, 7, 9, 12])
     assert (int(state.success_size), int(state.success_pos)) == (5, 5)
     assert np.asarray(state.success.terminated[:5]).all()
@@ -158,22 +158,22 @@ def test_add__copies_every_success_at_non_adjacent_rows():
 
 
 def test_add__success_ring_wraps():
-    buffer = buf.make_buffer(capacity=20, batch_size=4, success_capacity=3)
-    state = buffer.init()
+    replay = buffer.make_buffer(capacity=20, batch_size=4, success_capacity=3)
+    state = replay.init()
     for start in (1, 5, 9):
         ids = np.arange(start, start + 4)
-        state = buffer.add(state, make_batch(ids, ids % 2 == 0))  # two successes each
+        state = replay.add(state, make_batch(ids, ids % 2 == 0))  # two successes each
     # Successes in order: 2 4 | 6 8 | 10 12 go to slots 0 1 | 2 0 | 1 2: the last three.
     np.testing.assert_array_equal(state.success.reward, [8, 10, 12])
     assert (int(state.success_size), int(state.success_pos)) == (3, 0)
 
 
 def test_add__more_successes_than_success_capacity_keeps_the_last():
-    buffer = buf.make_buffer(capacity=20, batch_size=4, success_capacity=4)
-    state = buffer.add(buffer.init(), make_batch([1]))
-    state = buffer.add(state, make_batch([1]))  # the main ring moves on, the success ring not
+    replay = buffer.make_buffer(capacity=20, batch_size=4, success_capacity=4)
+    state = replay.add(replay.init(), make_batch([1]))
+    state = replay.add(state, make_batch([1]))  # the main ring moves on, the success ring not
     ids = np.arange(1, 11)
-    state = buffer.add(state, make_batch(ids, ids >= 4))  # 7 successes: 4..10
+    state = replay.add(state, make_batch(ids, ids >= 4))  # 7 successes: 4..10
     assert (int(state.success_size), int(state.success_pos)) == (4, 3)
     # Slots 0..3 received successes 4 5 6 7, then 8 9 10 overwrote slots 0..2.
     np.testing.assert_array_equal(state.success.reward, [8, 9, 10, 7])
@@ -183,7 +183,7 @@ def test_clear__empties_and_later_samples_only_new_data():
     ids = np.arange(1, 31)
     state = fill(ids, ids % 3 == 0)
     assert bool(SAMPLER.can_sample(state))
-    state = buf.clear(state)
+    state = buffer.clear(state)
     assert not bool(SAMPLER.can_sample(state))
     assert (int(state.size), int(state.pos)) == (0, 0)
     assert (int(state.success_size), int(state.success_pos)) == (0, 0)
@@ -196,26 +196,26 @@ def test_clear__empties_and_later_samples_only_new_data():
 
 
 def test_sample__empty_buffer_gives_zero_rows():
-    state = buf.clear(fill([5, 6], [True, False]))
+    state = buffer.clear(fill([5, 6], [True, False]))
     batch = sample_many(state, revised=True)
     chex.assert_trees_all_equal(batch, jax.tree.map(lambda x: np.zeros_like(x), batch))
 
 
 def test_can_sample__false_until_min_size():
-    buffer = buf.make_buffer(capacity=10, batch_size=4, min_size=3)
-    state = buffer.init()
+    replay = buffer.make_buffer(capacity=10, batch_size=4, min_size=3)
+    state = replay.init()
     seen = []
     for i in range(4):
-        seen.append(bool(buffer.can_sample(state)))
-        state = buffer.add(state, make_batch([i + 1]))
+        seen.append(bool(replay.can_sample(state)))
+        state = replay.add(state, make_batch([i + 1]))
     assert seen == [False, False, False, True]
 
 
 def test_vmap__sampled_shapes_and_dtypes_over_four_runs():
     n_runs, n_envs, batch_size = 4, 3, 50
-    buffer = buf.make_buffer(capacity=200, batch_size=batch_size)
-    state = jax.vmap(lambda _: buffer.init())(jnp.arange(n_runs))
-    add = jax.jit(jax.vmap(buffer.add))
+    replay = buffer.make_buffer(capacity=200, batch_size=batch_size)
+    state = jax.vmap(lambda _: replay.init())(jnp.arange(n_runs))
+    add = jax.jit(jax.vmap(replay.add))
     runs = np.arange(n_runs)[:, None]
     for step in range(10):
         ids = 1000 * runs + 10 * step + np.arange(n_envs) + 1  # (runs, envs)
@@ -227,7 +227,7 @@ def test_vmap__sampled_shapes_and_dtypes_over_four_runs():
 
     keys = jax.random.split(jax.random.key(1), n_runs)
     revised = jnp.array([True, False, True, False])
-    batch = jax.jit(jax.vmap(buffer.sample))(state, keys, revised)
+    batch = jax.jit(jax.vmap(replay.sample))(state, keys, revised)
     chex.assert_shape(batch.cells, (n_runs, batch_size, 2, 2))
     chex.assert_shape(batch.action, (n_runs, batch_size))
     chex.assert_shape(batch.reward, (n_runs, batch_size))
@@ -251,9 +251,9 @@ def test_jit__one_trace_serves_both_sampling_arms_and_matches_vmap():
         for k in (0, 5):
             one = sample(state, keys[k], jnp.asarray(revised))
             chex.assert_trees_all_equal(one, jax.tree.map(lambda x, k=k: x[k], many))
-    buffer = buf.make_buffer(capacity=10, batch_size=2)
-    add = jax.jit(chex.assert_max_traces(buffer.add, n=1))
-    state = buffer.init()
+    replay = buffer.make_buffer(capacity=10, batch_size=2)
+    add = jax.jit(chex.assert_max_traces(replay.add, n=1))
+    state = replay.init()
     for start in (1, 4, 7, 10):
         state = add(state, make_batch(np.arange(start, start + 3)))
     assert (int(state.size), int(state.pos)) == (10, 2)
@@ -284,7 +284,7 @@ def test_sample__same_key_identical_different_keys_differ():
 )
 def test_make_buffer__bad_argument_raises_naming_it(kwargs, name):
     with pytest.raises(ValueError, match=rf"^{name}\b") as info:
-        buf.make_buffer(**kwargs)
+        buffer.make_buffer(**kwargs)
     assert "\n" not in str(info.value)
 
 
@@ -300,17 +300,17 @@ def test_make_buffer__bad_argument_raises_naming_it(kwargs, name):
     ],
 )
 def test_add__wrong_trailing_shape_or_dtype_raises(field, shape, dtype):
-    buffer = buf.make_buffer(capacity=10, batch_size=2)
+    replay = buffer.make_buffer(capacity=10, batch_size=2)
     batch = make_batch([1, 2])._replace(**{field: jnp.zeros(shape, dtype)})
     with pytest.raises(AssertionError):
-        buffer.add(buffer.init(), batch)
+        replay.add(replay.init(), batch)
 
 
 def test_to_transition__casts_to_compact_dtypes_and_keeps_batch_dims():
     cells = jnp.array([[[-14, 28], [0, 5]]] * 6, jnp.int32).reshape(2, 3, 2, 2)
-    t = buf.to_transition(cells, jnp.full((2, 3), 24), jnp.ones((2, 3)), cells, jnp.ones((2, 3)))
+    t = buffer.to_transition(cells, jnp.full((2, 3), 24), jnp.ones((2, 3)), cells, jnp.ones((2, 3)))
     chex.assert_type(list(t), [jnp.int8, jnp.int8, jnp.float32, jnp.int8, jnp.bool_])
     chex.assert_shape([t.cells, t.next_cells], (2, 3, 2, 2))
     np.testing.assert_array_equal(t.cells, cells)  # the extreme penalty-mode cells survive
     with pytest.raises(AssertionError):
-        buf.to_transition(cells[..., :1], jnp.zeros((2, 3)), 0.0, cells, jnp.zeros((2, 3)))
+        buffer.to_transition(cells[..., :1], jnp.zeros((2, 3)), 0.0, cells, jnp.zeros((2, 3)))

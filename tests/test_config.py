@@ -3,11 +3,12 @@ line that names the full dotted key the user wrote (``dqn.lrr``, not ``lrr``).""
 
 from __future__ import annotations
 
+import dataclasses
 import re
 
 import pytest
 
-from carryjax import config as C
+from carryjax import config, env
 
 
 def names_key(message: str, key: str) -> bool:
@@ -81,8 +82,8 @@ BAD_OVERRIDES = [
 
 @pytest.mark.parametrize(("overrides", "key", "phrase"), BAD_OVERRIDES)
 def test_apply_overrides__bad_value_raises_one_line_naming_the_key(overrides, key, phrase):
-    with pytest.raises(C.ConfigError) as info:
-        C.apply_overrides(C.TrainConfig(), overrides)
+    with pytest.raises(config.ConfigError) as info:
+        config.apply_overrides(config.TrainConfig(), overrides)
     message = str(info.value)
     assert "\n" not in message
     assert names_key(message, key), f"{message!r} does not name {key!r}"
@@ -92,19 +93,19 @@ def test_apply_overrides__bad_value_raises_one_line_naming_the_key(overrides, ke
 def test_apply_overrides__errors_are_value_errors():
     # Callers that catch ValueError (argument checks everywhere) also catch ConfigError.
     with pytest.raises(ValueError):
-        C.apply_overrides(C.TrainConfig(), ["dqn.lr=0"])
+        config.apply_overrides(config.TrainConfig(), ["dqn.lr=0"])
 
 
 def test_apply_overrides__nested_dict_unknown_key_names_full_path():
-    with pytest.raises(C.ConfigError) as info:
-        C.apply_overrides(C.TrainConfig(), {"dqn": {"lrr": 1}})
+    with pytest.raises(config.ConfigError) as info:
+        config.apply_overrides(config.TrainConfig(), {"dqn": {"lrr": 1}})
     assert names_key(str(info.value), "dqn.lrr"), str(info.value)
     assert "did you mean 'lr'" in str(info.value)
 
 
 def test_apply_overrides__strings_are_coerced_to_field_types():
-    config = C.apply_overrides(
-        C.TrainConfig(),
+    cfg = config.apply_overrides(
+        config.TrainConfig(),
         [
             "dqn.lr=3e-4",
             "dqn.batch_size=32",
@@ -116,51 +117,53 @@ def test_apply_overrides__strings_are_coerced_to_field_types():
             "hard.start=((2.0, 4.0), (2.5, 4.0))",
         ],
     )
-    assert config.dqn.lr == 3e-4 and type(config.dqn.lr) is float
-    assert config.dqn.batch_size == 32 and type(config.dqn.batch_size) is int
-    assert config.dqn.hidden == (8, 8, 8)
-    assert config.schedule == "curriculum"
-    assert config.stages == (config.easy, config.hard)
-    assert config.total_episodes == 500 + 3_000
-    assert config.env.bounds == "penalty"
-    assert config.env.scale_obs is False
-    assert config.env.target == (5.0, 5.0) and all(type(v) is float for v in config.env.target)
-    assert config.hard.start == ((2.0, 4.0), (2.5, 4.0))
+    assert cfg.dqn.lr == 3e-4 and type(cfg.dqn.lr) is float
+    assert cfg.dqn.batch_size == 32 and type(cfg.dqn.batch_size) is int
+    assert cfg.dqn.hidden == (8, 8, 8)
+    assert cfg.schedule == "curriculum"
+    assert cfg.stages == (cfg.easy, cfg.hard)
+    assert cfg.total_episodes == 500 + 3_000
+    assert cfg.env.bounds == "penalty"
+    assert cfg.env.scale_obs is False
+    assert cfg.env.target == (5.0, 5.0) and all(type(v) is float for v in cfg.env.target)
+    assert cfg.hard.start == ((2.0, 4.0), (2.5, 4.0))
     # Untouched fields keep SPEC.md's defaults.
-    assert config.dqn.capacity == 100_000
-    assert config.easy == C.EASY
+    assert cfg.dqn.capacity == 100_000
+    assert cfg.easy == config.EASY
 
 
 def test_apply_overrides__python_values_and_int_for_float():
-    config = C.apply_overrides(C.TrainConfig(), {"dqn.lr": 1, "env.slip": 0.25})
-    assert config.dqn.lr == 1.0 and type(config.dqn.lr) is float
-    assert config.env.slip == 0.25
+    cfg = config.apply_overrides(config.TrainConfig(), {"dqn.lr": 1, "env.slip": 0.25})
+    assert cfg.dqn.lr == 1.0 and type(cfg.dqn.lr) is float
+    assert cfg.env.slip == 0.25
 
 
 def test_apply_overrides__leaves_the_input_config_unchanged():
-    base = C.TrainConfig()
-    C.apply_overrides(base, ["dqn.lr=0.5", "schedule=easy"])
-    assert base == C.TrainConfig()
+    base = config.TrainConfig()
+    config.apply_overrides(base, ["dqn.lr=0.5", "schedule=easy"])
+    assert base == config.TrainConfig()
     assert base.dqn.lr == 1e-3
 
 
 def test_replace_path__nested_dict_sets_several_keys_of_a_section():
-    config = C.replace_path(C.TrainConfig(), "dqn", {"lr": "3e-4", "batch_size": 32})
-    assert config.dqn.lr == 3e-4
-    assert config.dqn.batch_size == 32
-    assert config.dqn.capacity == 100_000
+    cfg = config.replace_path(config.TrainConfig(), "dqn", {"lr": "3e-4", "batch_size": 32})
+    assert cfg.dqn.lr == 3e-4
+    assert cfg.dqn.batch_size == 32
+    assert cfg.dqn.capacity == 100_000
 
 
 def test_replace_path__dict_with_dotted_keys_reaches_deeper_sections():
-    config = C.replace_path(C.TrainConfig(), "easy", {"episodes": 7, "start": [[2, 5], [2.5, 5]]})
-    assert config.easy.episodes == 7
-    assert config.easy.start == ((2.0, 5.0), (2.5, 5.0))
-    assert config.hard == C.HARD
+    cfg = config.replace_path(
+        config.TrainConfig(), "easy", {"episodes": 7, "start": [[2, 5], [2.5, 5]]}
+    )
+    assert cfg.easy.episodes == 7
+    assert cfg.easy.start == ((2.0, 5.0), (2.5, 5.0))
+    assert cfg.hard == config.HARD
 
 
 def test_defaults_match_spec():
-    config = C.validate(C.TrainConfig())
-    e, d = config.env, config.dqn
+    cfg = config.validate(config.TrainConfig())
+    e, d = cfg.env, cfg.dqn
     assert (e.width, e.height, e.cell, e.target) == (7.0, 7.0, 0.5, (6.0, 6.0))
     assert e.obstacles == ((4.0, 5.0), (3.0, 3.0))
     assert (e.reach_radius, e.max_separation, e.obstacle_radius) == (0.5, 2.0, 0.5)
@@ -168,8 +171,8 @@ def test_defaults_match_spec():
     assert (d.hidden, d.lr, d.batch_size, d.capacity) == ((16, 32), 1e-3, 50, 100_000)
     assert (d.learning_starts, d.eps_start, d.eps_end, d.eps_fraction) == (1_000, 1.0, 0.1, 0.1)
     assert d.sampling == "random"
-    assert config.easy == C.StageConfig(((2.0, 5.0), (3.0, 6.0)), 500, 2_000, 100)
-    assert config.hard == C.StageConfig(((2.0, 4.0), (2.0, 5.0)), 3_000, 10_000, 1_000)
+    assert cfg.easy == config.StageConfig(((2.0, 5.0), (3.0, 6.0)), 500, 2_000, 100)
+    assert cfg.hard == config.StageConfig(((2.0, 4.0), (2.0, 5.0)), 3_000, 10_000, 1_000)
 
 
 @pytest.mark.parametrize(
@@ -177,15 +180,109 @@ def test_defaults_match_spec():
     [("easy", 1, 500), ("hard", 1, 3_000), ("curriculum", 2, 3_500)],
 )
 def test_train_config__schedule_picks_stages(schedule, n_stages, episodes):
-    config = C.TrainConfig(schedule=schedule)
-    assert len(config.stages) == n_stages
-    assert config.total_episodes == episodes
-    assert config.stages[-1] == (C.EASY if schedule == "easy" else C.HARD)
+    cfg = config.TrainConfig(schedule=schedule)
+    assert len(cfg.stages) == n_stages
+    assert cfg.total_episodes == episodes
+    assert cfg.stages[-1] == (config.EASY if schedule == "easy" else config.HARD)
 
 
 def test_env_params__stage_start_and_max_steps_in_cells():
-    params = C.env_params(C.EnvConfig(), C.HARD)
+    params = config.env_params(config.EnvConfig(), config.HARD)
     assert params.start.tolist() == [[4, 8], [4, 10]]
     assert params.target.tolist() == [12, 12]
     assert params.max_steps == 10_000
     assert (params.nx, params.ny) == (15, 15)
+
+
+# ------------------------------------------------------------ single homes, one check
+
+
+def test_env_config__is_the_environments():
+    assert config.EnvConfig is env.EnvConfig
+    assert config.TrainConfig().env == env.EnvConfig()
+
+
+def test_stages__take_start_and_max_steps_from_env_tasks():
+    for stage, name in ((config.EASY, "easy"), (config.HARD, "hard")):
+        assert (stage.start, stage.max_steps) == tuple(env.TASKS[name])
+
+
+def test_train_config__asdict_is_unchanged():
+    # Arm directory names hash this dict: a change renames every stored run.
+    assert dataclasses.asdict(config.TrainConfig()) == {
+        "env": {
+            "width": 7.0,
+            "height": 7.0,
+            "cell": 0.5,
+            "target": (6.0, 6.0),
+            "obstacles": ((4.0, 5.0), (3.0, 3.0)),
+            "reach_radius": 0.5,
+            "max_separation": 2.0,
+            "obstacle_radius": 0.5,
+            "success_reward": 1000.0,
+            "shaping_scale": 100.0,
+            "separation_scale": 2.0,
+            "obstacle_penalty": 1.0,
+            "out_of_map_penalty": 50.0,
+            "slip": 0.0,
+            "discount": 0.98,
+            "bounds": "clamp",
+            "action_set": "joint",
+            "scale_obs": True,
+        },
+        "dqn": {
+            "hidden": (16, 32),
+            "lr": 0.001,
+            "batch_size": 50,
+            "capacity": 100000,
+            "learning_starts": 1000,
+            "eps_start": 1.0,
+            "eps_end": 0.1,
+            "eps_fraction": 0.1,
+            "sampling": "random",
+        },
+        "easy": {
+            "start": ((2.0, 5.0), (3.0, 6.0)),
+            "episodes": 500,
+            "max_steps": 2000,
+            "target_period": 100,
+        },
+        "hard": {
+            "start": ((2.0, 4.0), (2.0, 5.0)),
+            "episodes": 3000,
+            "max_steps": 10000,
+            "target_period": 1000,
+        },
+        "schedule": "hard",
+        "n_envs": 1,
+        "chunk_steps": 5000,
+        "eval_horizon": 200,
+    }
+
+
+def test_validate__checks_an_equal_config_once():
+    cfg = config.TrainConfig(schedule="easy", n_envs=3)
+    config.validate(cfg)
+    before = config._check_once.cache_info()
+    assert config.validate(config.TrainConfig(schedule="easy", n_envs=3)) is not cfg
+    after = config._check_once.cache_info()
+    assert (after.hits, after.misses) == (before.hits + 1, before.misses)
+
+
+def test_validate__an_unhashable_config_is_still_checked():
+    bad = config.TrainConfig(dqn=config.DQNConfig(hidden=[16, 0]))
+    with pytest.raises(config.ConfigError, match="dqn.hidden"):
+        config.validate(bad)
+    ok = config.TrainConfig(dqn=config.DQNConfig(hidden=[16, 32]))
+    assert config.validate(ok) is ok
+
+
+def test_validate__start_errors_name_config_keys():
+    with pytest.raises(config.ConfigError) as info:
+        config.apply_overrides(config.TrainConfig(), ["easy.max_steps=6"])
+    assert str(info.value) == (
+        "easy.max_steps: 6 steps cannot reach env.target from easy.start (at least 7 needed)"
+    )
+    with pytest.raises(config.ConfigError) as info:
+        config.apply_overrides(config.TrainConfig(), ["easy.start=((5.5,6.0),(6.0,6.0))"])
+    assert str(info.value) == "easy.start: already within env.reach_radius of env.target"

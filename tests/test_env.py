@@ -828,3 +828,92 @@ def test_step_autoreset__does_not_reset_a_running_episode():
     assert np.asarray(state.cells).tolist() == [[2, 1], [2, 2]]
     assert int(state.time) == 3
     np.testing.assert_array_equal(np.asarray(obs), np.asarray(info["final_obs"]))
+
+
+# ------------------------------------------------------------ defaults and named tasks
+
+
+def test_env_config__defaults_match_spec():
+    c = env.EnvConfig()
+    assert (c.width, c.height, c.cell, c.target) == (7.0, 7.0, 0.5, (6.0, 6.0))
+    assert c.obstacles == ((4.0, 5.0), (3.0, 3.0))
+    assert (c.reach_radius, c.max_separation, c.obstacle_radius) == (0.5, 2.0, 0.5)
+    assert (c.success_reward, c.shaping_scale, c.separation_scale) == (1000.0, 100.0, 2.0)
+    assert (c.obstacle_penalty, c.out_of_map_penalty) == (1.0, 50.0)
+    assert (c.slip, c.discount, c.bounds, c.action_set, c.scale_obs) == (
+        0.0,
+        0.98,
+        "clamp",
+        "joint",
+        True,
+    )
+
+
+def test_tasks__starts_and_step_limits_match_spec():
+    assert env.TASKS["easy"] == env.Task(start=((2.0, 5.0), (3.0, 6.0)), max_steps=2_000)
+    assert env.TASKS["hard"] == env.Task(start=((2.0, 4.0), (2.0, 5.0)), max_steps=10_000)
+
+
+def test_create__is_from_config_of_the_fields_and_the_task():
+    fields = {"slip": 0.25, "bounds": "penalty", "target": (5.0, 6.0)}
+    made = env.EnvParams.create("hard", **fields)
+    built = env.EnvParams.from_config(
+        env.EnvConfig(**fields), env.TASKS["hard"].start, env.TASKS["hard"].max_steps
+    )
+    assert repr(made) == repr(built)
+    assert repr(env.EnvParams.create()) == repr(
+        env.EnvParams.from_config(env.EnvConfig(), *env.TASKS["easy"])
+    )
+
+
+def test_create__unknown_field_raises_type_error():
+    with pytest.raises(TypeError, match="radius_of_reach"):
+        env.EnvParams.create(radius_of_reach=1.0)
+
+
+# ------------------------------------------------------------------- start checks
+
+
+def test_on_obstacle__within_the_radius_of_any_obstacle():
+    # Obstacles at cells (8, 10) and (6, 6); radius 0.5 map units = 1 cell.
+    assert bool(env.on_obstacle(jnp.array([[8, 11], [0, 0]]), DEFAULT))
+    assert bool(env.on_obstacle(jnp.array([[0, 0], [5, 6]]), DEFAULT))
+    assert not bool(env.on_obstacle(jnp.array([[7, 11], [0, 0]]), DEFAULT))
+
+
+def test_valid_start__is_no_obstacle_no_separation_penalty_and_no_success():
+    nx, ny = NON_SQUARE.nx, NON_SQUARE.ny
+    grid = np.stack(
+        np.meshgrid(np.arange(nx), np.arange(ny), np.arange(nx), np.arange(ny), indexing="ij"),
+        -1,
+    ).reshape(-1, 2, 2)
+    got = np.asarray(jax.jit(jax.vmap(env.valid_start, (0, None)))(grid, NON_SQUARE))
+    # By hand, SPEC's radii in cells: obstacle (2, 12) within 1, separation above 4,
+    # midpoint within 1 of the target (8, 2).
+    obstacle = ((grid - np.array([2, 12])) ** 2).sum(-1).min(-1) <= 1
+    separated = ((grid[:, 0] - grid[:, 1]) ** 2).sum(-1) > 16
+    success = ((grid.sum(1) - 2 * np.array([8, 2])) ** 2).sum(-1) <= 4
+    np.testing.assert_array_equal(got, ~obstacle & ~separated & ~success)
+    assert 0 < got.sum() < len(got)
+
+
+def test_steps_to_reach__lower_bound_per_action_set():
+    assert env.steps_to_reach(env.make_task("easy")) == 7
+    assert env.steps_to_reach(env.make_task("easy", action_set="reduced")) == 14
+    assert env.steps_to_reach(env.make_task("hard")) <= 11  # SPEC: the optimum takes 11
+    assert env.target_reachable(DEFAULT) and env.target_reachable(NON_SQUARE)
+
+
+@pytest.mark.parametrize(
+    ("overrides", "message"),
+    [
+        pytest.param({"start": ((3.0, 3.0), (3.0, 4.0))}, "start: a robot starts", id="obstacle"),
+        pytest.param({"start": ((5.5, 6.0), (6.0, 6.0))}, "start: already within", id="success"),
+        pytest.param({"max_steps": 6}, "max_steps: 6 steps cannot reach target", id="too-short"),
+    ],
+)
+def test_check_start__rejects_a_degenerate_start_naming_the_field(overrides, message):
+    env.check_start(env.make_task("easy"))
+    env.check_start(env.make_task("easy", max_steps=7))
+    with pytest.raises(ValueError, match=message):
+        env.check_start(env.make_task("easy", **overrides))

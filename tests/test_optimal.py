@@ -313,3 +313,102 @@ def test_solve__penalty_params_are_solved_on_the_clamped_lattice():
     assert float(optimal.value_at_start(penalty_sol, penalty)) == float(
         optimal.value_at_start(sol, params)
     )
+
+
+# ------------------------------------------------------------------ cached solution
+
+
+def test_solution__one_solve_per_geometry():
+    params = env.make_task("easy")
+    first = optimal.solution(params)
+    # Start, step limit, observation scaling and bounds mode do not change V*.
+    assert optimal.solution(env.make_task("hard")) is first
+    assert optimal.solution(params.replace(scale_obs=False)) is first
+    assert optimal.solution(env.make_task("easy", bounds="penalty")) is first
+    chex.assert_trees_all_equal(first, optimal.solve(params))
+    # Anything that changes V* gets its own.
+    assert optimal.solution(env.make_task("easy", slip=0.1)) is not first
+    assert optimal.solution(env.make_task("easy", target=(5.5, 6.0))) is not first
+    assert optimal.solution(NON_SQUARE) is not first
+    assert optimal.solution(params, tol=1e-2) is not first
+
+
+# ----------------------------------------------------------------- rollout of a policy
+
+
+def table_policy(actions: jax.Array, params: env.EnvParams):
+    """The policy that looks its action up in a flat `[S]` table."""
+    return lambda cells: actions[optimal.state_index(cells, params)]
+
+
+@pytest.mark.parametrize(("task", "action_set"), [("easy", "joint"), ("hard", "reduced")])
+def test_rollout__of_the_argmax_table_is_greedy_rollout_bit_for_bit(task, action_set):
+    params, sol = solved(task, action_set)
+    table = jnp.argmax(sol.q.reshape(-1, params.n_actions), axis=-1).astype(jnp.int32)
+    run = jax.jit(lambda s: optimal.rollout(table_policy(table, params), s, params, 200))
+    rng = np.random.default_rng(4)
+    starts = [np.asarray(params.start), np.array([[12, 12], [12, 12]])]
+    starts += list(rng.integers(0, 15, (6, 2, 2)))
+    for start in starts:
+        start = jnp.asarray(start, jnp.int32)
+        expected = optimal.greedy_rollout(sol.q, params, start)
+        chex.assert_trees_all_equal(run(start), expected)
+        assert bool(expected.success) == (int(expected.steps) >= 0)
+
+
+def trainer_rollout(policy, start, env_params, horizon):
+    """The trainer's evaluation rollout as it was written before ``optimal.rollout``
+    (train.make_train): discounted return, success, steps."""
+
+    def body(carry, _):
+        cells, done, ret, disc, steps = carry
+        next_cells, reward, terminated = env.transition(cells, policy(cells), env_params)
+        live = ~done
+        ret = ret + jnp.where(live, disc * reward, 0.0)
+        steps = steps + live.astype(jnp.int32)
+        cells = jnp.where(live, next_cells, cells)
+        return (cells, done | terminated, ret, disc * env_params.discount, steps), None
+
+    done0 = env.is_success(start, env_params)
+    init_carry = (start, done0, jnp.float32(0), jnp.float32(1), jnp.int32(0))
+    (_, done, ret, _, steps), _ = jax.lax.scan(body, init_carry, None, length=horizon)
+    return ret, done, jnp.where(done, steps, -1)
+
+
+@pytest.mark.parametrize("bounds", ["clamp", "penalty"])
+def test_rollout__serves_the_trainers_evaluation_bit_for_bit(bounds):
+    # Random policies over many starts, vmapped as the all-starts evaluation is: the
+    # return (accumulated as disc * where(live, r, 0) here, where(live, disc * r, 0)
+    # there), success and steps agree in every bit.
+    params = env.make_task("easy", bounds=bounds, slip=0.1)
+    rng = np.random.default_rng(5)
+    starts = jnp.asarray(rng.integers(0, 15, (512, 2, 2)), jnp.int32)
+    hi = jnp.array([params.nx - 1, params.ny - 1], jnp.int32)
+
+    @jax.jit
+    def both(starts, table):
+        # Penalty-mode cells may leave the map: look the clipped cells up.
+        policy = lambda c: table[optimal.state_index(jnp.clip(c, 0, hi), params)]
+        ours = jax.vmap(lambda s: optimal.rollout(policy, s, params, 60))(starts)
+        theirs = jax.vmap(lambda s: trainer_rollout(policy, s, params, 60))(starts)
+        return (ours.discounted_return, ours.success, ours.steps), theirs
+
+    for seed in range(4):
+        table = jax.random.randint(jax.random.key(seed), (15**4,), 0, params.n_actions)
+        ours, theirs = both(starts, table)
+        for a, b in zip(ours, theirs, strict=True):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+            assert np.asarray(a).tobytes() == np.asarray(b).tobytes()  # -0.0, NaN bits too
+        assert np.asarray(ours[1]).any() and not np.asarray(ours[1]).all()
+
+
+def test_rollout__return_rounds_each_product_and_sum_to_float32():
+    # The float32 sum of gamma^t r_t with every operation rounded, as numpy computes it;
+    # a fused multiply-add would differ in the last bits (the hard start's return does).
+    params, sol = solved("hard")
+    roll = optimal.greedy_rollout(sol.q, params, horizon=200)
+    ret, disc, gamma = np.float32(0), np.float32(1), np.float32(params.discount)
+    for r in np.asarray(roll.rewards, np.float32):
+        ret = np.float32(ret + np.float32(disc * r))
+        disc = np.float32(disc * gamma)
+    assert np.float32(roll.discounted_return).tobytes() == ret.tobytes()
