@@ -258,7 +258,17 @@ def _flax_mlp(n_actions: int):
     return Reference()
 
 
-@pytest.mark.parametrize("batch", [(), (1,), (3,), (50,), (64,), (4, 5)])
+@pytest.mark.parametrize(
+    "batch",
+    [
+        (),
+        (1,),
+        (3,),
+        pytest.param((50,), marks=pytest.mark.slow),
+        (64,),
+        pytest.param((4, 5), marks=pytest.mark.slow),
+    ],
+)
 def test_q_network__same_init_and_forward_bits_as_flax_dense_and_same_gradients(batch):
     net, ref = QNetwork(n_actions=25), _flax_mlp(25)
     x = jnp.zeros((10,))
@@ -276,6 +286,7 @@ def test_q_network__same_init_and_forward_bits_as_flax_dense_and_same_gradients(
     )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("batch", [(), (1,), (50,), (4, 5)])
 def test_q_network__taken_actions_have_the_indexed_values_and_their_gradient_bits(batch):
     # QNetwork(obs, actions) gathers the action's weight column for the input gradient
@@ -337,6 +348,7 @@ def test_pairwise_sum__is_the_tree_of_rows_padded_to_a_power_of_two(n):
     np.testing.assert_array_equal(jax.jit(_pairwise_sum)(jnp.asarray(rows)), tree[0])
 
 
+@pytest.mark.slow
 def test_q_network__a_runs_gradient_has_the_same_bits_at_every_vmap_size():
     # XLA on CPU reduces g.sum(0) over [R, 50, n] in an order that depends on R (the bias
     # gradient of flax's Dense): R = 1, 2 then differ from R >= 3 in the last bits. A run's

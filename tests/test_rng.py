@@ -125,6 +125,7 @@ def test_split__equals_jax_random_split(key, num):
     np.testing.assert_array_equal(got, jax.random.split(key, num))
 
 
+@pytest.mark.slow
 def test_bits_and_split__vmapped_over_keys_and_typed_keys_match_jax():
     keys = jax.random.split(jax.random.PRNGKey(9), 16)
     np.testing.assert_array_equal(
