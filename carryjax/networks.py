@@ -21,7 +21,7 @@ def _pairwise_sum(rows: jax.Array) -> jax.Array:
     until one is left, without the padding: at each level the rows above the largest
     power of two below ``n`` are added to the first rows, and the others pass up as
     they are (``x + 0`` is ``x``, but for the sign of a zero, which Adam's moments do
-    not keep: the same weights; a padded copy cost 4-6 us of a 150 us step)."""
+    not keep: the same weights as summing a padded copy, without making the copy)."""
     while rows.shape[0] > 1:
         n = rows.shape[0]
         half = 1 << ((n - 1).bit_length() - 1)  # the largest power of two below n
@@ -36,8 +36,8 @@ def dense(x: jax.Array, kernel: jax.Array, bias: jax.Array) -> jax.Array:
     The backward pass hands XLA its products in the plain ``[m, k] @ [k, n]`` form, the
     transposes made explicit (an optimisation barrier keeps XLA from folding them back
     into the dot): autodiff's ``x^T g`` contracts both operands over their major axis,
-    which XLA on CPU lowers to a loop of small Eigen products, twice as slow at the
-    paper's sizes. The bias gradient is a pairwise sum (``_pairwise_sum``).
+    which XLA on CPU lowers to a loop of small Eigen products, slower at the paper's
+    sizes. The bias gradient is a pairwise sum (``_pairwise_sum``).
     """
     return x @ kernel + bias
 
@@ -98,9 +98,8 @@ def opaque_relu(x: jax.Array) -> jax.Array:
     is constant, for a forward pass without a gradient (the TD target's).
 
     XLA hands such a pass to YNNPACK as one fusion and materialises each zero operand as
-    a tensor, written afresh every step; an opaque scalar zero is passed as it is. It
-    saves 5.5 of a 160 us training step (8 runs, one core); the online network, whose
-    ReLUs XLA fuses itself, keeps ``nn.relu`` (there it measured 1-4 us slower)."""
+    a tensor, written afresh every step; an opaque scalar zero is passed as it is. The
+    online network, whose ReLUs XLA fuses itself, keeps ``nn.relu``."""
     return jnp.maximum(x, jax.lax.optimization_barrier(jnp.zeros((), x.dtype)))
 
 

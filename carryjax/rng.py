@@ -3,7 +3,7 @@
 JAX's samplers cost the step twice on CPU. ``jax.random.randint`` makes three threefry
 calls (a split and two draws) where ``uniform`` makes one, and XLA lowers each threefry
 call on CPU to a rolled while loop of about sixty small ops that runs op by op, whatever
-the size of its output. A training step made 19 such loops.
+the size of its output.
 
 So the trainer draws with this module (the environment's slip noise aside, see
 ``carryjax.env._executed_action``). ``split`` and ``bits`` compute the very words of
@@ -79,8 +79,7 @@ def _hash_iota(key: jax.Array, n: int) -> tuple[jax.Array, jax.Array]:
 
 def _once(words: jax.Array) -> jax.Array:
     # Integer ops are cheap to XLA, so it fuses the whole hash into each consumer of the
-    # words and computes it again in every one; one array behind a barrier curbs that
-    # (the compiled training step holds 41% fewer of the hash's ops with it).
+    # words and computes it again in every one; one array behind a barrier curbs that.
     return jax.lax.optimization_barrier(words)
 
 
@@ -139,7 +138,7 @@ _UNDER = np.float32(1.0 - 2.0**-20)
 def urem(x: jax.Array, d: jax.Array) -> jax.Array:
     """``x % d`` for uint32 ``x`` and ``d >= 1``: exactly ``jax.lax.rem``, without an
     integer division. XLA on CPU runs a uint32 ``rem`` one lane at a time, a scalar
-    division each, and a minibatch's indices take three each (6 of a 160 us step).
+    division each, and a minibatch's indices take three each.
 
     Twice ``r -= floor(r * (1/d)') * d``, with the float32 reciprocal shrunk by
     ``_UNDER``: the quotient estimate is never too large, so ``r`` stays in ``[0, x]``
@@ -148,8 +147,8 @@ def urem(x: jax.Array, d: jax.Array) -> jax.Array:
     edge words, and divisors up to 2**32 - 1).
 
     A Python or numpy integer ``d`` goes to ``jax.lax.rem``: XLA divides by a constant
-    with a multiply and shifts, cheaper still (an environment step over 16,384
-    episodes, whose slip draws divide by the action count, runs 1.3x faster so)."""
+    with a multiply and shifts, cheaper still (the environment's slip draws divide by
+    the action count so)."""
     x = jnp.asarray(x, jnp.uint32)
     if isinstance(d, (int, np.integer)):
         return jax.lax.rem(x, jnp.uint32(d))
