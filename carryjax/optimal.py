@@ -10,6 +10,10 @@ tabulate every (state, action) outcome once with ``env.transition`` (the same fu
 
 until the Bellman residual ``max_s |V_new(s) - V(s)|`` falls below ``tol``. Truncation
 is ignored: this is the infinite-horizon discounted optimum.
+
+    sol = optimal.solution(params)  # solve, cached per geometry
+    path = optimal.greedy_rollout(sol.q, params)  # a Rollout: cells, actions, steps, ...
+    path = optimal.rollout(policy, start, params, horizon)  # any policy(cells) -> action
 """
 
 from __future__ import annotations
