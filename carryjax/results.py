@@ -1,0 +1,231 @@
+"""Reading a sweep's results: every arm's run.json, results.npz and params.npz.
+
+``load_results(runs/paper)`` reads the directory ``python -m carryjax.sweep`` writes and
+returns one ``ArmData`` per arm, with every seed whose training went non-finite
+(``failed_episode >= 0``) removed and a printed note for each.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from carryjax import config, io, optimal
+
+# The ablations in the paper's order, with each one's arms as the paper lists them.
+ABLATIONS = {
+    "bounds": ("penalty", "clamp"),
+    "sampling": ("random", "revised"),
+    "curriculum": ("curriculum", "normal"),
+    "actions": ("joint", "reduced"),
+    "combined": ("combined",),
+}
+# Arm colours in arm order: matplotlib's tab10 by name, so no module here imports it.
+PALETTE = (
+    "tab:blue",
+    "tab:orange",
+    "tab:green",
+    "tab:red",
+    "tab:purple",
+    "tab:brown",
+    "tab:pink",
+    "tab:gray",
+    "tab:olive",
+    "tab:cyan",
+)
+REQUIRED = (
+    "seeds",
+    "failed_episode",
+    "env_steps",
+    "all_starts_success",
+    "eval_greedy_fraction",
+    "eval_env_steps",
+    "final_greedy_fraction",
+    "final_greedy_success",
+    "final_greedy_steps",
+    "final_optimal_steps",
+    *(
+        f"metrics_{k}"
+        for k in ("discounted_return", "success", "mean_max_q", "mean_overestimation", "env_steps")
+    ),
+)
+
+
+class MissingResults(RuntimeError):
+    """The results directory is missing or incomplete; the message is one line."""
+
+
+@dataclasses.dataclass
+class ArmData:
+    """One arm's results, its failed seeds already removed."""
+
+    key: str  # directory name
+    labels: list[tuple[str, str]]  # (ablation, label) pairs that name it
+    config: config.TrainConfig
+    run: dict  # run.json
+    results: dict[str, np.ndarray]  # results.npz, rows = kept seeds
+    kept: np.ndarray  # [S] bool, over the seeds in results.npz as written
+    excluded: list[tuple[int, int]]  # (seed, episode where training went non-finite)
+    v_start: np.ndarray  # [n_stages] exact V* at each stage's start
+    color: str  # the arm's colour in every figure (a matplotlib colour name)
+
+    @property
+    def seeds(self) -> np.ndarray:
+        return self.results["seeds"]
+
+    @property
+    def stage_names(self) -> tuple[str, ...]:
+        return {"easy": ("easy",), "hard": ("hard",), "curriculum": ("easy", "hard")}[
+            self.config.schedule
+        ]
+
+    def stage_index(self, task: str) -> int:
+        return self.stage_names.index(task)
+
+    def stage_episodes(self, stage: int) -> slice:
+        budgets = [s.episodes for s in self.config.stages]
+        return slice(sum(budgets[:stage]), sum(budgets[: stage + 1]))
+
+    def metric(self, name: str, stage: int) -> np.ndarray:
+        """`[S, E_stage]` per-episode metric of one stage."""
+        return self.results[f"metrics_{name}"][:, self.stage_episodes(stage)].astype(np.float64)
+
+    def name(self, ablation: str | None = None) -> str:
+        """The arm's label in ``ablation``, or every label it has, with its schedule."""
+        if ablation is not None:
+            for abl, label in self.labels:
+                if abl == ablation:
+                    return label
+        labels = list(dict.fromkeys(label for _, label in self.labels)) or [self.key]
+        task = " → ".join(self.stage_names)
+        return f"{' = '.join(labels)} ({task})"
+
+
+@dataclasses.dataclass
+class Results:
+    directory: Path
+    summary: dict  # sweep.json
+    arms: dict[str, ArmData]  # key -> arm
+
+    def arm(self, ablation: str, label: str) -> ArmData | None:
+        for abl in self.summary["ablations"]:
+            if abl["name"] == ablation and label in abl["arms"]:
+                return self.arms.get(abl["arms"][label])
+        return None
+
+    def pair(self, ablation: str) -> list[ArmData] | None:
+        """The ablation's arms in the paper's order, or None if one is missing or empty."""
+        arms = [self.arm(ablation, label) for label in ABLATIONS[ablation]]
+        if any(a is None or len(a.seeds) == 0 for a in arms):
+            return None
+        return arms
+
+    @property
+    def excluded(self) -> list[tuple[str, int, int]]:
+        return [(a.key, s, e) for a in self.arms.values() for s, e in a.excluded]
+
+
+def _require(path: Path, what: str) -> Path:
+    if not path.exists():
+        raise MissingResults(f"{path}: missing ({what})")
+    return path
+
+
+def load_results(directory: Path | str) -> Results:
+    """Read a sweep's results; drop every seed whose training went non-finite.
+
+    Raises:
+      MissingResults: the directory, ``sweep.json`` or an arm's files are missing,
+        unreadable or lack an array; one line naming it.
+    """
+    directory = Path(directory)
+    if not directory.is_dir():
+        raise MissingResults(f"{directory}: no such results directory (run carryjax.sweep first)")
+    hint = "the sweep has not finished: rerun python -m carryjax.sweep"
+    try:
+        summary = io.load_json(_require(directory / "sweep.json", hint))
+        for field in ("name", "seeds", "ablations", "arms", "groups"):
+            if field not in summary:
+                raise MissingResults(f"{directory / 'sweep.json'}: lacks {field!r}")
+        arms: dict[str, ArmData] = {}
+        for key in _arm_order(summary):
+            color = PALETTE[len(arms) % len(PALETTE)]
+            arms[key] = _load_arm(directory / key, key, summary, color, hint)
+    except io.CorruptFileError as err:
+        raise MissingResults(str(err)) from None
+    except (KeyError, TypeError) as err:
+        raise MissingResults(f"{directory}: malformed results ({err!r})") from None
+    except config.ConfigError as err:
+        raise MissingResults(f"{directory}: an arm's overrides no longer apply ({err})") from None
+    return Results(directory, summary, arms)
+
+
+def _load_arm(arm_dir: Path, key: str, summary: dict, color: str, hint: str) -> ArmData:
+    """One arm's files, its failed seeds removed (each with a note on stderr)."""
+    run = io.load_json(_require(arm_dir / "run.json", hint))
+    results = io.load_npz(_require(arm_dir / "results.npz", hint))
+    for name in REQUIRED:
+        if name not in results:
+            raise MissingResults(f"{arm_dir / 'results.npz'}: lacks {name!r}")
+    _require(arm_dir / "params.npz", hint)
+    train_config = config.apply_overrides(config.TrainConfig(), dict(run["overrides"]))
+    failed = results["failed_episode"]
+    kept = failed < 0
+    excluded = [(int(s), int(e)) for s, e in zip(results["seeds"], failed, strict=True)]
+    excluded = [(s, e) for s, e in excluded if e >= 0]
+    for seed, episode in excluded:
+        print(
+            f"note: excluding {key} seed {seed}: training went non-finite at episode {episode}",
+            file=sys.stderr,
+        )
+    n_seeds = len(results["seeds"])
+    results = {k: (v[kept] if v.ndim and v.shape[0] == n_seeds else v) for k, v in results.items()}
+    v_start = np.array([_v_start(train_config, stage) for stage in train_config.stages])
+    return ArmData(
+        key=key,
+        labels=[tuple(x) for x in summary["arms"][key]],
+        config=train_config,
+        run=run,
+        results=results,
+        kept=kept,
+        excluded=excluded,
+        v_start=v_start,
+        color=color,
+    )
+
+
+_SOLUTIONS: dict[config.EnvConfig, Any] = {}
+
+
+def exact_solution(train_config: config.TrainConfig) -> optimal.Solution:
+    """``optimal.solve`` for a config's geometry (any stage: the start does not enter),
+    on the clamped lattice as the trainer's V* is; cached, arms share geometries."""
+    key = dataclasses.replace(train_config.env, bounds="clamp", scale_obs=True)
+    if key not in _SOLUTIONS:
+        _SOLUTIONS[key] = optimal.solve(config.env_params(key, train_config.stages[0]))
+    return _SOLUTIONS[key]
+
+
+def _v_start(train_config: config.TrainConfig, stage: config.StageConfig) -> float:
+    """Exact V* at a stage's start (the number ``train.make_spec`` measures against)."""
+    env_params = config.env_params(train_config.env, stage)
+    return float(optimal.value_at_start(exact_solution(train_config), env_params))
+
+
+def _arm_order(summary: dict) -> list[str]:
+    """Arm keys in the paper's ablation order, so every figure gives an arm one colour."""
+    order = []
+    by_name = {a["name"]: a for a in summary["ablations"]}
+    names = [n for n in ABLATIONS if n in by_name] + [n for n in by_name if n not in ABLATIONS]
+    for name in names:
+        arms = by_name[name]["arms"]
+        labels = [x for x in ABLATIONS.get(name, ()) if x in arms] + sorted(
+            x for x in arms if x not in ABLATIONS.get(name, ())
+        )
+        order += [arms[label] for label in labels]
+    order += list(summary["arms"])
+    return list(dict.fromkeys(order))
