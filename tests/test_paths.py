@@ -1,0 +1,66 @@
+"""Greedy paths of the trained and untrained networks and of the exact optimum."""
+
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+import smoke
+
+from carryjax import config, env, paths, results, train
+
+
+@pytest.fixture(scope="module")
+def smoke_runs(tmp_path_factory) -> Path:
+    return smoke.run_smoke_sweep(tmp_path_factory.mktemp("smoke") / "runs")
+
+
+@pytest.mark.slow
+def test_paths__trained_greedy_rollout_matches_the_trainers_evaluation(smoke_runs):
+    # The path figures restore params.npz and roll out the greedy policy of Q tabulated
+    # over the lattice: the same rollout the trainer evaluated with the network itself.
+    res = results.load_results(smoke_runs)
+    path_set = paths.compute_paths(res)
+    arm = path_set.arm
+    assert arm.name("combined") == "combined"
+    stage = arm.stage_index("hard")
+    final = {k[len("final_") :]: v[:, stage] for k, v in arm.results.items() if "final_" in k}
+    assert len(path_set.before) == len(path_set.after) == min(paths.PATH_SEEDS, len(arm.seeds))
+    for i, (seed, path) in enumerate(path_set.after):
+        assert seed == arm.seeds[i]
+        assert path.steps == int(final["greedy_steps"][i])
+        np.testing.assert_allclose(
+            path.discounted_return, final["greedy_return"][i], rtol=1e-4, atol=1e-3
+        )
+    np.testing.assert_allclose(path_set.after_fraction, final["greedy_fraction"])
+    np.testing.assert_allclose(
+        path_set.before_fraction[0], path_set.before[0][1].discounted_return / arm.v_start[stage]
+    )
+    # The exact optimum from the hard start: SPEC.md's 11 steps with joint actions.
+    assert path_set.optimal.steps == 11
+
+
+def test_network_q_table__is_the_network_at_each_lattice_state():
+    train_config = config.TrainConfig()
+    env_params = config.env_params(train_config.env, train_config.hard)
+    trainer = train.make_train(train_config)
+    params = trainer.network.init(jax.random.PRNGKey(0), np.zeros(10, np.float32))
+    table = np.asarray(paths.network_q_table(trainer, env_params)(params))
+    assert table.shape == env_params.lattice_shape + (25,)
+    cells = np.random.default_rng(0).integers(0, 15, size=(20, 2, 2))
+    for c in cells:
+        q = trainer.network.apply(params, env.observation(c, env_params))
+        at = table[c[0, 0], c[0, 1], c[1, 0], c[1, 1]]  # [cx1, cy1, cx2, cy2]
+        np.testing.assert_allclose(at, q, rtol=1e-5, atol=1e-6)
+
+
+def test_greedy_path__stops_at_the_first_repeated_state_of_a_loop():
+    # A constant Q table: the same action everywhere, so the pair drifts to a wall
+    # (or stays) and the greedy policy cycles without reaching the target.
+    train_config = config.TrainConfig()
+    env_params = config.env_params(train_config.env, train_config.hard)
+    q_table = np.zeros(env_params.lattice_shape + (25,), np.float32)
+    path = paths.greedy_path(q_table, env_params, horizon=train_config.eval_horizon)
+    assert path.steps == -1 and path.loops
+    seen = [c.tobytes() for c in path.cells]
+    assert seen[-1] in seen[:-1] and len(set(seen[:-1])) == len(seen) - 1
