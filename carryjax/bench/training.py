@@ -1,0 +1,89 @@
+"""carryjax's training updates per second: ``fit`` on the benchmark's workload."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import numpy as np
+
+from carryjax.bench import machine, timing, workload
+from carryjax.train import fit
+
+
+def _fit_once(n_seeds: int, n_dev: int, steps: int, max_episodes: int) -> dict[str, Any]:
+    """One fit of ``n_seeds`` runs of ``steps`` env steps each on ``n_dev`` devices."""
+    config = workload.workload_config(steps)
+    result = fit(
+        [config] * n_seeds,
+        list(range(n_seeds)),
+        devices=jax.devices()[:n_dev],
+        progress=False,
+        max_episodes=max_episodes,
+    )
+    updates = int(np.sum(result.updates))
+    env_steps = int(np.sum(result.env_steps))
+    return {
+        "steps_per_run": steps,
+        "updates": updates,
+        "env_steps": env_steps,
+        "run_seconds": result.run_seconds,
+        "compile_seconds": result.compile_seconds,
+        "updates_per_s": updates / result.run_seconds,
+        "env_steps_per_s": env_steps / result.run_seconds,
+        "peak_rss_mib": machine.peak_rss_mib(),
+    }
+
+
+def _steps_for(sizes: workload.Sizes, cold: dict[str, Any], n_seeds: int) -> int:
+    """Steps a run for a fit of about ``sizes.train_seconds``, whole episodes, at the
+    calibration fit's rate."""
+    per_run = sizes.train_seconds * cold["env_steps_per_s"] / n_seeds
+    steps = int(np.clip(per_run, sizes.min_steps, sizes.max_steps))
+    return max(workload.EPISODE_STEPS, steps // workload.EPISODE_STEPS * workload.EPISODE_STEPS)
+
+
+def _row(n_seeds: int, n_dev: int, cold: dict, timed: list[dict]) -> dict[str, Any]:
+    """The report's row of one config: medians of the timed fits (or the calibration
+    fit when there are none), compile time of the calibration (cold) fit."""
+    measured = timed or [cold]
+    return {
+        "seeds": n_seeds,
+        "devices": n_dev,
+        "compile_seconds": cold["compile_seconds"],
+        "compile_seconds_cached": timing.median([t["compile_seconds"] for t in timed]),
+        "steps_per_run": measured[0]["steps_per_run"],
+        "updates_per_s": timing.median([m["updates_per_s"] for m in measured]),
+        "env_steps_per_s": timing.median([m["env_steps_per_s"] for m in measured]),
+        "run_seconds": [m["run_seconds"] for m in measured],
+        "updates": [m["updates"] for m in measured],
+        "repeats": [m["updates_per_s"] for m in measured],
+        "calibration": cold,
+        "peak_rss_mib": machine.peak_rss_mib(),
+    }
+
+
+def bench_train(sizes: workload.Sizes) -> list[dict[str, Any]]:
+    """``fit`` updates per second for each seed count on one and on two devices.
+
+    Per config: a calibration fit (cold compile; its ``compile_seconds`` is the one
+    reported) picks the run length for ``train_seconds``; then ``repeats`` timed fits,
+    whose programs come from the persistent compilation cache. Every fit keeps the
+    same ``max_episodes`` so the program, and hence the cache entry, is the same.
+    """
+    max_episodes = sizes.max_steps // workload.EPISODE_STEPS + 1
+    rows = []
+    for n_dev in sizes.devices:
+        if len(jax.devices()) < n_dev:
+            continue
+        for n_seeds in sizes.seeds:
+            cold = _fit_once(n_seeds, n_dev, sizes.calibration_steps, max_episodes)
+            steps = _steps_for(sizes, cold, n_seeds)
+            timed = [_fit_once(n_seeds, n_dev, steps, max_episodes) for _ in range(sizes.repeats)]
+            row = _row(n_seeds, n_dev, cold, timed)
+            rows.append(row)
+            timing.say(
+                f"fit  {n_seeds:>3} seeds  {n_dev} dev  {row['updates_per_s']:>10,.0f} updates/s"
+                f"  (compile {row['compile_seconds']:.1f} s, {row['steps_per_run']} steps/run)"
+            )
+    return rows
