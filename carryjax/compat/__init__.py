@@ -14,10 +14,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from carryjax import env as E
+from carryjax import env
 
 
-def observation_bounds(params: E.EnvParams) -> tuple[np.ndarray, np.ndarray]:
+def observation_bounds(params: env.EnvParams) -> tuple[np.ndarray, np.ndarray]:
     """Bounds of every observation ``env.observation`` can return for ``params``.
 
     Each point (robots, target, obstacles) gets the range a robot can reach: the map in
@@ -36,7 +36,7 @@ def observation_bounds(params: E.EnvParams) -> tuple[np.ndarray, np.ndarray]:
         if params.scale_obs
         else np.ones(2, np.float32)
     )
-    n_points = E.observation_size(params) // 2
+    n_points = env.observation_size(params) // 2
 
     def to_obs(cells: np.ndarray) -> np.ndarray:
         xy = np.float32(params.cell) * cells

@@ -24,26 +24,26 @@ import jax.numpy as jnp
 import numpy as np
 from gymnasium import spaces
 
-from carryjax import env as E
+from carryjax import env
 from carryjax.compat import observation_bounds
 
 TASK_IDS = {"easy": "CarryJax-Easy-v0", "hard": "CarryJax-Hard-v0"}
 
 
 @jax.jit
-def _reset(key: jax.Array, params: E.EnvParams) -> tuple[jax.Array, E.EnvState]:
-    return E.reset(key, params)
+def _reset(key: jax.Array, params: env.EnvParams) -> tuple[jax.Array, env.EnvState]:
+    return env.reset(key, params)
 
 
 @jax.jit
 def _step(
-    key: jax.Array, state: E.EnvState, action: jax.Array, params: E.EnvParams
-) -> tuple[jax.Array, E.EnvState, jax.Array]:
+    key: jax.Array, state: env.EnvState, action: jax.Array, params: env.EnvParams
+) -> tuple[jax.Array, env.EnvState, jax.Array]:
     """One env step. The next key comes back, so the host never splits keys, and the
     outcome comes back packed in one `[obs_dim + 4]` float32 array (obs, reward,
     terminated, truncated, executed action; each exact in float32): one transfer."""
     key, step_key = jax.random.split(key)
-    obs, state, reward, terminated, truncated, info = E.step(step_key, state, action, params)
+    obs, state, reward, terminated, truncated, info = env.step(step_key, state, action, params)
     tail = jnp.stack([reward, terminated, truncated, info["executed_action"]]).astype(jnp.float32)
     return key, state, jnp.concatenate([obs, tail])
 
@@ -64,9 +64,9 @@ class CarryJaxEnv(gymnasium.Env):
     metadata = {"render_modes": []}
 
     def __init__(
-        self, task: str = "hard", params: E.EnvParams | None = None, **overrides: Any
+        self, task: str = "hard", params: env.EnvParams | None = None, **overrides: Any
     ) -> None:
-        params = E.make_task(task, **overrides) if params is None else params
+        params = env.make_task(task, **overrides) if params is None else params
         # Device arrays once, passed traced as carryjax's trainer passes them (so the
         # floats agree with it to the last bit; constants would be folded differently),
         # and not converted again on every call.
@@ -76,7 +76,7 @@ class CarryJaxEnv(gymnasium.Env):
         self.action_space = spaces.Discrete(params.n_actions)
         self._obs_dim = low.shape[0]
         self._key: jax.Array | None = None
-        self._state: E.EnvState | None = None
+        self._state: env.EnvState | None = None
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None

@@ -29,7 +29,7 @@ import jax.numpy as jnp
 from flax import struct
 from gymnax.environments import environment, spaces
 
-from carryjax import env as E
+from carryjax import env
 from carryjax.compat import observation_bounds
 
 
@@ -37,7 +37,7 @@ from carryjax.compat import observation_bounds
 class EnvParams:
     """gymnax-side parameters: carryjax's ``EnvParams`` plus the name gymnax reads."""
 
-    env: E.EnvParams
+    env: env.EnvParams
 
     @property
     def max_steps_in_episode(self) -> jax.Array | int:
@@ -60,7 +60,7 @@ class CarryEnv(environment.Environment):
     def __init__(self, task: str = "hard", **overrides: Any) -> None:
         super().__init__()
         self.task = task
-        self._default = EnvParams(env=E.make_task(task, **overrides))
+        self._default = EnvParams(env=env.make_task(task, **overrides))
 
     @property
     def default_params(self) -> EnvParams:
@@ -70,16 +70,16 @@ class CarryEnv(environment.Environment):
     def step(
         self,
         key: chex.PRNGKey,
-        state: E.EnvState,
+        state: env.EnvState,
         action: jax.Array,
         params: EnvParams | None = None,
-    ) -> tuple[jax.Array, E.EnvState, jax.Array, jax.Array, jax.Array, dict]:
+    ) -> tuple[jax.Array, env.EnvState, jax.Array, jax.Array, jax.Array, dict]:
         """Auto-resetting step: ``carryjax.env.step_autoreset`` itself, so the two agree
         by construction, with gymnax 1.0's ``info`` keys (``"final_observation"``,
         ``"terminated"``, ``"truncated"``) beside carryjax's (``"discount"``,
         ``"executed_action"``)."""
         params = self.default_params if params is None else params
-        obs, state, reward, terminated, truncated, info = E.step_autoreset(
+        obs, state, reward, terminated, truncated, info = env.step_autoreset(
             key, state, action, params.env
         )
         info = {
@@ -92,23 +92,23 @@ class CarryEnv(environment.Environment):
         return obs, state, reward, terminated, truncated, info
 
     def step_env(
-        self, key: chex.PRNGKey, state: E.EnvState, action: jax.Array, params: EnvParams
-    ) -> tuple[jax.Array, E.EnvState, jax.Array, jax.Array, dict]:
-        obs, next_state, reward, terminated, _, info = E.step(key, state, action, params.env)
+        self, key: chex.PRNGKey, state: env.EnvState, action: jax.Array, params: EnvParams
+    ) -> tuple[jax.Array, env.EnvState, jax.Array, jax.Array, dict]:
+        obs, next_state, reward, terminated, _, info = env.step(key, state, action, params.env)
         return obs, next_state, reward, terminated, info
 
-    def reset_env(self, key: chex.PRNGKey, params: EnvParams) -> tuple[jax.Array, E.EnvState]:
-        return E.reset(key, params.env)
+    def reset_env(self, key: chex.PRNGKey, params: EnvParams) -> tuple[jax.Array, env.EnvState]:
+        return env.reset(key, params.env)
 
-    def get_obs(self, state: E.EnvState, params: EnvParams | None = None, key=None) -> jax.Array:
+    def get_obs(self, state: env.EnvState, params: EnvParams | None = None, key=None) -> jax.Array:
         params = self.default_params if params is None else params
-        return E.observation(state.cells, params.env)
+        return env.observation(state.cells, params.env)
 
-    def is_terminated(self, state: E.EnvState, params: EnvParams) -> jax.Array:
+    def is_terminated(self, state: env.EnvState, params: EnvParams) -> jax.Array:
         """`[]` bool success: the episode ends and the TD target does not bootstrap."""
-        return E.is_success(state.cells, params.env)
+        return env.is_success(state.cells, params.env)
 
-    def is_truncated(self, state: E.EnvState, params: EnvParams) -> jax.Array:
+    def is_truncated(self, state: env.EnvState, params: EnvParams) -> jax.Array:
         """`[]` bool: the step limit is reached and the step did not succeed (as
         ``carryjax.env.step``: a success on the last step is a termination only)."""
         return (state.time >= params.env.max_steps) & ~self.is_terminated(state, params)
@@ -154,9 +154,9 @@ class LegacyCarryEnv(CarryEnv):
     def step(
         self,
         key: chex.PRNGKey,
-        state: E.EnvState,
+        state: env.EnvState,
         action: jax.Array,
         params: EnvParams | None = None,
-    ) -> tuple[jax.Array, E.EnvState, jax.Array, jax.Array, dict]:
+    ) -> tuple[jax.Array, env.EnvState, jax.Array, jax.Array, dict]:
         obs, state, reward, terminated, truncated, info = super().step(key, state, action, params)
         return obs, state, reward, terminated | truncated, info
