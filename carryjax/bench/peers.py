@@ -82,7 +82,8 @@ def _worker_sb3(args: argparse.Namespace) -> dict[str, Any]:
 
 def _rejax_algo(steps: int):
     """rejax's DQN with the paper's network on the benchmark's workload, evaluation off."""
-    # rejax, flax's linen and gymnax are optional peer packages, loaded by this worker only.
+    # rejax and gymnax are optional peer packages, loaded by this worker only; so is
+    # flax's linen, which only rejax's network needs.
     from flax import linen
     from rejax import DQN
     from rejax.networks import DiscreteQNetwork, EpsilonGreedyPolicy
@@ -174,7 +175,17 @@ def _worker_env() -> dict[str, str]:
     return env
 
 
-def _start_worker(kind: str, p: int, n_procs: int, *, steps, seeds, repeats, python, workdir):
+def _start_worker(
+    kind: str,
+    p: int,
+    n_procs: int,
+    *,
+    steps: int,
+    seeds: int,
+    repeats: int,
+    python: str,
+    workdir: Path,
+) -> tuple[subprocess.Popen, Path, Any]:
     """Start peer process ``p``; returns ``(process, report path, open log file)``."""
     out = workdir / f"{kind}-{n_procs}x{seeds}-{p}.json"
     log = open(workdir / f"{kind}-{n_procs}x{seeds}-{p}.log", "w")  # noqa: SIM115
