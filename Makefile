@@ -49,6 +49,7 @@ $(BENCH_STAMP): $(STAMP) requirements-bench.lock
 
 bench: $(BENCH_STAMP)
 	$(BIN)/python -m carryjax.bench
+	$(BIN)/python -m carryjax.figures --bench figures/bench.json
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache
