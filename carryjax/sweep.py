@@ -28,18 +28,16 @@ if __name__ == "__main__":  # before jax starts: both CPU cores as two devices
 import argparse
 import dataclasses
 import hashlib
-import importlib.metadata
-import platform
 import sys
 import time
 import tomllib
 from pathlib import Path
 from typing import Any
 
+import jax
 import numpy as np
 
-from carryjax import config as C
-from carryjax import io
+from carryjax import checkpoint, config, fit, io, results, train
 
 SWEEP_KEYS = ("name", "seeds", "base", "ablation")
 ABLATION_KEYS = ("name", "claim", "arms")
@@ -48,7 +46,7 @@ ABLATION_KEYS = ("name", "claim", "arms")
 @dataclasses.dataclass(frozen=True)
 class Arm:
     key: str  # directory name under runs/<sweep>/
-    config: C.TrainConfig
+    config: config.TrainConfig
     overrides: dict[str, Any]  # base + the arm's own, as written in the sweep file
     labels: tuple[tuple[str, str], ...]  # (ablation, arm label) pairs that name it
 
@@ -69,21 +67,18 @@ class Sweep:
     source: str  # the sweep file's text, kept with the results
 
 
-def _arm_key(config: C.TrainConfig) -> str:
+def _arm_key(cfg: config.TrainConfig) -> str:
     """Readable and unique: the four ablated factors, plus a hash of everything."""
-    digest = hashlib.sha256(repr(dataclasses.asdict(config)).encode()).hexdigest()[:6]
-    e = config.env
-    return f"{config.schedule}-{e.bounds}-{config.dqn.sampling}-{e.action_set}-{digest}"
+    digest = hashlib.sha256(repr(dataclasses.asdict(cfg)).encode()).hexdigest()[:6]
+    e = cfg.env
+    return f"{cfg.schedule}-{e.bounds}-{cfg.dqn.sampling}-{e.action_set}-{digest}"
 
 
 def _check_keys(table: dict, allowed: tuple[str, ...], where: str) -> None:
-    import difflib
-
     for key in table:
         if key not in allowed:
-            close = difflib.get_close_matches(key, allowed, n=1)
-            hint = f" (did you mean {close[0]!r}?)" if close else ""
-            raise C.ConfigError(f"{where}{key}: unknown key{hint}")
+            hint = config._did_you_mean(key, list(allowed))
+            raise config.ConfigError(f"{where}{key}: unknown key{hint}")
 
 
 def parse_sweep(text: str, source: str = "<sweep>") -> Sweep:
@@ -95,50 +90,50 @@ def parse_sweep(text: str, source: str = "<sweep>") -> Sweep:
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
-        raise C.ConfigError(f"{source}: not valid TOML ({err})") from None
+        raise config.ConfigError(f"{source}: not valid TOML ({err})") from None
     _check_keys(raw, SWEEP_KEYS, "")
     name = raw.get("name")
     if not isinstance(name, str) or not name or "/" in name:
-        raise C.ConfigError("name: must be a non-empty string without '/'")
+        raise config.ConfigError("name: must be a non-empty string without '/'")
     seeds = raw.get("seeds", 1)
     if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
-        raise C.ConfigError(f"seeds: must be an integer >= 1, got {seeds!r}")
+        raise config.ConfigError(f"seeds: must be an integer >= 1, got {seeds!r}")
     base = raw.get("base", {})
     if not isinstance(base, dict):
-        raise C.ConfigError("base: must be a table of overrides")
+        raise config.ConfigError("base: must be a table of overrides")
     try:
-        C.apply_overrides(C.TrainConfig(), dict(base))
-    except C.ConfigError as err:
-        raise C.ConfigError(f"base.{err}") from None
+        config.apply_overrides(config.TrainConfig(), dict(base))
+    except config.ConfigError as err:
+        raise config.ConfigError(f"base.{err}") from None
     tables = raw.get("ablation", [])
     if not isinstance(tables, list) or not tables:
-        raise C.ConfigError("ablation: need at least one [[ablation]] table")
+        raise config.ConfigError("ablation: need at least one [[ablation]] table")
 
     arms: dict[str, Arm] = {}
     ablations = []
     for i, table in enumerate(tables):
         if not isinstance(table, dict):
-            raise C.ConfigError(f"ablation[{i}]: must be a table, as in [[ablation]]")
+            raise config.ConfigError(f"ablation[{i}]: must be a table, as in [[ablation]]")
         where = f"ablation[{table.get('name', i)}]."
         _check_keys(table, ABLATION_KEYS, where)
         if not isinstance(table.get("name"), str):
-            raise C.ConfigError(f"{where}name: must be a string")
+            raise config.ConfigError(f"{where}name: must be a string")
         arm_tables = table.get("arms", {})
         if not isinstance(arm_tables, dict) or not arm_tables:
-            raise C.ConfigError(f"{where}arms: need at least one arm")
+            raise config.ConfigError(f"{where}arms: need at least one arm")
         labels = {}
         for label, overrides in arm_tables.items():
             if not isinstance(overrides, dict):
-                raise C.ConfigError(f"{where}arms.{label}: must be a table of overrides")
+                raise config.ConfigError(f"{where}arms.{label}: must be a table of overrides")
             merged = {**base, **overrides}
             try:
-                config = C.apply_overrides(C.TrainConfig(), merged)
-            except C.ConfigError as err:
-                raise C.ConfigError(f"{where}arms.{label}.{err}") from None
-            key = _arm_key(config)
+                cfg = config.apply_overrides(config.TrainConfig(), merged)
+            except config.ConfigError as err:
+                raise config.ConfigError(f"{where}arms.{label}.{err}") from None
+            key = _arm_key(cfg)
             seen = arms.get(key)
             names = (seen.labels if seen else ()) + ((table["name"], label),)
-            arms[key] = Arm(key=key, config=config, overrides=merged, labels=names)
+            arms[key] = Arm(key=key, config=cfg, overrides=merged, labels=names)
             labels[label] = key
         ablations.append(Ablation(table["name"], str(table.get("claim", "")), labels))
     return Sweep(name, tuple(range(seeds)), arms, tuple(ablations), text)
@@ -147,53 +142,23 @@ def parse_sweep(text: str, source: str = "<sweep>") -> Sweep:
 def load_sweep(path: Path | str) -> Sweep:
     path = Path(path)
     if not path.is_file():
-        raise C.ConfigError(f"{path}: no such sweep file")
+        raise config.ConfigError(f"{path}: no such sweep file")
     return parse_sweep(path.read_text(), str(path))
 
 
 def groups(sweep: Sweep) -> list[list[Arm]]:
     """Arms whose programs share a static shape, in first-seen order: one compile each."""
-    from carryjax.train import static_of
-
     by_static: dict[Any, list[Arm]] = {}
     for arm in sweep.arms.values():
-        by_static.setdefault(static_of(arm.config), []).append(arm)
+        by_static.setdefault(train.static_of(arm.config), []).append(arm)
     return list(by_static.values())
 
 
 # ------------------------------------------------------------------------- running
 
 
-def _versions() -> dict[str, str]:
-    names = ("jax", "jaxlib", "flax", "optax", "chex", "numpy", "carryjax")
-    out = {"python": platform.python_version()}
-    for name in names:
-        try:
-            out[name] = importlib.metadata.version(name)
-        except importlib.metadata.PackageNotFoundError:
-            out[name] = "not installed"
-    return out
-
-
-def cpu_model() -> str:
-    """The CPU's model name (Linux), else what ``platform`` knows."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
-
-
-def _machine() -> dict[str, Any]:
-    return {"cpu": cpu_model(), "cores": os.cpu_count(), "platform": platform.platform()}
-
-
 def _fingerprint(arm: Arm, seeds: tuple[int, ...]) -> str:
-    from carryjax.train import fingerprint_of
-
-    return fingerprint_of([arm.config] * len(seeds), seeds)
+    return checkpoint.fingerprint_of([arm.config] * len(seeds), seeds)
 
 
 def _arm_done(out: Path, arm: Arm, seeds: tuple[int, ...]) -> bool:
@@ -217,44 +182,6 @@ def _arm_done(out: Path, arm: Arm, seeds: tuple[int, ...]) -> bool:
     return True
 
 
-def write_results(
-    directory: Path, config: C.TrainConfig, result, rows: slice, seeds, meta: dict
-) -> None:
-    """Runs ``rows`` of a ``FitResult``, all of one config, as plain files in ``directory``:
-    results.npz (arrays ``[seed, ...]``), params.npz (final weights) and run.json."""
-    from flax import traverse_util
-
-    n_episodes = config.total_episodes
-    arrays: dict[str, np.ndarray] = {"seeds": np.asarray(seeds)}
-    for k, v in result.metrics.items():
-        arrays[f"metrics_{k}"] = v[rows, :n_episodes]
-    for k, v in result.evals.items():
-        arrays[f"eval_{k}"] = v[rows]
-    for k, v in result.final.items():
-        arrays[f"final_{k}"] = v[rows]
-    for k in ("all_starts_success", "failed_episode", "finished_at", "env_steps", "updates"):
-        arrays[k] = getattr(result, k)[rows]
-    io.atomic_savez(directory / "results.npz", arrays)
-    flat = traverse_util.flatten_dict(result.params, sep="/")
-    io.atomic_savez(directory / "params.npz", {k: v[rows] for k, v in flat.items()})
-    io.atomic_write_json(directory / "run.json", meta)
-
-
-def run_metadata(config: C.TrainConfig, seeds, overrides, devices) -> dict[str, Any]:
-    """What a run.json records so the run can be rerun: config, seeds, versions, devices."""
-    import jax
-
-    return {
-        "config": dataclasses.asdict(config),
-        "overrides": overrides,
-        "seeds": list(seeds),
-        "versions": _versions(),
-        "devices": devices,
-        "processes": jax.process_count(),
-        "machine": _machine(),
-    }
-
-
 def run_sweep(
     sweep: Sweep,
     out: Path | str,
@@ -265,10 +192,6 @@ def run_sweep(
     checkpoint_every: float = 30.0,
 ) -> dict[str, Any]:
     """Run every group not already done, write results, return the sweep's summary."""
-    import jax
-
-    from carryjax.train import fit
-
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     seeds = sweep.seeds
@@ -282,22 +205,22 @@ def run_sweep(
     for g, arms in enumerate(arm_groups):
         names = ", ".join(a.key.rsplit("-", 1)[0] for a in arms)
         entry = {"arms": [a.key for a in arms]}
-        checkpoint = out / ".checkpoints" / f"group-{g}.npz"
+        checkpoint_file = out / ".checkpoints" / f"group-{g}.npz"
         if all(_arm_done(out, a, seeds) for a in arms):
             if is_writer:  # killed after its results were written, before this unlink
-                checkpoint.unlink(missing_ok=True)
+                checkpoint_file.unlink(missing_ok=True)
             entry.update(io.load_json(out / arms[0].key / "run.json")["group"])
             summary_groups.append(entry)
             print(f"group {g + 1}/{len(arm_groups)} already done: {names}", file=sys.stderr)
             continue
         configs = [a.config for a in arms for _ in seeds]
         run_seeds = [s for _ in arms for s in seeds]
-        if checkpoint.exists():
-            io.load_npz(checkpoint)  # a damaged checkpoint is named before a compile
+        if checkpoint_file.exists():
+            io.load_npz(checkpoint_file)  # a damaged checkpoint is named before a compile
         label = f"group {g + 1}/{len(arm_groups)} [{len(configs)} runs]" if progress else False
         t0 = time.perf_counter()
-        result = fit(
-            configs, run_seeds, checkpoint=checkpoint, devices=devices, progress=label,
+        result = fit.fit(
+            configs, run_seeds, checkpoint=checkpoint_file, devices=devices, progress=label,
             on_chunk=on_chunk, checkpoint_every=checkpoint_every,
         )  # fmt: skip
         group_meta = {
@@ -324,10 +247,10 @@ def run_sweep(
                     "fingerprint": _fingerprint(arm, seeds),
                     "group": group_meta,
                     "arm_wall_seconds": float(np.max(result.finished_at[rows])),
-                    **run_metadata(arm.config, seeds, arm.overrides, device_names),
+                    **results.run_metadata(arm.config, seeds, arm.overrides, device_names),
                 }
-                write_results(out / arm.key, arm.config, result, rows, seeds, meta)
-            checkpoint.unlink(missing_ok=True)
+                results.write_results(out / arm.key, arm.config, result, rows, seeds, meta)
+            checkpoint_file.unlink(missing_ok=True)
         _report_failures(arms, seeds, result)
     summary = {
         "name": sweep.name,
@@ -337,16 +260,16 @@ def run_sweep(
         "arms": {k: [list(x) for x in a.labels] for k, a in sweep.arms.items()},
         "groups": summary_groups,
         "wall_seconds": time.perf_counter() - t_sweep,
-        "versions": _versions(),
+        "versions": results.versions(),
         "devices": device_names,
-        "machine": _machine(),
+        "machine": results.machine(),
     }
     if is_writer:
         io.atomic_write_json(out / "sweep.json", summary)
     return summary
 
 
-def _report_failures(arms: list[Arm], seeds: tuple[int, ...], result) -> None:
+def _report_failures(arms: list[Arm], seeds: tuple[int, ...], result: fit.FitResult) -> None:
     for i, arm in enumerate(arms):
         for j, seed in enumerate(seeds):
             episode = int(result.failed_episode[i * len(seeds) + j])
@@ -380,12 +303,10 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         sweep = load_sweep(args.sweep)
-    except C.ConfigError as err:
+    except config.ConfigError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     if args.distributed:
-        import jax
-
         jax.distributed.initialize()
     out = args.out or Path("runs") / sweep.name
     n_groups = len(groups(sweep))

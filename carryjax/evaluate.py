@@ -1,0 +1,127 @@
+"""Greedy evaluation of a trained network: from each stage's start, and from every start.
+
+    evaluator = make_evaluate(config, trainer.network)   # or a ``train.Static``
+    evals = evaluator.evaluate(params, spec)              # name -> [N_STAGES]
+    rate = evaluator.evaluate_all_starts(params, spec)    # [] success rate
+
+Both functions are pure in ``(params, spec)`` for one run: vmap them over runs (``fit``
+does, between chunks). A greedy rollout is deterministic (no slip) and lasts at most
+``eval_horizon`` steps.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from functools import partial
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from carryjax import config, env, optimal, train
+from carryjax.networks import QNetwork
+
+
+class Evaluator(NamedTuple):
+    """The evaluation functions of one program's network (see ``make_evaluate``)."""
+
+    evaluate: Callable[[Any, train.RunSpec], dict]
+    evaluate_all_starts: Callable[[Any, train.RunSpec], jax.Array]
+
+
+def make_evaluate(static: train.Static | config.TrainConfig, network: QNetwork) -> Evaluator:
+    """The evaluation functions of ``network`` for programs of shape ``static``.
+
+    Args:
+      static: the program's ``train.Static`` (or a config, whose ``static_of`` is taken):
+        its ``eval_horizon`` and ``bounds`` mode.
+      network: the trained network (``Trainer.network``).
+    """
+    if isinstance(static, config.TrainConfig):
+        static = train.static_of(static)
+    return Evaluator(
+        evaluate=partial(evaluate, network, static.eval_horizon),
+        evaluate_all_starts=partial(
+            evaluate_all_starts, network, static.bounds, static.eval_horizon
+        ),
+    )
+
+
+def greedy_action(
+    network: QNetwork, params: Any, cells: jax.Array, env_params: env.EnvParams
+) -> jax.Array:
+    """`[]` int32 the action of highest Q at ``cells`` `[2, 2]`."""
+    return jnp.argmax(network.apply(params, env.observation(cells, env_params))).astype(jnp.int32)
+
+
+def rollout(
+    policy: Callable[[jax.Array], jax.Array],
+    start: jax.Array,
+    env_params: env.EnvParams,
+    horizon: int,
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Deterministic rollout (no slip) of ``policy`` (cells -> action) from ``start``.
+
+    Returns:
+      `[]` discounted return, `[]` bool success, `[]` int32 steps to success (-1: none).
+    """
+
+    def body(carry, _):
+        cells, done, ret, disc, steps = carry
+        next_cells, reward, terminated = env.transition(cells, policy(cells), env_params)
+        live = ~done
+        ret = ret + jnp.where(live, disc * reward, 0.0)
+        steps = steps + live.astype(jnp.int32)
+        cells = jnp.where(live, next_cells, cells)
+        return (cells, done | terminated, ret, disc * env_params.discount, steps), None
+
+    done0 = env.is_success(start, env_params)
+    init_carry = (start, done0, jnp.float32(0), jnp.float32(1), jnp.int32(0))
+    (_, done, ret, _, steps), _ = jax.lax.scan(body, init_carry, None, length=horizon)
+    return ret, done, jnp.where(done, steps, -1)
+
+
+def evaluate(network: QNetwork, horizon: int, params: Any, spec: train.RunSpec) -> dict:
+    """Greedy policy from each stage's start: `[N_STAGES]` arrays. A padding stage
+    (zero budget) reads NaN return and fraction, no success, and -1 steps."""
+
+    def one(stage):
+        env_params = train.stage_env(spec, stage)
+        policy = lambda c: greedy_action(network, params, c, env_params)
+        ret, success, steps = rollout(policy, env_params.start, env_params, horizon)
+        real = spec.episodes[stage] > 0
+        return {
+            "greedy_return": jnp.where(real, ret, jnp.nan),
+            "greedy_fraction": jnp.where(real, ret / spec.v_start[stage], jnp.nan),
+            "greedy_success": real & success,
+            "greedy_steps": jnp.where(real, steps, -1),
+            "optimal_steps": spec.optimal_steps[stage],
+        }
+
+    return jax.vmap(one)(jnp.arange(train.N_STAGES))
+
+
+def evaluate_all_starts(
+    network: QNetwork, bounds: str, horizon: int, params: Any, spec: train.RunSpec
+) -> jax.Array:
+    """`[]` greedy success rate over every valid start of the clamped lattice: on the
+    map, no robot on an obstacle, within the separation limit, not already a success.
+    In clamp mode the greedy policy is tabulated once over the lattice (one batched
+    forward pass) and rolled out by lookup; in penalty mode, where a rollout may leave
+    the map, the network is queried at every step."""
+    env_params = spec.env
+    cells = optimal.all_cells(env_params)  # (S, 2, 2)
+    valid = jax.vmap(_valid_start, (0, None))(cells, env_params)
+    if bounds == "clamp":
+        obs = jax.vmap(env.observation, (0, None))(cells, env_params)
+        table = jnp.argmax(network.apply(params, obs), axis=-1).astype(jnp.int32)
+        policy = lambda c: table[optimal.state_index(c, env_params)]
+    else:
+        policy = lambda c: greedy_action(network, params, c, env_params)
+    _, success, _ = jax.vmap(lambda c: rollout(policy, c, env_params, horizon))(cells)
+    return jnp.sum(success & valid) / jnp.sum(valid)
+
+
+def _valid_start(cells: jax.Array, params: env.EnvParams) -> jax.Array:
+    terms = env.reward_terms(cells, cells, params)
+    return (terms["obstacle"] == 0) & (terms["separation"] == 0) & ~terms["success"]

@@ -1,0 +1,436 @@
+"""The host runner: many runs in lockstep, one compiled program, sharded over devices.
+
+    result = fit(configs, seeds)          # one config and one seed per run
+    result.metrics["discounted_return"]   # [run, episode]
+
+``fit`` places the runs in slots over the devices (``layout``), compiles the chunk of
+``train.Trainer.run_chunk`` once, resumes from a checkpoint if there is one, and then
+alternates a jitted chunk with plain Python: greedy evaluation (``carryjax.evaluate``),
+the progress bar, checkpoints (``carryjax.checkpoint``) and moving the runs still active
+into fewer tiles. Results do not depend on the tile, the device count or the layout.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import time
+from collections.abc import Callable, Sequence
+from functools import partial
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.experimental import multihost_utils
+from jax.sharding import NamedSharding
+from jax.sharding import PartitionSpec as P
+from tqdm.auto import tqdm
+
+from carryjax import config, evaluate, train
+from carryjax.checkpoint import (
+    fingerprint_of,
+    read_checkpoint,
+    restore_checkpoint,
+    save_checkpoint,
+    to_host,
+)
+
+TILE = 8  # most runs stepped together in one vmap; see ``fit``'s ``tile``
+_EVAL_KEYS = ("greedy_return", "greedy_fraction", "greedy_success", "greedy_steps", "env_steps")
+
+
+@dataclasses.dataclass
+class FitResult:
+    """Results of ``fit`` as plain numpy arrays, one row per run."""
+
+    metrics: dict[str, np.ndarray]  # name -> [run, episode]
+    evals: dict[str, np.ndarray]  # name -> [run, chunk, stage]; plus "env_steps" [run, chunk]
+    final: dict[str, np.ndarray]  # name -> [run, stage] greedy eval of the final weights
+    all_starts_success: np.ndarray  # [run]
+    failed_episode: np.ndarray  # [run] -1, or the episode where training became non-finite
+    finished_at: np.ndarray  # [run] seconds from the start of the run loop to its end
+    env_steps: np.ndarray  # [run]
+    updates: np.ndarray  # [run]
+    compile_seconds: float
+    run_seconds: float
+    chunks: int
+    moves: int  # times the active runs were moved into fewer tiles between chunks
+    lane_steps: int  # run-steps computed, masked and idle lanes of busy tiles included
+    params: Any  # final network parameters, leaves [run, ...]
+
+
+# ----------------------------------------------------------------- slots and tiles
+
+
+def _tiling(n_runs: int, n_dev: int, tile: int | None) -> tuple[int, int]:
+    """(runs per tile, tiles per device): ``tile`` runs a tile, or fewer if a device has
+    fewer; the last tile of a device is filled up with idle pads."""
+    per_dev = -(-n_runs // n_dev)
+    size = min(tile or per_dev, per_dev)  # every program of a sweep steps tiles this wide
+    return size, -(-per_dev // size)
+
+
+def layout(active: np.ndarray, n_dev: int) -> np.ndarray:
+    """The run in each slot: active runs first, dealt round-robin over the devices, so
+    that every device's active runs fill its first slots, hence its first tiles."""
+    runs = np.concatenate([np.flatnonzero(active), np.flatnonzero(~active)])
+    return runs.reshape(-1, n_dev).T.reshape(-1)
+
+
+def _busy_tiles(active_in_slots: np.ndarray, n_dev: int, tile: int) -> int:
+    """The most tiles with an active run on one device: what the next chunk costs."""
+    return int(active_in_slots.reshape(n_dev, -1, tile).any(-1).sum(-1).max())
+
+
+def _to_devices(tree: Any, sharding: jax.sharding.Sharding) -> Any:
+    """Place host arrays (the same on every process) as global arrays split by ``sharding``.
+
+    Each process fills only its own devices' shards, so this works unchanged across the
+    processes of a ``jax.distributed`` cluster.
+    """
+
+    def put(x):
+        x = np.asarray(x)
+        return jax.make_array_from_callback(x.shape, sharding, lambda index: x[index])
+
+    return jax.tree.map(put, tree)
+
+
+def _device_mesh(devices: Sequence[jax.Device] | None) -> jax.sharding.Mesh:
+    devices = list(devices or jax.devices())
+    return jax.sharding.Mesh(np.array(devices), ("runs",))
+
+
+@dataclasses.dataclass
+class _Slots:
+    """Where the runs sit: ``tile * n_tiles`` slots per device, the runs then idle pads."""
+
+    sharding: NamedSharding
+    n_runs: int
+    n_dev: int
+    tile: int  # runs per tile
+    n_tiles: int  # tiles per device
+    order: np.ndarray | None = None  # the run in each slot (``layout``)
+
+    @property
+    def n_slots(self) -> int:
+        return self.tile * self.n_tiles * self.n_dev
+
+    def place(self, tree: Any) -> Any:
+        """Host arrays in run order onto the devices in slot order."""
+        return _to_devices(jax.tree.map(lambda x: np.asarray(x)[self.order], tree), self.sharding)
+
+    def on_host(self, tree: Any, pads: bool = False) -> Any:
+        """Device arrays in slot order as host arrays in run order: the runs, then (with
+        ``pads``) the idle pads."""
+        slots = np.argsort(self.order)[: None if pads else self.n_runs]
+        return jax.tree.map(lambda x: to_host(x)[slots], tree)
+
+
+# ------------------------------------------------------------------------ the fit
+
+
+class _Programs(NamedTuple):
+    """The jitted, sharded functions of one fit, over the slots' leading axis."""
+
+    init: Callable  # (keys, specs) -> states
+    chunk: Callable  # (states, specs, n_steps) -> states, donating states
+    evaluate: Callable  # (params, specs) -> name -> [slot, stage]
+    all_starts: Callable  # (params, specs) -> [slot]
+
+
+@dataclasses.dataclass
+class _Loop:
+    """What the chunk loop carries from chunk to chunk (and a checkpoint keeps)."""
+
+    states: train.TrainState
+    specs: train.RunSpec
+    finished_at: np.ndarray  # [run] seconds, NaN while the run is active
+    history: list[dict[str, np.ndarray]] = dataclasses.field(default_factory=list)
+    chunk: int = 0
+    elapsed_before: float = 0.0  # seconds of the run loop before a resume
+    moves: int = 0
+
+
+def fit(
+    configs: Sequence[config.TrainConfig],
+    seeds: Sequence[int],
+    *,
+    checkpoint: Path | str | None = None,
+    devices: Sequence[jax.Device] | None = None,
+    progress: bool | str = True,
+    max_episodes: int | None = None,
+    on_chunk: Callable[[int], None] | None = None,
+    checkpoint_every: float = 0.0,
+    tile: int | None = TILE,
+) -> FitResult:
+    """Train ``len(configs)`` runs in lockstep, one compiled program, sharded over devices.
+
+    Each device steps its runs in tiles of at most ``tile`` runs, one tile after another.
+    Between chunks, once runs have finished, the runs still active are moved into as few
+    tiles as possible, so a finished run stops costing steps. Results do not depend on
+    ``tile`` or on the device count (a run's arithmetic does not depend on its
+    neighbours), only the wall time does.
+
+    Args:
+      configs: one config per run; all must share a ``Static`` shape.
+      seeds: one integer seed per run (the run's key is ``PRNGKey(seed)``).
+      checkpoint: file to write after every chunk and to resume from if it exists.
+      devices: JAX devices to shard the runs over (default: all).
+      progress: show a tqdm bar (a string is used as its label).
+      max_episodes: length of the metric arrays (default: the largest budget).
+      on_chunk: called with the chunk number after each chunk (and its checkpoint).
+      checkpoint_every: seconds between checkpoints: 0 writes one after every chunk;
+        otherwise after the first chunk, then once this long has passed, and at the end.
+      tile: most runs stepped together in one vmap (None: all of a device's runs, and
+        no moving of runs between chunks).
+
+    Returns:
+      ``FitResult`` with arrays of shape [run, ...] for the given runs, in order.
+    """
+    _check(configs, seeds, tile)
+    max_episodes = max_episodes or max(c.total_episodes for c in configs)
+    trainer = train.make_train(configs[0], max_episodes=max_episodes, validate=False)
+    mesh = _device_mesh(devices)
+    n_dev = mesh.devices.size
+    slots = _Slots(
+        NamedSharding(mesh, P("runs")), len(configs), n_dev, *_tiling(len(configs), n_dev, tile)
+    )
+    specs_host, keys_host = _run_inputs(configs, seeds, slots.n_slots)
+    evaluator = evaluate.make_evaluate(configs[0], trainer.network)
+    programs = _programs(trainer, evaluator, mesh, slots.tile if slots.n_tiles > 1 else None)
+
+    # A damaged or foreign checkpoint is named before anything is compiled.
+    fingerprint = fingerprint_of(configs, seeds)
+    path = Path(checkpoint) if checkpoint else None
+    saved = read_checkpoint(path, fingerprint) if path and path.exists() else None
+
+    t0 = time.perf_counter()
+    loop = _start(programs, slots, specs_host, keys_host)
+    n_steps = jnp.int32(min(c.chunk_steps for c in configs))
+    chunk_fn = programs.chunk.lower(loop.states, loop.specs, n_steps).compile()
+    eval_fn = programs.evaluate.lower(loop.states.params, loop.specs).compile()
+    compile_seconds = time.perf_counter() - t0
+    if saved is not None:
+        _resume(loop, slots, specs_host, path, saved)
+        del saved
+
+    total = int(sum(c.total_episodes for c in configs))
+    run = partial(_run_chunks, loop, slots, specs_host, chunk_fn, eval_fn, n_steps)
+    run_seconds = run(_progress(progress, total), path, fingerprint, checkpoint_every, on_chunk)
+    return _gather(loop, slots, eval_fn, programs.all_starts, compile_seconds, run_seconds)
+
+
+def _check(configs: Sequence[config.TrainConfig], seeds: Sequence[int], tile: int | None) -> None:
+    """Raise ``ValueError`` for runs ``fit`` cannot step together; validate each distinct
+    config once (``config.ConfigError``), in the order of the runs."""
+    if len(configs) != len(seeds) or not configs:
+        raise ValueError(
+            f"need one seed per config, got {len(configs)} configs, {len(seeds)} seeds"
+        )
+    if tile is not None and tile < 1:
+        raise ValueError(f"tile must be >= 1 or None, got {tile}")
+    statics = {train.static_of(c) for c in configs}
+    if len(statics) != 1:
+        raise ValueError("configs differ in static shape (action set, bounds, network, ...)")
+    for cfg in dict.fromkeys(configs):
+        config.validate(cfg)
+
+
+def _run_inputs(
+    configs: Sequence[config.TrainConfig], seeds: Sequence[int], n_slots: int
+) -> tuple[train.RunSpec, np.ndarray]:
+    """The specs and keys of every slot, on the host in run order. Slots beyond the runs
+    hold idle pads: the last run with a budget of zero episodes."""
+    n_runs = len(configs)
+    specs = {cfg: train.make_spec(cfg, validate=False) for cfg in dict.fromkeys(configs)}
+    run_specs = [specs[cfg] for cfg in configs]
+    idle = run_specs[-1].replace(episodes=jnp.zeros_like(run_specs[-1].episodes))
+    specs_host = jax.tree.map(np.asarray, train.stack(run_specs + [idle] * (n_slots - n_runs)))
+    seeds_p = list(seeds) + [seeds[-1]] * (n_slots - n_runs)
+    keys_host = np.stack([np.asarray(jax.random.PRNGKey(int(s))) for s in seeds_p])
+    return specs_host, keys_host
+
+
+def _programs(
+    trainer: train.Trainer, evaluator: evaluate.Evaluator, mesh: jax.sharding.Mesh, tile: int | None
+) -> _Programs:
+    # Runs are independent: no collectives, so the varying-axis checks have nothing to
+    # find and would only demand casts on every loop carry.
+    shard = partial(
+        jax.shard_map, mesh=mesh, in_specs=P("runs"), out_specs=P("runs"), check_vma=False
+    )
+    chunk = jax.shard_map(
+        partial(trainer.run_chunk, tile=tile),
+        mesh=mesh,
+        in_specs=(P("runs"), P("runs"), P()),
+        out_specs=P("runs"),
+        check_vma=False,
+    )
+    return _Programs(
+        init=jax.jit(shard(jax.vmap(trainer.init))),
+        chunk=jax.jit(chunk, donate_argnums=0),
+        evaluate=jax.jit(shard(jax.vmap(evaluator.evaluate))),
+        all_starts=jax.jit(shard(jax.vmap(evaluator.evaluate_all_starts))),
+    )
+
+
+def _start(
+    programs: _Programs, slots: _Slots, specs_host: train.RunSpec, keys_host: np.ndarray
+) -> _Loop:
+    """Every run's first state, placed with the runs that have a budget first."""
+    slots.order = layout(specs_host.episodes[:, 0] > 0, slots.n_dev)
+    specs = slots.place(specs_host)
+    states = programs.init(slots.place(keys_host), specs)
+    return _Loop(states, specs, finished_at=np.full(slots.n_runs, np.nan))
+
+
+def _resume(loop: _Loop, slots: _Slots, specs_host: train.RunSpec, path: Path, saved: dict) -> None:
+    """``loop`` as the checkpoint ``saved`` (from ``read_checkpoint``) left it.
+
+    Checkpoints hold the runs alone, in run order: the pads of this layout start afresh,
+    so a fit resumes on any device count or tile (results do not depend on either).
+    """
+    n_runs = slots.n_runs
+    runs_like = jax.tree.map(
+        lambda x: jax.ShapeDtypeStruct((n_runs, *x.shape[1:]), x.dtype), loop.states
+    )
+    loaded, host = restore_checkpoint(path, saved, runs_like)
+    fresh = slots.on_host(loop.states, pads=True)
+    loaded = jax.tree.map(lambda x, f: np.concatenate([x, f[n_runs:]]), loaded, fresh)
+    slots.order = layout(np.asarray(loaded.active), slots.n_dev)
+    loop.states, loop.specs = slots.place(loaded), slots.place(specs_host)
+    loop.chunk = int(host["chunk"])
+    loop.elapsed_before = float(host["elapsed"])
+    loop.finished_at = np.asarray(host["finished_at"], np.float64)
+    loop.history = [{k: host[f"eval_{k}"][i] for k in _EVAL_KEYS} for i in range(loop.chunk)]
+
+
+def _run_chunks(
+    loop: _Loop,
+    slots: _Slots,
+    specs_host: train.RunSpec,
+    chunk_fn: Callable,
+    eval_fn: Callable,
+    n_steps: jax.Array,
+    bar: Any,
+    path: Path | None,
+    fingerprint: str,
+    checkpoint_every: float,
+    on_chunk: Callable[[int], None] | None,
+) -> float:
+    """Chunks until no run is active, each followed by its evaluation, the progress bar,
+    a checkpoint when due, ``on_chunk`` and a repacking of the tiles.
+
+    Returns:
+      Seconds of the run loop, a resumed fit's earlier ones included.
+    """
+    done_episodes = int(to_host(loop.states.episodes).sum())
+    bar.update(done_episodes)
+    t_start = time.perf_counter() - loop.elapsed_before
+    last_saved = loop.elapsed_before
+    active = slots.on_host(loop.states.active, pads=True)
+    while active.any():
+        loop.states = chunk_fn(loop.states, loop.specs, n_steps)
+        evals = slots.on_host(eval_fn(loop.states.params, loop.specs))
+        evals["env_steps"] = slots.on_host(loop.states.env_steps)
+        loop.history.append({k: evals[k] for k in _EVAL_KEYS})
+        loop.chunk += 1
+        now = time.perf_counter() - t_start
+        active = slots.on_host(loop.states.active, pads=True)
+        finished = ~active[: slots.n_runs] & np.isnan(loop.finished_at)
+        loop.finished_at = np.where(finished, now, loop.finished_at)
+        episodes = int(to_host(loop.states.episodes).sum())
+        bar.update(episodes - done_episodes)
+        done_episodes = episodes
+        snapshot = None  # the whole state on the host, gathered at most once a chunk
+        due = loop.chunk == 1 or now - last_saved >= checkpoint_every or not active.any()
+        if jax.process_count() > 1:  # clocks differ: process 0 decides for all
+            due = bool(multihost_utils.broadcast_one_to_all(np.asarray(due)))
+        if path is not None and due:
+            last_saved = now
+            snapshot = slots.on_host(loop.states, pads=True)
+            _save(path, fingerprint, loop, snapshot, now, slots.n_runs)
+        if on_chunk is not None:
+            on_chunk(loop.chunk)
+        if slots.n_tiles > 1 and active.any():
+            _repack(loop, slots, specs_host, active, snapshot)
+    bar.close()
+    return time.perf_counter() - t_start
+
+
+def _save(
+    path: Path, fingerprint: str, loop: _Loop, snapshot: Any, now: float, n_runs: int
+) -> None:
+    """A checkpoint of the runs (not the pads) of ``snapshot``, the host state in run order."""
+    host = {"chunk": loop.chunk, "elapsed": now, "finished_at": loop.finished_at}
+    for k in _EVAL_KEYS:
+        host[f"eval_{k}"] = np.stack([h[k] for h in loop.history])
+    runs_only = jax.tree.map(lambda x: x[:n_runs], snapshot)
+    save_checkpoint(path, runs_only, host, fingerprint)
+
+
+def _repack(
+    loop: _Loop, slots: _Slots, specs_host: train.RunSpec, active: np.ndarray, snapshot: Any
+) -> None:
+    """Move the active runs into fewer tiles once that shortens the next chunk.
+
+    Args:
+      active: `[slot]` bool in run order, pads included.
+      snapshot: the state on the host in run order, or None to gather it here.
+    """
+    packed = layout(active, slots.n_dev)
+    busy = _busy_tiles(active[slots.order], slots.n_dev, slots.tile)
+    if _busy_tiles(active[packed], slots.n_dev, slots.tile) < busy:
+        if snapshot is None:
+            snapshot = slots.on_host(loop.states, pads=True)
+        slots.order, loop.moves = packed, loop.moves + 1
+        loop.states, loop.specs = slots.place(snapshot), slots.place(specs_host)
+
+
+def _gather(
+    loop: _Loop,
+    slots: _Slots,
+    eval_fn: Callable,
+    all_starts_fn: Callable,
+    compile_seconds: float,
+    run_seconds: float,
+) -> FitResult:
+    """The ``FitResult`` of the finished loop, in run order."""
+    states, specs = loop.states, loop.specs
+    finished_at = np.where(np.isnan(loop.finished_at), run_seconds, loop.finished_at)
+    final = slots.on_host(eval_fn(states.params, specs))
+    # The fields the result keeps, not the whole state: the buffers stay on the devices.
+    runs = slots.on_host(
+        {
+            "metrics": states.metrics,
+            "failed_episode": states.failed_episode,
+            "env_steps": states.env_steps,
+            "updates": states.total_updates,
+            "params": states.params,
+        }
+    )
+    history = loop.history
+    return FitResult(
+        metrics=train.metrics_dict(runs["metrics"]),
+        evals={k: np.stack([h[k] for h in history], axis=1) for k in _EVAL_KEYS} if history else {},
+        final=final,
+        all_starts_success=slots.on_host(all_starts_fn(states.params, specs)),
+        failed_episode=runs["failed_episode"],
+        finished_at=finished_at,
+        env_steps=runs["env_steps"],
+        updates=runs["updates"],
+        compile_seconds=compile_seconds,
+        run_seconds=run_seconds,
+        chunks=loop.chunk,
+        moves=loop.moves,
+        lane_steps=int(to_host(states.lane_steps).astype(np.int64).sum()),
+        params=runs["params"],
+    )
+
+
+def _progress(progress: bool | str, total: int):
+    label = progress if isinstance(progress, str) else "episodes"
+    return tqdm(total=total, desc=label, unit="ep", disable=progress is False, file=sys.stderr)
