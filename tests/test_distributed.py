@@ -7,9 +7,9 @@ import sys
 import textwrap
 
 import numpy as np
+import pytest
 
-from carryjax import config as C
-from carryjax import train as T
+from carryjax import config, fit
 
 OVERRIDES = [
     "easy.episodes=6",
@@ -29,10 +29,10 @@ WORKER = textwrap.dedent(
         coordinator_address=sys.argv[1], num_processes=2, process_id=int(sys.argv[2])
     )
     import numpy as np
-    from carryjax import config as C, train as T
+    from carryjax import config, fit
     assert jax.process_count() == 2 and len(jax.devices()) == 2
-    cfg = C.apply_overrides(C.TrainConfig(schedule="easy"), sys.argv[4:])
-    result = T.fit([cfg] * 2, [0, 1], progress=False, checkpoint=sys.argv[3] + ".ckpt.npz")
+    cfg = config.apply_overrides(config.TrainConfig(schedule="easy"), sys.argv[4:])
+    result = fit.fit([cfg] * 2, [0, 1], progress=False, checkpoint=sys.argv[3] + ".ckpt.npz")
     np.save(sys.argv[3], result.metrics["discounted_return"])
     """
 )
@@ -44,6 +44,7 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+@pytest.mark.slow
 def test_fit__two_processes_equal_one_process_bit_for_bit(tmp_path):
     address = f"127.0.0.1:{_free_port()}"
     env = {**os.environ, "JAX_PLATFORMS": "cpu"}
@@ -62,8 +63,8 @@ def test_fit__two_processes_equal_one_process_bit_for_bit(tmp_path):
     for p, log in zip(procs, logs, strict=True):
         assert p.returncode == 0, log[-2000:]
 
-    cfg = C.apply_overrides(C.TrainConfig(schedule="easy"), OVERRIDES)
-    single = T.fit([cfg] * 2, [0, 1], progress=False).metrics["discounted_return"]
+    cfg = config.apply_overrides(config.TrainConfig(schedule="easy"), OVERRIDES)
+    single = fit.fit([cfg] * 2, [0, 1], progress=False).metrics["discounted_return"]
     for out in outs:  # every process gathered the whole result, equal to one process's
         np.testing.assert_array_equal(np.load(out), single)
     assert np.isfinite(single).any()

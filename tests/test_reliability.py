@@ -28,10 +28,7 @@ import jax
 import numpy as np
 import pytest
 
-from carryjax import config as C
-from carryjax import io
-from carryjax import sweep as S
-from carryjax import train as T
+from carryjax import cli, config, fit, io, sweep
 
 # Budgets small enough that a run is ~360 lockstep steps: every program compiles in the
 # same shape (easy task, 6 episodes).
@@ -48,8 +45,8 @@ TINY = {
 # infinite. Learning starts at transition 200, so the failure lands in episode 3 (of 60
 # steps each), after three recorded episodes.
 DIVERGING = {"dqn.lr": 1e30, "dqn.learning_starts": 200}
-HEALTHY_CONFIG = C.apply_overrides(C.TrainConfig(), TINY)
-DIVERGING_CONFIG = C.apply_overrides(HEALTHY_CONFIG, DIVERGING)
+HEALTHY_CONFIG = config.apply_overrides(config.TrainConfig(), TINY)
+DIVERGING_CONFIG = config.apply_overrides(HEALTHY_CONFIG, DIVERGING)
 
 # Wall-clock seconds: the only numbers in results.npz a rerun may change.
 TIMINGS = ("finished_at",)
@@ -81,7 +78,7 @@ KILL_SWEEP = sweep_text(
 
 
 def arm_key(text: str, label: str) -> str:
-    (ablation,) = S.parse_sweep(text).ablations
+    (ablation,) = sweep.parse_sweep(text).ablations
     return ablation.arms[label]
 
 
@@ -109,7 +106,7 @@ def assert_arms_equal(out_a: Path, out_b: Path, keys) -> None:
         assert meta_a["group"]["chunks"] == meta_b["group"]["chunks"]
 
 
-def assert_fits_equal(a: T.FitResult, b: T.FitResult) -> None:
+def assert_fits_equal(a: fit.FitResult, b: fit.FitResult) -> None:
     """Bit-identical results of two ``fit`` calls, wall times aside."""
     for group in ("metrics", "evals", "final"):
         x, y = getattr(a, group), getattr(b, group)
@@ -145,10 +142,10 @@ def sweep_command(toml: Path, out: Path) -> list[str]:
 
 
 class Fits(NamedTuple):
-    two_devices: T.FitResult
-    again: T.FitResult
-    one_device: T.FitResult
-    alone: list[T.FitResult]
+    two_devices: fit.FitResult
+    again: fit.FitResult
+    one_device: fit.FitResult
+    alone: list[fit.FitResult]
 
 
 FIT_SEEDS = [0, 1, 2, 3]
@@ -162,31 +159,31 @@ def fits() -> Fits:
     assert len(jax.devices()) == 2, "conftest forces two host devices"
     one = jax.devices()[:1]
     return Fits(
-        T.fit(configs, FIT_SEEDS, progress=False),
-        T.fit(configs, FIT_SEEDS, progress=False),
-        T.fit(configs, FIT_SEEDS, progress=False, devices=one),
-        [T.fit([HEALTHY_CONFIG], [s], progress=False, devices=one) for s in FIT_SEEDS],
+        fit.fit(configs, FIT_SEEDS, progress=False),
+        fit.fit(configs, FIT_SEEDS, progress=False),
+        fit.fit(configs, FIT_SEEDS, progress=False, devices=one),
+        [fit.fit([HEALTHY_CONFIG], [s], progress=False, devices=one) for s in FIT_SEEDS],
     )
 
 
 @pytest.fixture(scope="module")
-def moved() -> tuple[T.FitResult, T.FitResult]:
+def moved() -> tuple[fit.FitResult, fit.FitResult]:
     """Runs 0 and 2 short, 1 and 3 long, in tiles of one run (tile=1) and untiled.
 
     Dealt round-robin, the short runs share device 0; once they end, the long runs are
     moved one to each device, and each device steps one tile instead of two."""
-    short = C.apply_overrides(HEALTHY_CONFIG, {"easy.episodes": 2})
+    short = config.apply_overrides(HEALTHY_CONFIG, {"easy.episodes": 2})
     configs = [short, HEALTHY_CONFIG, short, HEALTHY_CONFIG]
     return (
-        T.fit(configs, FIT_SEEDS, progress=False, tile=1),
-        T.fit(configs, FIT_SEEDS, progress=False, tile=None),
+        fit.fit(configs, FIT_SEEDS, progress=False, tile=1),
+        fit.fit(configs, FIT_SEEDS, progress=False, tile=None),
     )
 
 
 @pytest.fixture(scope="module")
-def faulty() -> T.FitResult:
+def faulty() -> fit.FitResult:
     """A healthy run beside one whose loss becomes non-finite, in one program."""
-    return T.fit([HEALTHY_CONFIG, DIVERGING_CONFIG], [0, 0], progress=False)
+    return fit.fit([HEALTHY_CONFIG, DIVERGING_CONFIG], [0, 0], progress=False)
 
 
 class SweepRun(NamedTuple):
@@ -200,7 +197,7 @@ def reference(tmp_path_factory) -> SweepRun:
     out = tmp_path_factory.mktemp("reference") / "out"
     stderr = StringIO()
     with contextlib.redirect_stderr(stderr):
-        S.run_sweep(S.parse_sweep(KILL_SWEEP), out, progress=False)
+        sweep.run_sweep(sweep.parse_sweep(KILL_SWEEP), out, progress=False)
     return SweepRun(out, stderr.getvalue())
 
 
@@ -401,25 +398,25 @@ BAD_CONFIGS = [
 ]
 
 
-@pytest.mark.parametrize(("cli", "given", "key", "phrase"), BAD_CONFIGS)
+@pytest.mark.parametrize(("command", "given", "key", "phrase"), BAD_CONFIGS)
 def test_main__bad_config_exits_2_with_one_line_naming_the_key_and_writes_nothing(
-    cli, given, key, phrase, tmp_path, capsys, monkeypatch
+    command, given, key, phrase, tmp_path, capsys, monkeypatch
 ):
     def no_training(*args, **kwargs):
         raise AssertionError("a bad config reached fit (and the compiler)")
 
-    monkeypatch.setattr(T, "fit", no_training)
+    monkeypatch.setattr(fit, "fit", no_training)
     out = tmp_path / "out"
-    if cli == TRAIN:
+    if command == TRAIN:
         sets = [a for value in given or [] for a in ("--set", value)]
         seeds = ["--seeds", "0" if given is None else "1"]
         argv = ["--task", "easy", *seeds, *sets, "--out", f"{out}/run"]
-        code = T.main([*argv, "--checkpoint", f"{out}/c.npz"])
+        code = cli.main([*argv, "--checkpoint", f"{out}/c.npz"])
     else:
         path = tmp_path / "bad.toml"
         if given is not None:
             path.write_text(given)
-        code = S.main([str(path), "--out", str(out), "--no-progress"])
+        code = sweep.main([str(path), "--out", str(out), "--no-progress"])
         key = key.format(path=path)
     captured = capsys.readouterr()
     message = captured.err.strip()
@@ -429,7 +426,7 @@ def test_main__bad_config_exits_2_with_one_line_naming_the_key_and_writes_nothin
     assert phrase in message, f"{message!r} lacks {phrase!r}"
     assert captured.out == ""
     assert not out.exists()
-    written = ["bad.toml"] if cli == SWEEP and given is not None else []
+    written = ["bad.toml"] if command == SWEEP and given is not None else []
     assert sorted(p.name for p in tmp_path.iterdir()) == written
 
 
@@ -451,6 +448,7 @@ def test_atomic_savez__writer_dying_mid_file_leaves_the_old_file_whole(tmp_path,
     assert [p.name for p in tmp_path.iterdir()] == ["results.npz"]
 
 
+@pytest.mark.slow
 def test_sweep__after_sigkill_every_file_is_whole_or_a_temp_file(killed, reference):
     checkpoint = killed.out / ".checkpoints" / "group-0.npz"
     assert checkpoint in killed.files
@@ -466,8 +464,9 @@ def test_sweep__after_sigkill_every_file_is_whole_or_a_temp_file(killed, referen
             io.load_json(path)
 
 
+@pytest.mark.slow
 def test_sweep__killed_with_sigkill_then_rerun_equals_uninterrupted_bit_for_bit(resumed, reference):
-    keys = S.parse_sweep(KILL_SWEEP).arms
+    keys = sweep.parse_sweep(KILL_SWEEP).arms
     assert sorted(p.name for p in resumed.out.iterdir() if p.is_dir()) == sorted(
         [*keys, ".checkpoints"]
     )
@@ -475,12 +474,14 @@ def test_sweep__killed_with_sigkill_then_rerun_equals_uninterrupted_bit_for_bit(
     assert len(io.load_json(resumed.out / "sweep.json")["groups"]) == 1
 
 
+@pytest.mark.slow
 def test_sweep__rerun_removes_temp_files_and_the_finished_checkpoint(resumed):
     assert all(not path.exists() for path in resumed.planted)
     assert [p for p in resumed.out.rglob("*") if is_temp(p)] == []
     assert list((resumed.out / ".checkpoints").iterdir()) == []
 
 
+@pytest.mark.slow
 def test_sweep__truncated_checkpoint_exits_2_with_one_line_naming_it(killed, tmp_path, capsys):
     toml = tmp_path / "kill.toml"
     toml.write_text(KILL_SWEEP)
@@ -488,7 +489,7 @@ def test_sweep__truncated_checkpoint_exits_2_with_one_line_naming_it(killed, tmp
     checkpoint.parent.mkdir(parents=True)
     half = killed.checkpoint[: len(killed.checkpoint) // 2]
     checkpoint.write_bytes(half)
-    code = S.main([str(toml), "--out", str(tmp_path / "out"), "--no-progress"])
+    code = sweep.main([str(toml), "--out", str(tmp_path / "out"), "--no-progress"])
     message = capsys.readouterr().err.strip().splitlines()[-1]
     assert code == 2
     assert message.startswith(f"error: {checkpoint}: truncated or corrupt"), message
@@ -496,6 +497,7 @@ def test_sweep__truncated_checkpoint_exits_2_with_one_line_naming_it(killed, tmp
     assert not list((tmp_path / "out").glob("*/results.npz"))
 
 
+@pytest.mark.slow
 def test_sweep__checkpoint_of_another_config_exits_2_instead_of_resuming(killed, tmp_path, capsys):
     other = KILL_SWEEP.replace("1e+30", "1e+29")
     assert other != KILL_SWEEP
@@ -504,7 +506,7 @@ def test_sweep__checkpoint_of_another_config_exits_2_instead_of_resuming(killed,
     checkpoint = tmp_path / "out" / ".checkpoints" / "group-0.npz"
     checkpoint.parent.mkdir(parents=True)
     checkpoint.write_bytes(killed.checkpoint)
-    code = S.main([str(toml), "--out", str(tmp_path / "out"), "--no-progress"])
+    code = sweep.main([str(toml), "--out", str(tmp_path / "out"), "--no-progress"])
     message = capsys.readouterr().err.strip().splitlines()[-1]
     assert code == 2
     assert message.startswith(f"error: {checkpoint}: "), message
@@ -512,6 +514,7 @@ def test_sweep__checkpoint_of_another_config_exits_2_instead_of_resuming(killed,
     assert not list((tmp_path / "out").glob("*/results.npz"))
 
 
+@pytest.mark.slow
 def test_sweep__truncated_results_of_a_finished_arm_are_named_and_recomputed(reference, tmp_path):
     """Chosen behaviour: a damaged results file is not "done": its group runs again."""
     out = tmp_path / "out"
@@ -521,17 +524,18 @@ def test_sweep__truncated_results_of_a_finished_arm_are_named_and_recomputed(ref
     results.write_bytes(data[: len(data) // 2])
     stderr = StringIO()
     with contextlib.redirect_stderr(stderr):
-        summary = S.run_sweep(S.parse_sweep(KILL_SWEEP), out, progress=False)
+        summary = sweep.run_sweep(sweep.parse_sweep(KILL_SWEEP), out, progress=False)
     warnings = [line for line in stderr.getvalue().splitlines() if str(results) in line]
     assert len(warnings) == 1 and warnings[0].startswith("warning: "), stderr.getvalue()
     assert "truncated or corrupt" in warnings[0]
     assert "chunks" in summary["groups"][0], "the group ran again"
-    assert_arms_equal(out, reference.out, S.parse_sweep(KILL_SWEEP).arms)
+    assert_arms_equal(out, reference.out, sweep.parse_sweep(KILL_SWEEP).arms)
 
 
 # ------------------------------------------------------------ 3. numerical faults
 
 
+@pytest.mark.slow
 def test_fit__non_finite_loss_marks_the_run_failed_at_its_episode_and_stops_it(faulty):
     healthy, failed = faulty.failed_episode
     assert healthy == -1
@@ -548,6 +552,7 @@ def test_fit__non_finite_loss_marks_the_run_failed_at_its_episode_and_stops_it(f
     assert faulty.updates[0] == faulty.env_steps[0] - TINY["dqn.learning_starts"] + 1
 
 
+@pytest.mark.slow
 def test_fit__healthy_run_beside_a_failing_one_is_unaffected(faulty, fits):
     # The same run (seed 0) beside a healthy neighbour instead: bit-identical.
     for name, values in faulty.metrics.items():
@@ -558,6 +563,7 @@ def test_fit__healthy_run_beside_a_failing_one_is_unaffected(faulty, fits):
         np.testing.assert_array_equal(x[0], y[0])
 
 
+@pytest.mark.slow
 def test_sweep__failed_run_is_marked_in_results_and_warned_naming_arm_and_seed(reference):
     healthy, diverging = arm_key(KILL_SWEEP, "healthy"), arm_key(KILL_SWEEP, "diverging")
     good = io.load_npz(reference.out / healthy / "results.npz")
@@ -575,6 +581,7 @@ def test_sweep__failed_run_is_marked_in_results_and_warned_naming_arm_and_seed(r
 # ---------------------------------------------------------------- 4. determinism
 
 
+@pytest.mark.slow
 def test_fit__same_config_and_seed_bit_identical_when_run_again(fits):
     assert_fits_equal(fits.two_devices, fits.again)
     # Not vacuous: the seeds differ.
@@ -582,12 +589,14 @@ def test_fit__same_config_and_seed_bit_identical_when_run_again(fits):
     assert not np.array_equal(q[0], q[1])
 
 
+@pytest.mark.slow
 def test_fit__one_device_and_two_devices_bit_identical(fits):
     # Four runs on one device against two on each of two: the arithmetic of a run must
     # not depend on how many runs share its device, nor on the sharded program.
     assert_fits_equal(fits.two_devices, fits.one_device)
 
 
+@pytest.mark.slow
 def test_fit__moving_active_runs_into_fewer_tiles_changes_no_bit(moved):
     tiled, untiled = moved
     assert tiled.moves >= 1 and untiled.moves == 0
@@ -599,6 +608,7 @@ def test_fit__moving_active_runs_into_fewer_tiles_changes_no_bit(moved):
     assert untiled.lane_steps == 2 * max(steps[0], steps[2]) + 2 * max(steps[1], steps[3])
 
 
+@pytest.mark.slow
 def test_fit__a_run_alone_is_bit_identical_to_the_same_run_beside_others(fits):
     together = fits.two_devices
     for i, alone in enumerate(fits.alone):
@@ -617,13 +627,14 @@ def test_fit__a_run_alone_is_bit_identical_to_the_same_run_beside_others(fits):
             )
 
 
+@pytest.mark.slow
 def test_sweep__run_json_records_config_seeds_versions_and_devices(reference):
-    sweep = S.parse_sweep(KILL_SWEEP)
-    for key, arm in sweep.arms.items():
+    parsed = sweep.parse_sweep(KILL_SWEEP)
+    for key, arm in parsed.arms.items():
         meta = io.load_json(reference.out / key / "run.json")
         assert meta["config"] == json.loads(json.dumps(dataclasses.asdict(arm.config)))
         # Enough to rerun it: the overrides give back the very config.
-        assert C.apply_overrides(C.TrainConfig(), meta["overrides"]) == arm.config
+        assert config.apply_overrides(config.TrainConfig(), meta["overrides"]) == arm.config
         assert meta["seeds"] == [0]
         assert meta["versions"]["jax"] == jax.__version__
         assert {"python", "jaxlib", "numpy", "flax", "optax", "carryjax"} <= set(meta["versions"])

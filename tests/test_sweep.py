@@ -18,10 +18,7 @@ import jax
 import numpy as np
 import pytest
 
-from carryjax import config as C
-from carryjax import io
-from carryjax import sweep as S
-from carryjax import train as T
+from carryjax import config, fit, io, sweep, train
 
 SWEEPS = Path(__file__).resolve().parents[1] / "sweeps"
 CHUNK_EVENT = "/jax/core/compile/backend_compile_duration"
@@ -65,9 +62,9 @@ arms.revised = {{ "dqn.sampling" = "revised" }}
 TIMINGS = ("finished_at",)
 
 
-def labelled(sweep: S.Sweep) -> dict[tuple[str, str], str]:
+def labelled(parsed: sweep.Sweep) -> dict[tuple[str, str], str]:
     """(ablation, arm label) -> arm key."""
-    return {(a.name, label): key for a in sweep.ablations for label, key in a.arms.items()}
+    return {(a.name, label): key for a in parsed.ablations for label, key in a.arms.items()}
 
 
 # ------------------------------------------------------------------------ fixtures
@@ -76,7 +73,7 @@ def labelled(sweep: S.Sweep) -> dict[tuple[str, str], str]:
 class GridRun(NamedTuple):
     out: Path
     summary: dict
-    fit_calls: list[list[C.TrainConfig]]  # the configs of each ``fit`` call
+    fit_calls: list[list[config.TrainConfig]]  # the configs of each ``fit`` call
     chunk_compiles: list[str]  # one name per compile (or cache load) of a chunk program
 
 
@@ -88,7 +85,7 @@ def grid(tmp_path_factory) -> GridRun:
     (the cache sits inside the compile), so the count does not depend on the cache.
     """
     out = tmp_path_factory.mktemp("grid") / "out"
-    fit_calls: list[list[C.TrainConfig]] = []
+    fit_calls: list[list[config.TrainConfig]] = []
     compiles: list[str] = []
 
     def counting_fit(configs, seeds, **kwargs):
@@ -99,12 +96,12 @@ def grid(tmp_path_factory) -> GridRun:
         if event == CHUNK_EVENT and "run_chunk" in str(kwargs.get("fun_name")):
             compiles.append(str(kwargs["fun_name"]))
 
-    real_fit = T.fit
+    real_fit = fit.fit
     jax.monitoring.register_event_duration_secs_listener(on_compile)
     try:
         with pytest.MonkeyPatch.context() as mp:
-            mp.setattr(T, "fit", counting_fit)
-            summary = S.run_sweep(S.parse_sweep(GRID), out, progress=False)
+            mp.setattr(fit, "fit", counting_fit)
+            summary = sweep.run_sweep(sweep.parse_sweep(GRID), out, progress=False)
     finally:
         jax.monitoring.unregister_event_duration_listener(on_compile)
     return GridRun(out, summary, fit_calls, compiles)
@@ -114,7 +111,7 @@ def grid(tmp_path_factory) -> GridRun:
 def one_device(tmp_path_factory) -> Path:
     """``PAIR`` (the grid's two same-shape arms) on one device."""
     out = tmp_path_factory.mktemp("one_device") / "out"
-    S.run_sweep(S.parse_sweep(PAIR), out, devices=jax.devices()[:1], progress=False)
+    sweep.run_sweep(sweep.parse_sweep(PAIR), out, devices=jax.devices()[:1], progress=False)
     return out
 
 
@@ -123,78 +120,80 @@ def one_device(tmp_path_factory) -> Path:
 
 @pytest.mark.parametrize("name", ["paper", "quick", "smoke"])
 def test_parse_sweep__identical_arms_across_ablations_run_once(name):
-    sweep = S.load_sweep(SWEEPS / f"{name}.toml")
-    arms = labelled(sweep)
+    parsed = sweep.load_sweep(SWEEPS / f"{name}.toml")
+    arms = labelled(parsed)
     assert len(arms) == 9  # labels: 2 + 2 + 2 + 2 + 1
-    assert len(sweep.arms) == 7
+    assert len(parsed.arms) == 7
     # Sampling's baseline is curriculum's "normal"; curriculum's arm is actions' "joint".
     assert arms["sampling", "random"] == arms["curriculum", "normal"]
     assert arms["curriculum", "curriculum"] == arms["actions", "joint"]
     for label, key in arms.items():
-        assert label in sweep.arms[key].labels
-    assert sum(len(arm.labels) for arm in sweep.arms.values()) == len(arms)
-    assert len({arm.config for arm in sweep.arms.values()}) == 7
+        assert label in parsed.arms[key].labels
+    assert sum(len(arm.labels) for arm in parsed.arms.values()) == len(arms)
+    assert len({arm.config for arm in parsed.arms.values()}) == 7
 
 
 def test_parse_sweep__paper_grid_has_ten_seeds_and_the_papers_budgets():
-    sweep = S.load_sweep(SWEEPS / "paper.toml")
-    arms = labelled(sweep)
-    assert sweep.seeds == tuple(range(10))
-    easy = sweep.arms[arms["bounds", "clamp"]].config.easy
-    hard = sweep.arms[arms["sampling", "random"]].config.hard
+    parsed = sweep.load_sweep(SWEEPS / "paper.toml")
+    arms = labelled(parsed)
+    assert parsed.seeds == tuple(range(10))
+    easy = parsed.arms[arms["bounds", "clamp"]].config.easy
+    hard = parsed.arms[arms["sampling", "random"]].config.hard
     assert (easy.episodes, easy.max_steps) == (500, 2_000)
     assert (hard.episodes, hard.max_steps) == (3_000, 10_000)
-    assert sweep.arms[arms["bounds", "penalty"]].config.env.bounds == "penalty"
-    assert sweep.arms[arms["actions", "reduced"]].config.env.action_set == "reduced"
+    assert parsed.arms[arms["bounds", "penalty"]].config.env.bounds == "penalty"
+    assert parsed.arms[arms["actions", "reduced"]].config.env.action_set == "reduced"
 
 
 def test_groups__paper_grid_is_three_programs():
-    sweep = S.load_sweep(SWEEPS / "paper.toml")
-    arms = labelled(sweep)
-    groups = S.groups(sweep)
+    parsed = sweep.load_sweep(SWEEPS / "paper.toml")
+    arms = labelled(parsed)
+    groups = sweep.groups(parsed)
     assert len(groups) == 3
     assert sorted(len(g) for g in groups) == [1, 1, 5]
     alone = {g[0].key for g in groups if len(g) == 1}
     assert alone == {arms["bounds", "penalty"], arms["actions", "reduced"]}
-    statics = [{T.static_of(arm.config) for arm in g} for g in groups]
+    statics = [{train.static_of(arm.config) for arm in g} for g in groups]
     assert all(len(s) == 1 for s in statics)
     assert len(set().union(*statics)) == 3
-    assert sum(len(g) for g in groups) == len(sweep.arms)
+    assert sum(len(g) for g in groups) == len(parsed.arms)
 
 
 # ------------------------------------------------------------------- grouping
 
 
+@pytest.mark.slow
 def test_run_sweep__arms_of_one_shape_compile_once(grid):
-    sweep = S.parse_sweep(GRID)
-    arms = labelled(sweep)
-    assert len(sweep.arms) == 3  # "joint" is "random"
+    parsed = sweep.parse_sweep(GRID)
+    arms = labelled(parsed)
+    assert len(parsed.arms) == 3  # "joint" is "random"
     assert len(grid.chunk_compiles) == 2, grid.chunk_compiles
     assert len(grid.fit_calls) == 2
-    shared = [sweep.arms[arms["sampling", label]].config for label in ("random", "revised")]
+    shared = [parsed.arms[arms["sampling", label]].config for label in ("random", "revised")]
     assert grid.fit_calls[0] == shared  # one seed per arm
-    assert grid.fit_calls[1] == [sweep.arms[arms["actions", "reduced"]].config]
+    assert grid.fit_calls[1] == [parsed.arms[arms["actions", "reduced"]].config]
     assert [g["arms"] for g in grid.summary["groups"]] == [
         [arms["sampling", "random"], arms["sampling", "revised"]],
         [arms["actions", "reduced"]],
     ]
 
 
+@pytest.mark.slow
 def test_run_sweep__writes_per_arm_results_seed_by_episode(grid):
-    sweep = S.parse_sweep(GRID)
+    parsed = sweep.parse_sweep(GRID)
     summary = io.load_json(grid.out / "sweep.json")
     assert summary["name"] == "grid" and len(summary["groups"]) == 2
-    assert set(summary["arms"]) == set(sweep.arms)
-    for key, arm in sweep.arms.items():
+    assert set(summary["arms"]) == set(parsed.arms)
+    for key, arm in parsed.arms.items():
         results = io.load_npz(grid.out / key / "results.npz")
-        n_seeds, n_episodes = len(sweep.seeds), arm.config.total_episodes
-        np.testing.assert_array_equal(results["seeds"], sweep.seeds)
-        for name in T.METRICS:
+        n_seeds, n_episodes = len(parsed.seeds), arm.config.total_episodes
+        np.testing.assert_array_equal(results["seeds"], parsed.seeds)
+        for name in train.METRICS:
             assert results[f"metrics_{name}"].shape == (n_seeds, n_episodes), name
         assert np.isfinite(results["metrics_length"]).all(), "every budgeted episode ran"
         chunks = io.load_json(grid.out / key / "run.json")["group"]["chunks"]
-        assert results["eval_greedy_return"].shape == (n_seeds, chunks, T.N_STAGES)
-        assert results["final_greedy_success"].shape == (n_seeds, T.N_STAGES)
+        assert results["eval_greedy_return"].shape == (n_seeds, chunks, train.N_STAGES)
+        assert results["final_greedy_success"].shape == (n_seeds, train.N_STAGES)
         for name in ("all_starts_success", "failed_episode", "env_steps", "updates"):
             assert results[name].shape == (n_seeds,), name
         params = io.load_npz(grid.out / key / "params.npz")
@@ -204,12 +203,13 @@ def test_run_sweep__writes_per_arm_results_seed_by_episode(grid):
         assert meta["config"] == json.loads(json.dumps(meta["config"]))
 
 
+@pytest.mark.slow
 def test_run_sweep__already_done_groups_are_not_run_again(grid, monkeypatch, capsys):
     def no_training(*args, **kwargs):
         raise AssertionError("a finished group was trained again")
 
-    monkeypatch.setattr(T, "fit", no_training)
-    summary = S.run_sweep(S.parse_sweep(GRID), grid.out, progress=False)
+    monkeypatch.setattr(fit, "fit", no_training)
+    summary = sweep.run_sweep(sweep.parse_sweep(GRID), grid.out, progress=False)
     assert capsys.readouterr().err.count("already done") == 2
     assert [g["chunks"] for g in summary["groups"]] == [g["chunks"] for g in grid.summary["groups"]]
 
@@ -217,10 +217,11 @@ def test_run_sweep__already_done_groups_are_not_run_again(grid, monkeypatch, cap
 # ------------------------------------------------------------------- sharding
 
 
+@pytest.mark.slow
 def test_run_sweep__two_devices_give_the_results_of_one_device_bit_for_bit(grid, one_device):
     assert len(jax.devices()) == 2, "conftest forces two host devices"
-    pair = S.parse_sweep(PAIR)
-    assert set(pair.arms) < set(S.parse_sweep(GRID).arms)  # same configs, same keys
+    pair = sweep.parse_sweep(PAIR)
+    assert set(pair.arms) < set(sweep.parse_sweep(GRID).arms)  # same configs, same keys
     for key in pair.arms:
         for name in ("results.npz", "params.npz"):
             a, b = io.load_npz(grid.out / key / name), io.load_npz(one_device / key / name)

@@ -1,0 +1,69 @@
+"""Tests for ``carryjax.evaluate``: output shapes per stage (a padding stage reads NaN,
+no success and -1 steps), vmapping over runs, the rollout against the exact solver's,
+and the all-starts rate in clamp and penalty mode."""
+
+from __future__ import annotations
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from carryjax import config, evaluate, optimal, train
+
+EASY = config.apply_overrides(
+    config.TrainConfig(schedule="easy"), ["dqn.capacity=2000", "easy.episodes=20"]
+)
+CURRICULUM = config.apply_overrides(EASY, ["schedule=curriculum", "hard.episodes=10"])
+KEYS = ("greedy_return", "greedy_fraction", "greedy_success", "greedy_steps", "optimal_steps")
+
+
+def first_params(cfg: config.TrainConfig):
+    trainer = train.make_train(cfg)
+    spec = train.make_spec(cfg)
+    return trainer, spec, trainer.init(jax.random.PRNGKey(0), spec).params
+
+
+def test_evaluate__one_entry_per_stage_and_a_padding_stage_reads_nan():
+    trainer, spec, params = first_params(EASY)
+    evals = evaluate.make_evaluate(EASY, trainer.network).evaluate(params, spec)
+    assert set(evals) == set(KEYS)
+    for value in evals.values():
+        chex.assert_shape(value, (train.N_STAGES,))
+    # The easy schedule has one stage: the second is padding.
+    assert np.isnan(evals["greedy_return"][1]) and np.isnan(evals["greedy_fraction"][1])
+    assert not evals["greedy_success"][1]
+    assert evals["greedy_steps"][1] == -1 and evals["optimal_steps"][1] == -1
+    assert evals["optimal_steps"][0] == spec.optimal_steps[0] > 0
+
+
+def test_evaluate__vmaps_over_the_runs_of_a_stack():
+    trainer, spec, params = first_params(CURRICULUM)
+    evaluator = evaluate.make_evaluate(train.static_of(CURRICULUM), trainer.network)
+    specs = train.stack([spec, spec])
+    stacked = train.stack([params, params])
+    evals = jax.vmap(evaluator.evaluate)(stacked, specs)
+    for value in evals.values():
+        chex.assert_shape(value, (2, train.N_STAGES))
+
+
+def test_rollout__of_the_exact_greedy_policy_is_the_solvers_path():
+    cfg = EASY
+    params = config.env_params(cfg.env, cfg.easy)
+    solution = optimal.solve(params)
+    flat_q = solution.q.reshape(-1, solution.q.shape[-1])
+    policy = lambda c: jnp.argmax(flat_q[optimal.state_index(c, params)]).astype(jnp.int32)
+    ret, success, steps = evaluate.rollout(policy, params.start, params, cfg.eval_horizon)
+    expected = optimal.greedy_rollout(solution.q, params)
+    assert success and steps == expected.steps > 0
+    np.testing.assert_allclose(ret, expected.discounted_return, rtol=1e-6)
+
+
+@pytest.mark.parametrize("bounds", ["clamp", "penalty"])
+def test_evaluate_all_starts__a_rate_between_zero_and_one(bounds):
+    cfg = config.apply_overrides(EASY, [f"env.bounds={bounds}"])
+    trainer, spec, params = first_params(cfg)
+    rate = evaluate.make_evaluate(cfg, trainer.network).evaluate_all_starts(params, spec)
+    chex.assert_shape(rate, ())
+    assert 0.0 <= float(rate) <= 1.0

@@ -1,0 +1,78 @@
+"""Tests for ``carryjax.results`` (the writing side): a ``FitResult``'s rows become
+results.npz, params.npz and run.json, with the versions and machine they ran on."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import platform
+
+import jax
+import numpy as np
+
+from carryjax import config, fit, io, results, train
+
+CFG = config.apply_overrides(config.TrainConfig(schedule="easy"), ["easy.episodes=3"])
+
+
+def fake_result(n_runs: int, n_episodes: int, n_chunks: int = 2) -> fit.FitResult:
+    """A ``FitResult`` of ``n_runs`` runs, each number its run index."""
+    runs = np.arange(n_runs)
+    per_run = lambda *shape: np.broadcast_to(runs.reshape(-1, *[1] * len(shape)), (n_runs, *shape))
+    stage = train.N_STAGES
+    return fit.FitResult(
+        metrics={name: per_run(n_episodes).astype(np.float32) for name in train.METRICS},
+        evals={"greedy_return": per_run(n_chunks, stage), "env_steps": per_run(n_chunks)},
+        final={"greedy_success": per_run(stage) > 0},
+        all_starts_success=runs / 10,
+        failed_episode=np.full(n_runs, -1),
+        finished_at=runs * 1.5,
+        env_steps=runs * 100,
+        updates=runs * 90,
+        compile_seconds=1.0,
+        run_seconds=2.0,
+        chunks=n_chunks,
+        moves=0,
+        lane_steps=0,
+        params={"params": {"Dense_0": {"kernel": per_run(3, 4), "bias": per_run(4)}}},
+    )
+
+
+def test_write_results__rows_of_one_config_as_seed_by_episode_arrays(tmp_path):
+    result = fake_result(n_runs=4, n_episodes=5)
+    meta = {"arm": "a"}
+    results.write_results(tmp_path, CFG, result, slice(1, 3), [7, 8], meta)
+    arrays = io.load_npz(tmp_path / "results.npz")
+    np.testing.assert_array_equal(arrays["seeds"], [7, 8])
+    for name in train.METRICS:  # cut to the config's own budget
+        np.testing.assert_array_equal(arrays[f"metrics_{name}"], [[1] * 3, [2] * 3])
+    assert arrays["eval_greedy_return"].shape == (2, 2, train.N_STAGES)
+    np.testing.assert_array_equal(arrays["final_greedy_success"], [[True, True]] * 2)
+    for name in ("all_starts_success", "failed_episode", "finished_at", "env_steps", "updates"):
+        np.testing.assert_array_equal(arrays[name], getattr(result, name)[1:3], name)
+    params = io.load_npz(tmp_path / "params.npz")
+    assert set(params) == {"params/Dense_0/kernel", "params/Dense_0/bias"}
+    assert params["params/Dense_0/kernel"].shape == (2, 3, 4)
+    assert io.load_json(tmp_path / "run.json") == meta
+
+
+def test_run_metadata__rebuilds_the_config_and_names_versions_and_machine():
+    overrides = ["schedule=easy", "easy.episodes=3"]
+    meta = results.run_metadata(CFG, (0, 1), overrides, ["cpu:0"])
+    assert json.loads(json.dumps(meta["config"])) == json.loads(json.dumps(dataclasses.asdict(CFG)))
+    assert config.apply_overrides(config.TrainConfig(), meta["overrides"]) == CFG
+    assert meta["seeds"] == [0, 1] and meta["devices"] == ["cpu:0"]
+    assert meta["processes"] == jax.process_count()
+    assert meta["versions"]["jax"] == jax.__version__
+    assert set(meta["machine"]) == {"cpu", "cores", "platform"}
+
+
+def test_versions__given_names_and_python_and_absent_packages_say_so():
+    found = results.versions(["numpy", "no-such-package-carryjax"])
+    assert found == {
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "no-such-package-carryjax": "not installed",
+    }
+    assert set(results.versions()) == {"python", *results.VERSIONS}
+    assert results.cpu_model()
