@@ -130,11 +130,11 @@ def _random_primitives(jaxpr) -> int:
 
 
 def test_step__makes_one_jax_random_draw_the_environments_slip_noise():
-    # On CPU each threefry call of jax.random is a rolled loop of ~60 small XLA ops run
-    # one by one; the step once made 19 (jax.random.randint alone makes 3). It draws
-    # with carryjax.rng instead (JAX's words as straight-line ops XLA fuses), but for the
-    # environment's slip noise: the environment is also stepped over thousands of
-    # episodes at once, where JAX's loop is the faster (carryjax.env._executed_action).
+    # On CPU each threefry call of jax.random is a rolled loop of small XLA ops run one
+    # by one. The step draws with carryjax.rng instead (JAX's words as straight-line ops
+    # XLA fuses), but for the environment's slip noise: the environment is also stepped
+    # over thousands of episodes at once, where JAX's loop serves better
+    # (carryjax.env._executed_action).
     trainer = train.make_train(STEPPED)
     spec = train.make_spec(STEPPED)
     state = trainer.init(jax.random.PRNGKey(0), spec)
