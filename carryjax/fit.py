@@ -175,7 +175,7 @@ def fit(
     neighbours), only the wall time does.
 
     Args:
-      configs: one config per run; all must share a ``Static`` shape.
+      configs: one config per run; all must share a ``train.Static`` shape.
       seeds: one integer seed per run (the run's key is ``PRNGKey(seed)``).
       checkpoint: file to write after every chunk and to resume from if it exists.
       devices: JAX devices to shard the runs over (default: all).
@@ -217,9 +217,11 @@ def fit(
         _resume(loop, slots, specs_host, path, saved)
         del saved
 
-    total = int(sum(c.total_episodes for c in configs))
-    run = partial(_run_chunks, loop, slots, specs_host, chunk_fn, eval_fn, n_steps)
-    run_seconds = run(_progress(progress, total), path, fingerprint, checkpoint_every, on_chunk)
+    bar = _progress(progress, int(sum(c.total_episodes for c in configs)))
+    run_seconds = _run_chunks(
+        loop, slots, specs_host, chunk_fn, eval_fn, n_steps, bar,
+        path, fingerprint, checkpoint_every, on_chunk,
+    )  # fmt: skip
     return _gather(loop, slots, eval_fn, programs.all_starts, compile_seconds, run_seconds)
 
 

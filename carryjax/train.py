@@ -1,6 +1,6 @@
 """DQN training as one pure, jitted program, vmapped over runs (seeds x arms).
 
-    trainer = make_train(config)                   # closes over everything static
+    trainer = make_train(config)                   # binds everything static
     spec = make_spec(config)                       # traced per-run numbers (+ exact V*)
     state = jax.jit(trainer.train)(jax.random.PRNGKey(0), spec)   # one whole run
 
