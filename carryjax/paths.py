@@ -17,7 +17,7 @@ import jax
 import numpy as np
 from flax import traverse_util
 
-from carryjax import config, env, io, optimal, results, train
+from carryjax import config, env, io, optimal, results, runspec, train
 
 PATH_SEEDS = 3  # seeds drawn in the path figures
 
@@ -89,7 +89,7 @@ def compute_paths(res: results.Results) -> PathSet | None:
     stage = arm.stage_index("hard")
     env_params = config.env_params(train_config.env, train_config.hard)
     trainer = train.make_train(train_config)
-    spec = train.make_spec(train_config)
+    spec = runspec.make_spec(train_config)
     q_table = network_q_table(trainer, env_params)
     # fit() keys run ``seed`` with PRNGKey(seed) and ``init`` splits it: the same weights.
     keys = jax.numpy.stack([jax.random.PRNGKey(int(seed)) for seed in arm.seeds])

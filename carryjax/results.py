@@ -1,20 +1,107 @@
-"""Reading a sweep's results: every arm's run.json, results.npz and params.npz.
+"""A run's files, written and read back in one place.
 
-``load_results(runs/paper)`` reads the directory ``python -m carryjax.sweep`` writes and
-returns one ``ArmData`` per arm, with every seed whose training went non-finite
-(``failed_episode >= 0``) removed and a printed note for each.
+Writing: ``write_results(directory, config, result, rows, seeds, run_metadata(...))``
+writes ``results.npz`` (arrays ``[seed, ...]``), ``params.npz`` (final weights, one array
+per layer) and ``run.json`` (config, seeds, versions, devices, machine), each atomically
+(``carryjax.io``).
+
+Reading: ``load_results(runs/paper)`` reads the directory ``python -m carryjax.sweep``
+writes and returns one ``ArmData`` per arm, with every seed whose training went
+non-finite (``failed_episode >= 0``) removed and a printed note for each.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import importlib.metadata
+import os
+import platform
 import sys
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
+import jax
 import numpy as np
+from flax import traverse_util
 
 from carryjax import config, io, optimal
+
+if TYPE_CHECKING:  # the annotation only: fit does not need results, nor results fit
+    from carryjax.fit import FitResult
+
+VERSIONS = ("jax", "jaxlib", "flax", "optax", "chex", "numpy", "carryjax")
+
+
+def versions(names: Sequence[str] = VERSIONS) -> dict[str, str]:
+    """The Python version and each installed package's ("not installed" if absent)."""
+    out = {"python": platform.python_version()}
+    for name in names:
+        try:
+            out[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            out[name] = "not installed"
+    return out
+
+
+def cpu_model() -> str:
+    """The CPU's model name (Linux), else what ``platform`` knows."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def machine() -> dict[str, Any]:
+    """The CPU model, the core count and the platform string."""
+    return {"cpu": cpu_model(), "cores": os.cpu_count(), "platform": platform.platform()}
+
+
+def run_metadata(
+    cfg: config.TrainConfig, seeds: Sequence[int], overrides: Any, devices: list[str]
+) -> dict[str, Any]:
+    """What a run.json records so the run can be rerun: config, seeds, versions, devices."""
+    return {
+        "config": dataclasses.asdict(cfg),
+        "overrides": overrides,
+        "seeds": list(seeds),
+        "versions": versions(),
+        "devices": devices,
+        "processes": jax.process_count(),
+        "machine": machine(),
+    }
+
+
+def write_results(
+    directory: Path,
+    cfg: config.TrainConfig,
+    result: FitResult,
+    rows: slice,
+    seeds: Sequence[int],
+    meta: dict,
+) -> None:
+    """Runs ``rows`` of a ``FitResult``, all of one config, as plain files in ``directory``:
+    results.npz (arrays ``[seed, ...]``), params.npz (final weights) and run.json."""
+    n_episodes = cfg.total_episodes
+    arrays: dict[str, np.ndarray] = {"seeds": np.asarray(seeds)}
+    for k, v in result.metrics.items():
+        arrays[f"metrics_{k}"] = v[rows, :n_episodes]
+    for k, v in result.evals.items():
+        arrays[f"eval_{k}"] = v[rows]
+    for k, v in result.final.items():
+        arrays[f"final_{k}"] = v[rows]
+    for k in ("all_starts_success", "failed_episode", "finished_at", "env_steps", "updates"):
+        arrays[k] = getattr(result, k)[rows]
+    io.atomic_savez(directory / "results.npz", arrays)
+    flat = traverse_util.flatten_dict(result.params, sep="/")
+    io.atomic_savez(directory / "params.npz", {k: v[rows] for k, v in flat.items()})
+    io.atomic_write_json(directory / "run.json", meta)
+
+
+# ---------------------------------------------------------------- reading a sweep
 
 # The ablations in the paper's order, with each one's arms as the paper lists them.
 ABLATIONS = {
@@ -198,20 +285,13 @@ def _load_arm(arm_dir: Path, key: str, summary: dict, color: str, hint: str) -> 
     )
 
 
-_SOLUTIONS: dict[config.EnvConfig, Any] = {}
-
-
 def exact_solution(train_config: config.TrainConfig) -> optimal.Solution:
-    """``optimal.solve`` for a config's geometry (any stage: the start does not enter),
-    on the clamped lattice as the trainer's V* is; cached, arms share geometries."""
-    key = dataclasses.replace(train_config.env, bounds="clamp", scale_obs=True)
-    if key not in _SOLUTIONS:
-        _SOLUTIONS[key] = optimal.solve(config.env_params(key, train_config.stages[0]))
-    return _SOLUTIONS[key]
+    """The exact solution of a config's geometry (``optimal.solution``, cached)."""
+    return optimal.solution(config.env_params(train_config.env, train_config.stages[0]))
 
 
 def _v_start(train_config: config.TrainConfig, stage: config.StageConfig) -> float:
-    """Exact V* at a stage's start (the number ``train.make_spec`` measures against)."""
+    """Exact V* at a stage's start (the number ``runspec.make_spec`` measures against)."""
     env_params = config.env_params(train_config.env, stage)
     return float(optimal.value_at_start(exact_solution(train_config), env_params))
 

@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import pytest
 
-from carryjax import figures, train
+from carryjax import figures, runspec, train
 from carryjax.bench import flops, workload
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -95,7 +95,7 @@ def test_products_alone__are_the_products_of_the_compiled_training_step():
     # gradient of the observation). A product added to or dropped from either fails.
     config = workload.workload_config(2_000)
     trainer = train.make_train(config, max_episodes=10)
-    spec = train.make_spec(config)
+    spec = runspec.make_spec(config)
     state = trainer.init(jax.random.PRNGKey(0), spec)
     step_dots = _compiled_dot_shapes(trainer.step, state, spec)
     floor_dots = _compiled_dot_shapes(flops.update_products, *_products_args())

@@ -9,7 +9,7 @@ environment step, one env per run, hard task):
 
 - environment steps per second under random actions, ``env.step_autoreset`` vmapped
   over 1 / 1,024 / 16,384 episodes, on one and on two host devices (``env_steps``);
-- training updates per second of ``train.fit`` for 1, 8 and 32 seeds on one and two
+- training updates per second of ``fit.fit`` for 1, 8 and 32 seeds on one and two
   host devices, with the compile time apart from the run time (``training``);
 - the same training workload in rejax (DQN, through ``carryjax.compat.gymnax``), in
   Stable-Baselines3 (DQN, through ``carryjax.compat.gymnasium``, one process per core)

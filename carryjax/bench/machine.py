@@ -2,19 +2,17 @@
 
 from __future__ import annotations
 
-import importlib.metadata
 import os
 import platform
 import resource
 import subprocess
-from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import jax
 import numpy as np
 
-from carryjax import sweep
+from carryjax import results
 
 CORE_PACKAGES = ("jax", "jaxlib", "flax", "optax", "chex", "numpy")
 PEER_PACKAGES = ("rejax", "gymnax", "distrax", "gymnasium", "stable-baselines3", "torch")
@@ -34,17 +32,6 @@ def peak_rss_mib() -> float:
     except OSError:
         pass
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
-
-
-def versions(names: Sequence[str]) -> dict[str, str]:
-    """Installed version of each of ``names``; a package not installed is left out."""
-    found = {}
-    for name in names:
-        try:
-            found[name] = importlib.metadata.version(name)
-        except importlib.metadata.PackageNotFoundError:
-            pass
-    return found
 
 
 def load_average() -> list[float]:
@@ -85,14 +72,14 @@ def _numpy_blas() -> str:
 def machine_info() -> dict[str, Any]:
     """CPU model, cores, memory, Python, package versions, JAX devices, git commit."""
     return {
-        "cpu_model": sweep.cpu_model(),
+        "cpu_model": results.cpu_model(),
         "cores": os.cpu_count(),
         "memory_gib": round(_memory_gib(), 1),
         "python": platform.python_version(),
         "platform": platform.platform(),
         "numpy_blas": _numpy_blas(),
         "jax_devices": [str(d) for d in jax.devices()],
-        "versions": versions(CORE_PACKAGES),
+        "versions": results.versions(CORE_PACKAGES),
         "git_commit": _git_commit(),
         # Other programs on the machine slow every number down: say how busy it was.
         "load_average_at_start": load_average(),

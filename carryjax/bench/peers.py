@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from carryjax import io
+from carryjax import io, results
 from carryjax.bench import machine, numpy_dqn, timing, workload
 
 
@@ -158,7 +158,7 @@ def run_worker(args: argparse.Namespace) -> int:
         seed=args.seed,
         seconds_total=time.perf_counter() - t0,
         peak_rss_mib=machine.peak_rss_mib(),
-        versions=machine.versions(machine.CORE_PACKAGES + machine.PEER_PACKAGES),
+        versions=results.versions(machine.CORE_PACKAGES + machine.PEER_PACKAGES),
     )
     io.atomic_write_json(args.worker_out, report)
     return 0

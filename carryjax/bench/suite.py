@@ -12,7 +12,7 @@ import jax
 import numpy as np
 
 from carryjax.bench import env_steps, flops, machine, peers, table, timing, training, workload
-from carryjax.train import TILE
+from carryjax.fit import TILE
 
 
 def _measure_carryjax(sizes: workload.Sizes) -> dict[str, Any]:

@@ -64,7 +64,7 @@ def _env_lines(env_rows: list[dict]) -> list[str]:
 
 def _train_lines(train: list[dict], flops: int) -> list[str]:
     lines = [
-        "carryjax training (train.fit)",
+        "carryjax training (fit.fit)",
         f"  {'seeds':>5} {'devices':>7} {'updates/s':>12} {'compile s':>10} {'steps/run':>9} "
         f"{'GFLOP/s':>8} {'peak RSS MiB':>12}",
     ]

@@ -8,7 +8,7 @@ import jax
 import numpy as np
 
 from carryjax.bench import machine, timing, workload
-from carryjax.train import fit
+from carryjax.fit import fit
 
 
 def _fit_once(n_seeds: int, n_dev: int, steps: int, max_episodes: int) -> dict[str, Any]:

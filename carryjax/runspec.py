@@ -1,0 +1,123 @@
+"""What a run is, apart from its state: the static shape of its program (``Static``) and
+its traced numbers (``RunSpec``), with the exact V* every run is measured against.
+
+    spec = make_spec(config)        # RunSpec of one run
+    specs = stack([spec_a, spec_b])  # RunSpec of two runs, leading axis [run]
+
+Runs whose configs give equal ``Static`` share one compiled program; everything in a
+``RunSpec`` is a traced leaf, so one program serves many configs vmapped side by side.
+A run is padded to ``N_STAGES`` stages; a stage with a zero episode budget ends it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from carryjax import config, env, optimal
+
+N_STAGES = 2
+
+
+@struct.dataclass
+class RunSpec:
+    """The traced numbers of one run; stack along a leading axis for many runs."""
+
+    env: env.EnvParams  # geometry and rewards; start and max_steps come from the stage
+    start: jax.Array  # (N_STAGES, 2, 2) int32 start cells per stage
+    max_steps: jax.Array  # (N_STAGES,) int32
+    episodes: jax.Array  # (N_STAGES,) int32 episode budget; 0 pads a shorter run
+    target_period: jax.Array  # (N_STAGES,) int32 updates between target copies
+    v_start: jax.Array  # (N_STAGES,) float32 exact V* at each stage's start
+    optimal_steps: jax.Array  # (N_STAGES,) int32 optimal greedy path length
+    v_star: jax.Array  # (nx, ny, nx, ny) float32 exact V* over the clamped lattice
+    lr: jax.Array  # () float32 Adam learning rate
+    revised: jax.Array  # () bool revised sampling (one success in every minibatch)
+    eps_start: jax.Array  # () float32
+    eps_end: jax.Array  # () float32
+    eps_fraction: jax.Array  # () float32
+    learning_starts: jax.Array  # () int32 transitions before the first update
+
+
+@dataclasses.dataclass(frozen=True)
+class Static:
+    """What fixes a program's shapes; runs with equal ``Static`` share one program."""
+
+    nx: int
+    ny: int
+    n_obstacles: int
+    bounds: str
+    action_set: str
+    scale_obs: bool
+    hidden: tuple[int, ...]
+    batch_size: int
+    capacity: int
+    n_envs: int
+    eval_horizon: int
+
+
+def static_of(cfg: config.TrainConfig) -> Static:
+    params = config.env_params(cfg.env, cfg.stages[0])
+    return Static(
+        nx=params.nx,
+        ny=params.ny,
+        n_obstacles=len(cfg.env.obstacles),
+        bounds=cfg.env.bounds,
+        action_set=cfg.env.action_set,
+        scale_obs=cfg.env.scale_obs,
+        hidden=tuple(cfg.dqn.hidden),
+        batch_size=cfg.dqn.batch_size,
+        capacity=cfg.dqn.capacity,
+        n_envs=cfg.n_envs,
+        eval_horizon=cfg.eval_horizon,
+    )
+
+
+def make_spec(cfg: config.TrainConfig, *, validate: bool = True) -> RunSpec:
+    """The traced numbers of ``cfg``'s run, with the exact V* it is measured against.
+
+    Args:
+      cfg: the run's config.
+      validate: check ``cfg`` first (``fit`` passes False: it checks each distinct
+        config of its runs once).
+    """
+    if validate:
+        config.validate(cfg)
+    stages = list(cfg.stages)
+    params = [config.env_params(cfg.env, s) for s in stages]
+    solution = optimal.solution(params[0])  # cached: the runs of a geometry share it
+    v_start, steps = [], []
+    for p in params:
+        v_start.append(float(optimal.value_at_start(solution, p)))
+        steps.append(int(optimal.greedy_rollout(solution.q, p).steps))
+    pad = N_STAGES - len(stages)
+    if pad < 0:
+        raise config.ConfigError(f"schedule: at most {N_STAGES} stages are supported")
+    start = [np.asarray(p.start) for p in params] + [np.asarray(params[-1].start)] * pad
+    return RunSpec(
+        env=params[0],
+        start=jnp.asarray(np.stack(start), jnp.int32),
+        max_steps=jnp.asarray([s.max_steps for s in stages] + [1] * pad, jnp.int32),
+        episodes=jnp.asarray([s.episodes for s in stages] + [0] * pad, jnp.int32),
+        target_period=jnp.asarray([s.target_period for s in stages] + [1] * pad, jnp.int32),
+        v_start=jnp.asarray(v_start + [np.nan] * pad, jnp.float32),
+        optimal_steps=jnp.asarray(steps + [-1] * pad, jnp.int32),
+        v_star=solution.v,
+        lr=jnp.float32(cfg.dqn.lr),
+        revised=jnp.bool_(cfg.dqn.sampling == "revised"),
+        eps_start=jnp.float32(cfg.dqn.eps_start),
+        eps_end=jnp.float32(cfg.dqn.eps_end),
+        eps_fraction=jnp.float32(cfg.dqn.eps_fraction),
+        learning_starts=jnp.int32(cfg.dqn.learning_starts),
+    )
+
+
+def stack(trees: Sequence[Any]) -> Any:
+    """Stack pytrees of equal structure along a new leading axis."""
+    return jax.tree.map(lambda *xs: jnp.stack(xs), *trees)
