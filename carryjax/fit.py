@@ -192,7 +192,7 @@ def fit(
     """
     _check(configs, seeds, tile)
     max_episodes = max_episodes or max(c.total_episodes for c in configs)
-    trainer = train.make_train(configs[0], max_episodes=max_episodes, validate=False)
+    trainer = train.make_train(configs[0], max_episodes=max_episodes)
     mesh = _device_mesh(devices)
     n_dev = mesh.devices.size
     slots = _Slots(
@@ -226,8 +226,8 @@ def fit(
 
 
 def _check(configs: Sequence[config.TrainConfig], seeds: Sequence[int], tile: int | None) -> None:
-    """Raise ``ValueError`` for runs ``fit`` cannot step together; validate each distinct
-    config once (``config.ConfigError``), in the order of the runs."""
+    """Raise ``ValueError`` for runs ``fit`` cannot step together, and
+    ``config.ConfigError`` for the first invalid config, before anything is compiled."""
     if len(configs) != len(seeds) or not configs:
         raise ValueError(
             f"need one seed per config, got {len(configs)} configs, {len(seeds)} seeds"
@@ -237,7 +237,7 @@ def _check(configs: Sequence[config.TrainConfig], seeds: Sequence[int], tile: in
     statics = {runspec.static_of(c) for c in configs}
     if len(statics) != 1:
         raise ValueError("configs differ in static shape (action set, bounds, network, ...)")
-    for cfg in dict.fromkeys(configs):
+    for cfg in configs:
         config.validate(cfg)
 
 
@@ -247,7 +247,7 @@ def _run_inputs(
     """The specs and keys of every slot, on the host in run order. Slots beyond the runs
     hold idle pads: the last run with a budget of zero episodes."""
     n_runs = len(configs)
-    specs = {cfg: runspec.make_spec(cfg, validate=False) for cfg in dict.fromkeys(configs)}
+    specs = {cfg: runspec.make_spec(cfg) for cfg in dict.fromkeys(configs)}
     run_specs = [specs[cfg] for cfg in configs]
     idle = run_specs[-1].replace(episodes=jnp.zeros_like(run_specs[-1].episodes))
     specs_host = jax.tree.map(np.asarray, runspec.stack(run_specs + [idle] * (n_slots - n_runs)))

@@ -79,16 +79,10 @@ def static_of(cfg: config.TrainConfig) -> Static:
     )
 
 
-def make_spec(cfg: config.TrainConfig, *, validate: bool = True) -> RunSpec:
-    """The traced numbers of ``cfg``'s run, with the exact V* it is measured against.
-
-    Args:
-      cfg: the run's config.
-      validate: check ``cfg`` first (``fit`` passes False: it checks each distinct
-        config of its runs once).
-    """
-    if validate:
-        config.validate(cfg)
+def make_spec(cfg: config.TrainConfig) -> RunSpec:
+    """The traced numbers of ``cfg``'s run, with the exact V* it is measured against
+    (``cfg`` is validated first: ``config.validate`` checks an equal config once)."""
+    config.validate(cfg)
     stages = list(cfg.stages)
     params = [config.env_params(cfg.env, s) for s in stages]
     solution = optimal.solution(params[0])  # cached: the runs of a geometry share it

@@ -156,9 +156,7 @@ class Recorded(NamedTuple):
     stage_episodes: jax.Array  # () int32
 
 
-def make_train(
-    cfg: config.TrainConfig, max_episodes: int | None = None, *, validate: bool = True
-) -> Trainer:
+def make_train(cfg: config.TrainConfig, max_episodes: int | None = None) -> Trainer:
     """Build the pure functions of one training program.
 
     Args:
@@ -166,10 +164,8 @@ def make_train(
         ``RunSpec`` given to each function, so one program serves many configs.
       max_episodes: length of the per-episode metric arrays (default: the config's
         total budget; a sweep passes the largest budget of its group).
-      validate: check ``cfg`` first (``fit`` passes False: it checks every config once).
     """
-    if validate:
-        config.validate(cfg)
+    config.validate(cfg)
     static = static_of(cfg)
     network = QNetwork(n_actions=env.num_actions(static.action_set), hidden=static.hidden)
     program = Program(

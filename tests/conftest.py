@@ -1,4 +1,5 @@
-"""Test session set-up: two host CPU devices (for sharding tests) and hypothesis limits."""
+"""Test session set-up: two host CPU devices (for sharding tests), hypothesis limits, and
+the smoke sweep's results for the analysis tests."""
 
 import os
 from pathlib import Path
@@ -8,6 +9,7 @@ os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=2")
 
 import jax  # noqa: E402
 import pytest  # noqa: E402
+import smoke  # noqa: E402
 from hypothesis import settings  # noqa: E402
 
 # Compilation makes the first example slow; a deadline would only measure jit.
@@ -28,3 +30,9 @@ def compile_cache(tmp_path_factory) -> Path:
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
     compilation_cache.reset_cache()  # in case anything compiled before this fixture ran
     yield path
+
+
+@pytest.fixture(scope="module")
+def smoke_runs(tmp_path_factory) -> Path:
+    """A copy of the smoke sweep's results for one test module (swept once a session)."""
+    return smoke.run_smoke_sweep(tmp_path_factory.mktemp("smoke") / "runs")

@@ -1,17 +1,9 @@
 """The claims' metrics and the verdict rule."""
 
-from pathlib import Path
-
 import numpy as np
 import pytest
-import smoke
 
 from carryjax import claims, results, stats
-
-
-@pytest.fixture(scope="module")
-def smoke_runs(tmp_path_factory) -> Path:
-    return smoke.run_smoke_sweep(tmp_path_factory.mktemp("smoke") / "runs")
 
 
 @pytest.mark.slow

@@ -25,11 +25,6 @@ FIGURES = (
 
 
 @pytest.fixture(scope="module")
-def smoke_runs(tmp_path_factory) -> Path:
-    return smoke.run_smoke_sweep(tmp_path_factory.mktemp("smoke") / "runs")
-
-
-@pytest.fixture(scope="module")
 def drawn(smoke_runs, tmp_path_factory):
     """The figures command on a copy of the smoke results in which the bounds
     ablation's clamp arm lost its seed 0 to a non-finite loss (one drawing serves all

@@ -11,6 +11,8 @@ helpers and arguments without training.
 
 from __future__ import annotations
 
+import functools
+
 import chex
 import jax
 import numpy as np
@@ -377,23 +379,26 @@ def test_fit__one_seed_per_config_and_a_positive_tile_are_required():
 def test_fit__validates_each_distinct_config_once(monkeypatch):
     calls = []
 
-    def counting_validate(cfg):
+    def counting_check(cfg):
         calls.append(cfg)
         raise config.ConfigError("stop before compiling")
 
-    monkeypatch.setattr(config, "validate", counting_validate)
+    monkeypatch.setattr(config, "_check_once", counting_check)
     with pytest.raises(config.ConfigError, match="stop"):
         fit.fit([EASY, EASY, EASY], [0, 1, 2])
     assert calls == [EASY]
 
 
-def test_validate__called_once_per_distinct_config_before_the_specs(monkeypatch):
+def test_validate__checks_each_distinct_config_once_before_the_specs(monkeypatch):
     calls = []
-    real = config.validate
-    monkeypatch.setattr(config, "validate", lambda cfg: calls.append(cfg) or real(cfg))
+    real = config._check
+    monkeypatch.setattr(
+        config, "_check_once", functools.lru_cache(lambda cfg: calls.append(cfg) or real(cfg))
+    )
     fit._check([EASY, CURRICULUM, EASY, CURRICULUM], [0, 1, 2, 3], fit.TILE)
-    train.make_train(EASY, validate=False)
-    runspec.make_spec(EASY, validate=False)
+    train.make_train(EASY)
+    runspec.make_spec(EASY)
+    runspec.make_spec(CURRICULUM)
     assert calls == [EASY, CURRICULUM]
 
 

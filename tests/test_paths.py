@@ -1,18 +1,10 @@
 """Greedy paths of the trained and untrained networks and of the exact optimum."""
 
-from pathlib import Path
-
 import jax
 import numpy as np
 import pytest
-import smoke
 
 from carryjax import config, env, paths, results, train
-
-
-@pytest.fixture(scope="module")
-def smoke_runs(tmp_path_factory) -> Path:
-    return smoke.run_smoke_sweep(tmp_path_factory.mktemp("smoke") / "runs")
 
 
 @pytest.mark.slow

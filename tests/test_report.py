@@ -3,7 +3,6 @@ writers' markdown."""
 
 import re
 import shutil
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,11 +11,6 @@ import smoke
 from carryjax import claims, report, results, stats
 
 VERDICTS = ("**reproduced**", "**not reproduced**", "**inconclusive**")
-
-
-@pytest.fixture(scope="module")
-def smoke_runs(tmp_path_factory) -> Path:
-    return smoke.run_smoke_sweep(tmp_path_factory.mktemp("smoke") / "runs")
 
 
 @pytest.fixture(scope="module")

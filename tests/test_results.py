@@ -8,7 +8,6 @@ import dataclasses
 import json
 import platform
 import shutil
-from pathlib import Path
 
 import jax
 import numpy as np
@@ -81,11 +80,6 @@ def test_versions__given_names_and_python_and_absent_packages_say_so():
     }
     assert set(results.versions()) == {"python", *results.VERSIONS}
     assert results.cpu_model()
-
-
-@pytest.fixture(scope="module")
-def smoke_runs(tmp_path_factory) -> Path:
-    return smoke.run_smoke_sweep(tmp_path_factory.mktemp("smoke") / "runs")
 
 
 @pytest.mark.slow
