@@ -218,7 +218,7 @@ class EnvParams:
         nx = _to_cells(c.width, c.cell, "width") + 1
         ny = _to_cells(c.height, c.cell, "height") + 1
 
-        def on_map(point: Sequence[float], what: str) -> list[int]:
+        def to_cell(point: Sequence[float], what: str) -> list[int]:
             if len(point) != 2:
                 raise ValueError(f"{what}={tuple(point)} must be an (x, y) pair")
             cx = _to_cells(point[0], c.cell, f"{what}.x")
@@ -240,11 +240,11 @@ class EnvParams:
             cell=float(c.cell),
             width=float(c.width),
             height=float(c.height),
-            target=jnp.array(on_map(c.target, "target"), jnp.int32),
+            target=jnp.array(to_cell(c.target, "target"), jnp.int32),
             obstacles=jnp.array(
-                [on_map(o, f"obstacles[{i}]") for i, o in enumerate(c.obstacles)], jnp.int32
+                [to_cell(o, f"obstacles[{i}]") for i, o in enumerate(c.obstacles)], jnp.int32
             ),
-            start=jnp.array([on_map(s, f"start[{i}]") for i, s in enumerate(start)], jnp.int32),
+            start=jnp.array([to_cell(s, f"start[{i}]") for i, s in enumerate(start)], jnp.int32),
             reach_q=_squared_threshold(c.reach_radius, c.cell, scale=2),
             sep_q=_squared_threshold(c.max_separation, c.cell),
             obstacle_q=_squared_threshold(c.obstacle_radius, c.cell),
@@ -296,7 +296,7 @@ def _clip_box(params: EnvParams) -> tuple[jax.Array, jax.Array]:
     return -hi_map, 2 * hi_map
 
 
-def _on_map(cells: jax.Array, params: EnvParams) -> jax.Array:
+def on_map(cells: jax.Array, params: EnvParams) -> jax.Array:
     """`[2]` bool: each robot inside the map."""
     hi = jnp.array([params.nx - 1, params.ny - 1], jnp.int32)
     return jnp.all((cells >= 0) & (cells <= hi), axis=-1)
@@ -350,7 +350,7 @@ def _obstacle_penalty(next_cells: jax.Array, params: EnvParams) -> jax.Array:
 def _out_of_map_penalty(next_cells: jax.Array, params: EnvParams) -> jax.Array:
     if params.bounds == "clamp":
         return jnp.zeros((), jnp.float32)
-    off = ~jnp.all(_on_map(next_cells, params))
+    off = ~jnp.all(on_map(next_cells, params))
     return jnp.where(off, -params.out_of_map_penalty, 0.0)
 
 

@@ -72,7 +72,7 @@ def lookup(table: jax.Array, cells: jax.Array, params: env.EnvParams) -> jax.Arr
       table: `[nx, ny, nx, ny, ...]` values over clamped states.
       cells: `[..., 2, 2]` int cells (penalty-mode cells may be off the map).
     """
-    on_map = jnp.all(env._on_map(cells, params), axis=-1)
+    on_map = jnp.all(env.on_map(cells, params), axis=-1)
     hi = jnp.array([params.nx - 1, params.ny - 1], jnp.int32)
     flat = table.reshape((-1,) + table.shape[4:])
     values = flat[state_index(jnp.clip(cells, 0, hi), params)]
