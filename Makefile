@@ -52,4 +52,4 @@ bench: $(BENCH_STAMP)
 	$(BIN)/python -m carryjax.figures --bench figures/bench.json
 
 clean:
-	rm -rf $(VENV) runs .pytest_cache
+	rm -rf $(VENV) runs .pytest_cache .cache

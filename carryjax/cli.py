@@ -22,7 +22,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from carryjax import config, fit, io, results
+from carryjax import cache, config, fit, io, results
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -39,6 +39,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--out", type=Path, default=None, help="directory for results.npz, params.npz, run.json"
     )
     args = parser.parse_args(argv)
+    cache.enable()
     try:
         if args.seeds < 1:
             raise config.ConfigError(f"--seeds: must be >= 1, got {args.seeds}")

@@ -160,7 +160,7 @@ def fit(
     *,
     checkpoint: Path | str | None = None,
     devices: Sequence[jax.Device] | None = None,
-    progress: bool | str = True,
+    progress: bool | str | Any = True,
     max_episodes: int | None = None,
     on_chunk: Callable[[int], None] | None = None,
     checkpoint_every: float = 0.0,
@@ -179,7 +179,8 @@ def fit(
       seeds: one integer seed per run (the run's key is ``PRNGKey(seed)``).
       checkpoint: file to write after every chunk and to resume from if it exists.
       devices: JAX devices to shard the runs over (default: all).
-      progress: show a tqdm bar (a string is used as its label).
+      progress: show a tqdm bar (a string is used as its label), or a bar of the
+        caller's (anything with ``update(n)``), which ``fit`` advances and leaves open.
       max_episodes: length of the metric arrays (default: the largest budget).
       on_chunk: called with the chunk number after each chunk (and its checkpoint).
       checkpoint_every: seconds between checkpoints: 0 writes one after every chunk;
@@ -435,6 +436,18 @@ def _gather(
     )
 
 
-def _progress(progress: bool | str, total: int):
+def _progress(progress: bool | str | Any, total: int):
+    if hasattr(progress, "update"):  # the caller's bar: advanced here, closed by the caller
+        return _Borrowed(progress)
     label = progress if isinstance(progress, str) else "episodes"
     return tqdm(total=total, desc=label, unit="ep", disable=progress is False, file=sys.stderr)
+
+
+class _Borrowed(NamedTuple):
+    bar: Any
+
+    def update(self, n: int) -> None:
+        self.bar.update(n)
+
+    def close(self) -> None:
+        pass

@@ -8,7 +8,11 @@ come out identical (e.g. "hard, random sampling" is both the sampling ablation's
 baseline and the curriculum ablation's "normal") run once. Arms whose programs have the
 same static shape (``runspec.Static``) form a group and run as one program vmapped over
 arms x seeds, sharded over every JAX device; with ``--distributed`` over every process
-of a ``jax.distributed`` cluster too.
+of a ``jax.distributed`` cluster too. The groups run at once, each in a thread of its
+own: each compiles while the others run, and while one group's last slow runs keep a
+device busy, the others' chunks use the device it leaves idle. The schedule changes the
+wall time only; every run's numbers are the same bits as in a sweep run group by group
+(``--sequential``).
 
 Results, under ``runs/<sweep>/``:
   sweep.json             the grid: ablations, arm directories, groups, wall times
@@ -26,9 +30,11 @@ if __name__ == "__main__":  # before jax starts: both CPU cores as two devices
     os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=2")
 
 import argparse
+import concurrent.futures as concurrent_futures
 import dataclasses
 import hashlib
 import sys
+import threading
 import time
 import tomllib
 from pathlib import Path
@@ -36,8 +42,9 @@ from typing import Any
 
 import jax
 import numpy as np
+from tqdm.auto import tqdm
 
-from carryjax import checkpoint, config, fit, io, results, runspec
+from carryjax import cache, checkpoint, config, fit, io, results, runspec
 
 SWEEP_KEYS = ("name", "seeds", "base", "ablation")
 ABLATION_KEYS = ("name", "claim", "arms")
@@ -190,8 +197,19 @@ def run_sweep(
     progress: bool = True,
     on_chunk=None,
     checkpoint_every: float = 30.0,
+    concurrent: bool = True,
+    full_rate: float | None = None,
 ) -> dict[str, Any]:
-    """Run every group not already done, write results, return the sweep's summary."""
+    """Run every group not already done, write results, return the sweep's summary.
+
+    Args:
+      concurrent: run the groups at once, a thread each (one after another if False,
+        and always under ``jax.distributed``, where every process must make its
+        collectives in one order).
+      full_rate: environment steps per second of this code with every lane busy on
+        these devices (``full_rate_of`` a ``make bench`` report); with it the summary
+        holds the sweep's utilisation.
+    """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     device_names = [str(d) for d in (devices or jax.devices())]
@@ -199,15 +217,43 @@ def run_sweep(
     if jax.process_index() == 0:
         io.remove_stale_temps(out)  # left by a writer killed mid-write; never read
     t_sweep = time.perf_counter()
-    summary_groups = []
-    for g, arms in enumerate(arm_groups):
-        label = f"group {g + 1}/{len(arm_groups)}"
+    total = sum(a.config.total_episodes for arms in arm_groups for a in arms) * len(sweep.seeds)
+    bar = _SharedBar(tqdm(total=total, desc=sweep.name, unit="ep", disable=not progress,
+                          file=sys.stderr, smoothing=0.05))  # fmt: skip
+    stop = threading.Event()  # set when a group fails or the sweep is interrupted
+
+    def run(g: int, arms: list[Arm]) -> dict[str, Any]:
+        def chunk_done(n: int) -> None:
+            if stop.is_set():
+                raise _Stopped
+            if on_chunk is not None:
+                on_chunk(n)
+
         entry = {"arms": [a.key for a in arms]}
+        label = f"group {g + 1}/{len(arm_groups)}"
         entry.update(
             _run_group(sweep, out, g, arms, label, device_names, devices=devices,
-                       progress=progress, on_chunk=on_chunk, checkpoint_every=checkpoint_every)
+                       progress=bar, on_chunk=chunk_done, checkpoint_every=checkpoint_every)
         )  # fmt: skip
-        summary_groups.append(entry)
+        return entry
+
+    workers = len(arm_groups) if concurrent and jax.process_count() == 1 else 1
+    pool = concurrent_futures.ThreadPoolExecutor(workers, thread_name_prefix="group")
+    futures = [pool.submit(run, g, arms) for g, arms in enumerate(arm_groups)]
+    try:
+        concurrent_futures.wait(futures, return_when=concurrent_futures.FIRST_EXCEPTION)
+    finally:  # a failed group or Ctrl-C: the others stop after their next checkpoint
+        if not all(f.done() and f.exception() is None for f in futures):
+            stop.set()
+        concurrent_futures.wait(futures)
+        pool.shutdown()
+        bar.close()
+    errors = [f.exception() for f in futures if f.exception() is not None]
+    failures = [e for e in errors if not isinstance(e, _Stopped)]
+    if errors:
+        raise (failures or errors)[0]
+    summary_groups = [f.result() for f in futures]
+    wall = time.perf_counter() - t_sweep
     summary = {
         "name": sweep.name,
         "seeds": list(sweep.seeds),
@@ -215,7 +261,8 @@ def run_sweep(
         "ablations": [dataclasses.asdict(a) for a in sweep.ablations],
         "arms": {k: [list(x) for x in a.labels] for k, a in sweep.arms.items()},
         "groups": summary_groups,
-        "wall_seconds": time.perf_counter() - t_sweep,
+        "wall_seconds": wall,
+        **utilisation(summary_groups, wall, full_rate),
         "versions": results.versions(),
         "devices": device_names,
         "machine": results.machine(),
@@ -223,6 +270,55 @@ def run_sweep(
     if jax.process_index() == 0:
         io.atomic_write_json(out / "sweep.json", summary)
     return summary
+
+
+def utilisation(
+    group_entries: list[dict[str, Any]], wall: float, full_rate: float | None
+) -> dict[str, Any]:
+    """How busy a sweep kept the machine: the environment steps it needed over wall
+    seconds x ``full_rate`` (None without a rate), and the lane-steps it computed (idle
+    lanes of busy tiles included) against the steps needed. Groups done before this
+    sweep started count with the steps they recorded."""
+    env_steps = sum(int(g.get("env_steps", 0)) for g in group_entries)
+    ideal = env_steps / full_rate if full_rate else None
+    return {
+        "env_steps": env_steps,
+        "lane_steps": sum(int(g.get("lane_steps", 0)) for g in group_entries),
+        "full_rate": full_rate,
+        "utilisation": ideal / wall if ideal is not None and wall > 0 else None,
+    }
+
+
+def full_rate_of(bench: Path | str, n_devices: int) -> float | None:
+    """The best environment steps per second of a ``make bench`` report's training rows
+    on ``n_devices`` devices, or None when the report is missing or was measured on
+    another CPU model (rates differ several times between machines)."""
+    path = Path(bench)
+    if not path.is_file():
+        return None
+    report = io.load_json(path)
+    if report.get("machine", {}).get("cpu_model") != results.cpu_model():
+        return None
+    rates = [r["env_steps_per_s"] for r in report.get("train", []) if r["devices"] == n_devices]
+    return max(rates, default=None)
+
+
+class _Stopped(Exception):
+    """A group stopped because another failed or the sweep was interrupted."""
+
+
+class _SharedBar:
+    """One progress bar for the whole sweep, advanced by every group's thread."""
+
+    def __init__(self, bar: tqdm) -> None:
+        self._bar, self._lock = bar, threading.Lock()
+
+    def update(self, n: int) -> None:
+        with self._lock:
+            self._bar.update(n)
+
+    def close(self) -> None:
+        self._bar.close()
 
 
 def _run_group(
@@ -249,12 +345,8 @@ def _run_group(
     run_seeds = [s for _ in arms for s in seeds]
     if checkpoint_file.exists():
         io.load_npz(checkpoint_file)  # a damaged checkpoint is named before a compile
-    progress = fit_options.pop("progress")
     t0 = time.perf_counter()
-    result = fit.fit(
-        configs, run_seeds, checkpoint=checkpoint_file,
-        progress=f"{label} [{len(configs)} runs]" if progress else False, **fit_options,
-    )  # fmt: skip
+    result = fit.fit(configs, run_seeds, checkpoint=checkpoint_file, **fit_options)
     group_meta = {
         "index": g,
         "compile_seconds": result.compile_seconds,
@@ -266,6 +358,7 @@ def _run_group(
         # Run-steps computed (idle lanes of busy tiles included): with run_seconds,
         # the cost of one run-step of this program (Fig. 9's wall time).
         "lane_steps": result.lane_steps,
+        "env_steps": int(np.sum(result.env_steps, dtype=np.int64)),
         "moves": result.moves,
     }
     if is_writer:
@@ -323,6 +416,15 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--no-progress", action="store_true")
     parser.add_argument(
+        "--sequential", action="store_true", help="run the groups one after another"
+    )
+    parser.add_argument(
+        "--bench",
+        type=Path,
+        default=Path("figures/bench.json"),
+        help="a `make bench` report of this machine: its full step rate gives the utilisation",
+    )
+    parser.add_argument(
         "--checkpoint-every",
         type=float,
         default=30.0,
@@ -330,6 +432,7 @@ def main(argv: list[str] | None = None) -> int:
         help="checkpoint after the first chunk, then at most this often (0: every chunk)",
     )
     args = parser.parse_args(argv)
+    cache.enable()  # a repeated sweep loads its programs instead of compiling them
     try:
         sweep = load_sweep(args.sweep)
     except config.ConfigError as err:
@@ -346,13 +449,26 @@ def main(argv: list[str] | None = None) -> int:
     )
     try:
         summary = run_sweep(
-            sweep, out, progress=not args.no_progress, checkpoint_every=args.checkpoint_every
-        )
+            sweep, out, progress=not args.no_progress, checkpoint_every=args.checkpoint_every,
+            concurrent=not args.sequential, full_rate=full_rate_of(args.bench, jax.device_count()),
+        )  # fmt: skip
     except io.CorruptFileError as err:
         print(f"error: {err}; delete it to recompute it from the start", file=sys.stderr)
         return 2
     print(f"sweep {sweep.name} done in {summary['wall_seconds']:.1f} s -> {out}")
+    print(_utilisation_line(summary, args.bench))
     return 0
+
+
+def _utilisation_line(summary: dict[str, Any], bench: Path) -> str:
+    steps, lanes = summary["env_steps"], summary["lane_steps"]
+    computed = f"{lanes:,} lane-steps computed for {steps:,} environment steps needed"
+    if summary["utilisation"] is None:
+        return f"{computed}; utilisation unknown: {bench} is not a `make bench` of this CPU"
+    return (
+        f"utilisation {summary['utilisation']:.0%} (full rate {summary['full_rate']:,.0f} "
+        f"steps/s from {bench}); {computed}"
+    )
 
 
 if __name__ == "__main__":

@@ -7,10 +7,11 @@ from pathlib import Path
 # Before jax is imported anywhere: expose both CPU cores as two JAX devices.
 os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=2")
 
-import jax  # noqa: E402
 import pytest  # noqa: E402
 import smoke  # noqa: E402
 from hypothesis import settings  # noqa: E402
+
+from carryjax import cache  # noqa: E402
 
 # Compilation makes the first example slow; a deadline would only measure jit.
 settings.register_profile("carryjax", deadline=None, max_examples=40, derandomize=True)
@@ -18,16 +19,13 @@ settings.load_profile("carryjax")
 
 
 @pytest.fixture(scope="session", autouse=True)
-def compile_cache(tmp_path_factory) -> Path:
-    """One persistent XLA cache for the session and the CLI subprocesses it starts: most
-    tests build programs of one tiny shape, so each program compiles once."""
+def compile_cache() -> Path:
+    """The project's persistent XLA cache (``carryjax.cache``, ``.cache/jax``) for the
+    session and the CLI subprocesses it starts: most tests build programs of one tiny
+    shape, so each program compiles once, and a second session compiles nothing."""
     from jax.experimental.compilation_cache import compilation_cache
 
-    path = tmp_path_factory.getbasetemp() / "jax-cache"
-    path.mkdir(exist_ok=True)
-    jax.config.update("jax_compilation_cache_dir", str(path))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-    jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
+    path = cache.enable(Path(__file__).resolve().parent.parent / cache.DEFAULT)
     compilation_cache.reset_cache()  # in case anything compiled before this fixture ran
     yield path
 

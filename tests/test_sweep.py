@@ -11,6 +11,7 @@ each compile after the first a load.
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 from typing import NamedTuple
 
@@ -18,7 +19,7 @@ import jax
 import numpy as np
 import pytest
 
-from carryjax import config, fit, io, runspec, sweep, train
+from carryjax import config, fit, io, results, runspec, sweep, train
 
 SWEEPS = Path(__file__).resolve().parents[1] / "sweeps"
 CHUNK_EVENT = "/jax/core/compile/backend_compile_duration"
@@ -230,3 +231,61 @@ def test_run_sweep__two_devices_give_the_results_of_one_device_bit_for_bit(grid,
                 np.testing.assert_array_equal(a[array], b[array], err_msg=f"{name}:{array}")
         assert len(io.load_json(grid.out / key / "run.json")["devices"]) == 2
         assert len(io.load_json(one_device / key / "run.json")["devices"]) == 1
+
+
+# ------------------------------------------------------------------ scheduling
+
+
+def _timed_runs(monkeypatch, out: Path, concurrent: bool) -> list[tuple[float, float]]:
+    """``GRID`` under ``out``, returning each group's fit as (start, end) seconds."""
+    intervals = []
+    real_fit = fit.fit
+
+    def timed_fit(configs, seeds, **kwargs):
+        start = time.perf_counter()
+        result = real_fit(configs, seeds, **kwargs)
+        intervals.append((start, time.perf_counter()))
+        return result
+
+    monkeypatch.setattr(fit, "fit", timed_fit)
+    sweep.run_sweep(sweep.parse_sweep(GRID), out, progress=False, concurrent=concurrent)
+    return sorted(intervals)
+
+
+@pytest.mark.slow
+def test_run_sweep__groups_at_once_or_one_by_one_give_every_run_the_same_bits(
+    monkeypatch, tmp_path
+):
+    together = _timed_runs(monkeypatch, tmp_path / "together", concurrent=True)
+    in_turn = _timed_runs(monkeypatch, tmp_path / "in_turn", concurrent=False)
+    assert together[0][1] > together[1][0], "the two groups' fits overlapped in time"
+    assert in_turn[0][1] <= in_turn[1][0], "one group after the other"
+    for key in sweep.parse_sweep(GRID).arms:
+        for name in ("results.npz", "params.npz"):
+            a = io.load_npz(tmp_path / "together" / key / name)
+            b = io.load_npz(tmp_path / "in_turn" / key / name)
+            assert a.keys() == b.keys()
+            for array in sorted(set(a) - set(TIMINGS)):
+                np.testing.assert_array_equal(a[array], b[array], err_msg=f"{name}:{array}")
+
+
+def test_utilisation__steps_over_wall_seconds_at_the_full_rate():
+    groups = [{"env_steps": 300, "lane_steps": 400}, {"env_steps": 100, "lane_steps": 100}]
+    u = sweep.utilisation(groups, wall=4.0, full_rate=200.0)
+    assert u == {"env_steps": 400, "lane_steps": 500, "full_rate": 200.0, "utilisation": 0.5}
+    assert sweep.utilisation(groups, wall=4.0, full_rate=None)["utilisation"] is None
+
+
+def test_full_rate_of__this_cpus_best_training_row_on_the_devices(tmp_path):
+    rows = [
+        {"devices": 2, "env_steps_per_s": 90.0},
+        {"devices": 2, "env_steps_per_s": 120.0},
+        {"devices": 1, "env_steps_per_s": 500.0},
+    ]
+    path = tmp_path / "bench.json"
+    io.atomic_write_json(path, {"machine": {"cpu_model": results.cpu_model()}, "train": rows})
+    assert sweep.full_rate_of(path, 2) == 120.0
+    assert sweep.full_rate_of(path, 4) is None
+    io.atomic_write_json(path, {"machine": {"cpu_model": "another CPU"}, "train": rows})
+    assert sweep.full_rate_of(path, 2) is None
+    assert sweep.full_rate_of(tmp_path / "missing.json", 2) is None
