@@ -6,8 +6,10 @@
 ``fit`` places the runs in slots over the devices (``layout``), compiles the chunk of
 ``train.Trainer.run_chunk`` once, resumes from a checkpoint if there is one, and then
 alternates a jitted chunk with plain Python: greedy evaluation (``carryjax.evaluate``),
-the progress bar, checkpoints (``carryjax.checkpoint``) and moving the runs still active
-into fewer tiles. Results do not depend on the tile, the device count or the layout.
+the progress bar, checkpoints (``carryjax.checkpoint``) and choosing the next chunk's
+tiles: as runs finish, the ones still active are stepped in narrower tiles (a tile
+costs about its width whatever its active runs) and moved into fewer tiles when that is
+cheaper. Results do not depend on the tile, the device count or the layout.
 """
 
 from __future__ import annotations
@@ -58,6 +60,7 @@ class FitResult:
     chunks: int
     moves: int  # times the active runs were moved into fewer tiles between chunks
     lane_steps: int  # run-steps computed, masked and idle lanes of busy tiles included
+    tile_widths: list[int]  # [chunk] width of the tiles each chunk stepped
     params: Any  # final network parameters, leaves [run, ...]
 
 
@@ -82,6 +85,47 @@ def layout(active: np.ndarray, n_dev: int) -> np.ndarray:
 def _busy_tiles(active_in_slots: np.ndarray, n_dev: int, tile: int) -> int:
     """The most tiles with an active run on one device: what the next chunk costs."""
     return int(active_in_slots.reshape(n_dev, -1, tile).any(-1).sum(-1).max())
+
+
+def _tile_sizes(width: int) -> tuple[int, ...]:
+    """The tile widths a chunk may step runs in: the powers of two that divide ``width``
+    (the widest tile), and ``width`` itself, narrowest first."""
+    powers = {1 << i for i in range(width.bit_length()) if width % (1 << i) == 0}
+    return tuple(sorted(powers | {width}))
+
+
+# A tile's step costs about its lanes plus this many lanes' worth of fixed work (a fit
+# of the ``make bench`` rows of 1 and 8 runs on one device: 48 and 280 us a step).
+TILE_OVERHEAD = 0.5
+
+
+def _chunk_cost(active_in_slots: np.ndarray, n_dev: int, tile: int) -> float:
+    """The next chunk's cost, in lanes a step, with tiles ``tile`` wide: a device steps
+    its busy tiles one after another, and the slowest device sets the pace."""
+    return _busy_tiles(active_in_slots, n_dev, tile) * (tile + TILE_OVERHEAD)
+
+
+class _Chunks:
+    """The chunk programs of one fit by tile width, each compiled when first needed."""
+
+    def __init__(self, program_of: Callable[[int], Callable], n_steps: jax.Array) -> None:
+        self._program_of, self._n_steps = program_of, n_steps
+        self._compiled: dict[int, Callable] = {}
+        self.compile_seconds = 0.0  # of every chunk program
+        self.first_seconds = 0.0  # of the first, compiled before the run loop
+
+    def compiled(self, tile: int, states: Any, specs: Any) -> Callable:
+        if tile not in self._compiled:
+            t0 = time.perf_counter()
+            lowered = self._program_of(tile).lower(states, specs, self._n_steps)
+            self._compiled[tile] = lowered.compile()
+            seconds = time.perf_counter() - t0
+            self.compile_seconds += seconds
+            self.first_seconds = self.first_seconds or seconds
+        return self._compiled[tile]
+
+    def __call__(self, tile: int, states: Any, specs: Any) -> Any:
+        return self.compiled(tile, states, specs)(states, specs, self._n_steps)
 
 
 def _to_devices(tree: Any, sharding: jax.sharding.Sharding) -> Any:
@@ -112,6 +156,7 @@ class _Slots:
     n_dev: int
     tile: int  # runs per tile
     n_tiles: int  # tiles per device
+    sizes: tuple[int, ...] = ()  # the tile widths a chunk may step (``_tile_sizes``)
     order: np.ndarray | None = None  # the run in each slot (``layout``)
 
     @property
@@ -136,7 +181,7 @@ class _Programs(NamedTuple):
     """The jitted, sharded functions of one fit, over the slots' leading axis."""
 
     init: Callable  # (keys, specs) -> states
-    chunk: Callable  # (states, specs, n_steps) -> states, donating states
+    chunk: Callable  # tile -> jitted (states, specs, n_steps) -> states, donating states
     evaluate: Callable  # (params, specs) -> name -> [slot, stage]
     all_starts: Callable  # (params, specs) -> [slot]
 
@@ -152,6 +197,8 @@ class _Loop:
     chunk: int = 0
     elapsed_before: float = 0.0  # seconds of the run loop before a resume
     moves: int = 0
+    tile: int = 0  # width of the tiles the next chunk steps (``_retile``)
+    tile_widths: list[int] = dataclasses.field(default_factory=list)  # [chunk] stepped
 
 
 def fit(
@@ -169,8 +216,10 @@ def fit(
     """Train ``len(configs)`` runs in lockstep, one compiled program, sharded over devices.
 
     Each device steps its runs in tiles of at most ``tile`` runs, one tile after another.
-    Between chunks, once runs have finished, the runs still active are moved into as few
-    tiles as possible, so a finished run stops costing steps. Results do not depend on
+    Between chunks, once runs have finished, the next chunk steps the runs still active
+    in the narrowest tiles that hold them cheaply (widths that divide the widest, each
+    program compiled when first needed), moving them into fewer tiles first where that
+    is cheaper, so a finished run soon stops costing steps. Results do not depend on
     ``tile`` or on the device count (a run's arithmetic does not depend on its
     neighbours), only the wall time does.
 
@@ -185,8 +234,8 @@ def fit(
       on_chunk: called with the chunk number after each chunk (and its checkpoint).
       checkpoint_every: seconds between checkpoints: 0 writes one after every chunk;
         otherwise after the first chunk, then once this long has passed, and at the end.
-      tile: most runs stepped together in one vmap (None: all of a device's runs, and
-        no moving of runs between chunks).
+      tile: most runs stepped together in one vmap (None: all of a device's runs, no
+        narrower tiles and no moving of runs between chunks).
 
     Returns:
       ``FitResult`` with arrays of shape [run, ...] for the given runs, in order.
@@ -196,12 +245,12 @@ def fit(
     trainer = train.make_train(configs[0], max_episodes=max_episodes)
     mesh = _device_mesh(devices)
     n_dev = mesh.devices.size
-    slots = _Slots(
-        NamedSharding(mesh, P("runs")), len(configs), n_dev, *_tiling(len(configs), n_dev, tile)
-    )
+    width, n_tiles = _tiling(len(configs), n_dev, tile)
+    sizes = (width,) if tile is None else _tile_sizes(width)
+    slots = _Slots(NamedSharding(mesh, P("runs")), len(configs), n_dev, width, n_tiles, sizes)
     specs_host, keys_host = _run_inputs(configs, seeds, slots.n_slots)
     evaluator = evaluate.make_evaluate(configs[0], trainer.network)
-    programs = _programs(trainer, evaluator, mesh, slots.tile if slots.n_tiles > 1 else None)
+    programs = _programs(trainer, evaluator, mesh)
 
     # A damaged or foreign checkpoint is named before anything is compiled.
     fingerprint = fingerprint_of(configs, seeds)
@@ -211,18 +260,22 @@ def fit(
     t0 = time.perf_counter()
     loop = _start(programs, slots, specs_host, keys_host)
     n_steps = jnp.int32(min(c.chunk_steps for c in configs))
-    chunk_fn = programs.chunk.lower(loop.states, loop.specs, n_steps).compile()
+    chunks = _Chunks(programs.chunk, n_steps)
+    chunks.compiled(slots.tile, loop.states, loop.specs)
     eval_fn = programs.evaluate.lower(loop.states.params, loop.specs).compile()
-    compile_seconds = time.perf_counter() - t0
+    compile_seconds = time.perf_counter() - t0 - chunks.compile_seconds
     if saved is not None:
         _resume(loop, slots, specs_host, path, saved)
         del saved
 
     bar = _progress(progress, int(sum(c.total_episodes for c in configs)))
     run_seconds = _run_chunks(
-        loop, slots, specs_host, chunk_fn, eval_fn, n_steps, bar,
+        loop, slots, specs_host, chunks, eval_fn, bar,
         path, fingerprint, checkpoint_every, on_chunk,
     )  # fmt: skip
+    # Chunk programs of narrower tiles compile when first needed, inside the run loop.
+    compile_seconds += chunks.compile_seconds
+    run_seconds -= chunks.compile_seconds - chunks.first_seconds
     return _gather(loop, slots, eval_fn, programs.all_starts, compile_seconds, run_seconds)
 
 
@@ -258,23 +311,27 @@ def _run_inputs(
 
 
 def _programs(
-    trainer: train.Trainer, evaluator: evaluate.Evaluator, mesh: jax.sharding.Mesh, tile: int | None
+    trainer: train.Trainer, evaluator: evaluate.Evaluator, mesh: jax.sharding.Mesh
 ) -> _Programs:
     # Runs are independent: no collectives, so the varying-axis checks have nothing to
     # find and would only demand casts on every loop carry.
     shard = partial(
         jax.shard_map, mesh=mesh, in_specs=P("runs"), out_specs=P("runs"), check_vma=False
     )
-    chunk = jax.shard_map(
-        partial(trainer.run_chunk, tile=tile),
-        mesh=mesh,
-        in_specs=(P("runs"), P("runs"), P()),
-        out_specs=P("runs"),
-        check_vma=False,
-    )
+
+    def chunk(tile: int) -> Callable:
+        stepped = jax.shard_map(
+            partial(trainer.run_chunk, tile=tile),
+            mesh=mesh,
+            in_specs=(P("runs"), P("runs"), P()),
+            out_specs=P("runs"),
+            check_vma=False,
+        )
+        return jax.jit(stepped, donate_argnums=0)
+
     return _Programs(
         init=jax.jit(shard(jax.vmap(trainer.init))),
-        chunk=jax.jit(chunk, donate_argnums=0),
+        chunk=chunk,
         evaluate=jax.jit(shard(jax.vmap(evaluator.evaluate))),
         all_starts=jax.jit(shard(jax.vmap(evaluator.evaluate_all_starts))),
     )
@@ -287,7 +344,7 @@ def _start(
     slots.order = layout(specs_host.episodes[:, 0] > 0, slots.n_dev)
     specs = slots.place(specs_host)
     states = programs.init(slots.place(keys_host), specs)
-    return _Loop(states, specs, finished_at=np.full(slots.n_runs, np.nan))
+    return _Loop(states, specs, finished_at=np.full(slots.n_runs, np.nan), tile=slots.tile)
 
 
 def _resume(
@@ -317,9 +374,8 @@ def _run_chunks(
     loop: _Loop,
     slots: _Slots,
     specs_host: runspec.RunSpec,
-    chunk_fn: Callable,
+    chunks: _Chunks,
     eval_fn: Callable,
-    n_steps: jax.Array,
     bar: Any,
     path: Path | None,
     fingerprint: str,
@@ -338,7 +394,8 @@ def _run_chunks(
     last_saved = loop.elapsed_before
     active = slots.on_host(loop.states.active, pads=True)
     while active.any():
-        loop.states = chunk_fn(loop.states, loop.specs, n_steps)
+        loop.states = chunks(loop.tile, loop.states, loop.specs)
+        loop.tile_widths.append(loop.tile)
         evals = slots.on_host(eval_fn(loop.states.params, loop.specs))
         evals["env_steps"] = slots.on_host(loop.states.env_steps)
         loop.history.append({k: evals[k] for k in _EVAL_KEYS})
@@ -360,8 +417,8 @@ def _run_chunks(
             _save(path, fingerprint, loop, snapshot, now, slots.n_runs)
         if on_chunk is not None:
             on_chunk(loop.chunk)
-        if slots.n_tiles > 1 and active.any():
-            _repack(loop, slots, specs_host, active, snapshot)
+        if (slots.n_tiles > 1 or len(slots.sizes) > 1) and active.any():
+            _retile(loop, slots, specs_host, active, snapshot)
     bar.close()
     return time.perf_counter() - t_start
 
@@ -377,21 +434,25 @@ def _save(
     save_checkpoint(path, runs_only, host, fingerprint)
 
 
-def _repack(
+def _retile(
     loop: _Loop, slots: _Slots, specs_host: runspec.RunSpec, active: np.ndarray, snapshot: Any
 ) -> None:
-    """Move the active runs into fewer tiles once that shortens the next chunk.
+    """The cheapest next chunk: the tile width, and whether to move the active runs into
+    fewer tiles first (only when that makes the chunk cheaper: a move copies every state).
 
     Args:
       active: `[slot]` bool in run order, pads included.
       snapshot: the state on the host in run order, or None to gather it here.
     """
-    packed = layout(active, slots.n_dev)
-    busy = _busy_tiles(active[slots.order], slots.n_dev, slots.tile)
-    if _busy_tiles(active[packed], slots.n_dev, slots.tile) < busy:
+    n_dev = slots.n_dev
+    here = min(slots.sizes, key=lambda t: _chunk_cost(active[slots.order], n_dev, t))
+    packed = layout(active, n_dev)
+    there = min(slots.sizes, key=lambda t: _chunk_cost(active[packed], n_dev, t))
+    loop.tile = here
+    if _chunk_cost(active[packed], n_dev, there) < _chunk_cost(active[slots.order], n_dev, here):
         if snapshot is None:
             snapshot = slots.on_host(loop.states, pads=True)
-        slots.order, loop.moves = packed, loop.moves + 1
+        slots.order, loop.moves, loop.tile = packed, loop.moves + 1, there
         loop.states, loop.specs = slots.place(snapshot), slots.place(specs_host)
 
 
@@ -432,6 +493,7 @@ def _gather(
         chunks=loop.chunk,
         moves=loop.moves,
         lane_steps=int(to_host(states.lane_steps).astype(np.int64).sum()),
+        tile_widths=loop.tile_widths,
         params=runs["params"],
     )
 

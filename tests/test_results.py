@@ -38,6 +38,7 @@ def fake_result(n_runs: int, n_episodes: int, n_chunks: int = 2) -> fit.FitResul
         chunks=n_chunks,
         moves=0,
         lane_steps=0,
+        tile_widths=[8] * n_chunks,
         params={"params": {"Dense_0": {"kernel": per_run(3, 4), "bias": per_run(4)}}},
     )
 
