@@ -331,10 +331,17 @@ def _shaping(cells: jax.Array, next_cells: jax.Array, params: EnvParams) -> jax.
     return params.shaping_scale * (potential(next_cells) - potential(cells))
 
 
+def beyond_separation(cells: jax.Array, params: EnvParams) -> jax.Array:
+    """`[]` bool: the robots are farther apart than the separation limit."""
+    return _separation2(cells) > params.sep_q
+
+
 def _separation_penalty(next_cells: jax.Array, params: EnvParams) -> jax.Array:
     sep2 = _separation2(next_cells)
     separation = params.cell * jnp.sqrt(sep2.astype(jnp.float32))
-    return jnp.where(sep2 > params.sep_q, -params.separation_scale * separation, 0.0)
+    return jnp.where(
+        beyond_separation(next_cells, params), -params.separation_scale * separation, 0.0
+    )
 
 
 def on_obstacle(cells: jax.Array, params: EnvParams) -> jax.Array:

@@ -917,3 +917,12 @@ def test_check_start__rejects_a_degenerate_start_naming_the_field(overrides, mes
     env.check_start(env.make_task("easy", max_steps=7))
     with pytest.raises(ValueError, match=message):
         env.check_start(env.make_task("easy", **overrides))
+
+
+@pytest.mark.parametrize(
+    "cells, expected",
+    [([[0, 0], [4, 0]], False), ([[0, 0], [5, 0]], True), ([[0, 0], [3, 3]], True)],
+)
+def test_beyond_separation__strictly_more_than_two_map_units(cells, expected):
+    params = env.EnvParams.create("easy")
+    assert bool(env.beyond_separation(jnp.array(cells, jnp.int32), params)) is expected
