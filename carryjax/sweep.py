@@ -46,7 +46,7 @@ from tqdm.auto import tqdm
 
 from carryjax import cache, checkpoint, config, fit, io, results, runspec
 
-SWEEP_KEYS = ("name", "seeds", "base", "ablation")
+SWEEP_KEYS = ("name", "seeds", "first_seed", "base", "ablation")
 ABLATION_KEYS = ("name", "claim", "arms")
 
 
@@ -105,6 +105,9 @@ def parse_sweep(text: str, source: str = "<sweep>") -> Sweep:
     seeds = raw.get("seeds", 1)
     if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
         raise config.ConfigError(f"seeds: must be an integer >= 1, got {seeds!r}")
+    first = raw.get("first_seed", 0)  # seeds first_seed .. first_seed + seeds - 1
+    if isinstance(first, bool) or not isinstance(first, int) or first < 0:
+        raise config.ConfigError(f"first_seed: must be an integer >= 0, got {first!r}")
     base = raw.get("base", {})
     if not isinstance(base, dict):
         raise config.ConfigError("base: must be a table of overrides")
@@ -143,7 +146,7 @@ def parse_sweep(text: str, source: str = "<sweep>") -> Sweep:
             arms[key] = Arm(key=key, config=cfg, overrides=merged, labels=names)
             labels[label] = key
         ablations.append(Ablation(table["name"], str(table.get("claim", "")), labels))
-    return Sweep(name, tuple(range(seeds)), arms, tuple(ablations), text)
+    return Sweep(name, tuple(range(first, first + seeds)), arms, tuple(ablations), text)
 
 
 def load_sweep(path: Path | str) -> Sweep:
