@@ -1,23 +1,35 @@
-"""The paper's claims, the per-run metric each is judged on, and the verdict rule.
+"""The paper's claims (Sec. V-VI), the per-run metric each is judged on, and the verdict.
 
-Each ``Claim`` compares two arms of one ablation on a per-run metric (``per_run``: one
-array `[S]` per stratum); ``evaluate_claims`` bootstraps the difference of their IQMs
-(``carryjax.stats``) and ``verdict`` reads it by the rule ``VERDICT_RULE`` states, which
-REPORT.md quotes.
+Each ``Claim`` states the paper's direction and a margin, the smallest difference that
+matters, in the claim's own units, fixed here before any data. ``evaluate_claims``
+measures both sides (``Side``: per-run values `[S]` or `[S, stage]`, seeds, censored
+runs), bootstraps the difference of their IQMs (paired where the arms share seeds,
+``carryjax.stats``) and reads it by ``verdict``; Holm's correction across the family
+gives each claim an adjusted verdict beside the raw one. ``VERDICT_RULE`` states the rule
+as REPORT.md quotes it.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+import time
+from collections.abc import Callable
 from typing import NamedTuple
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
-from carryjax import paths, results, stats
+from carryjax import config, io, paths, results, runspec, stats, train
 
-TOLERANCE = 0.10  # "differs little": the relative difference's interval within +-10%
-CONVERGED = 0.8  # "converged": the moving-average return reaches 80% of V*(start)
+ALPHA = stats.ALPHA  # 95% intervals; the family-wise level of the adjusted verdicts
+CLAIM_REPS = 10_000  # resamples per claim: p-values down to 1e-4 for Holm's smallest level
+CONVERGED = 0.9  # greedy return / V*(start) that counts as converged (about 5 steps late)
+RUN_OF_EVALS = 3  # converged: this many evaluations in a row at CONVERGED (or all left)
 MIN_RUNS = 3  # fewer runs per arm than this: no verdict (inconclusive)
+# The paper's "after 400 episodes for easy task and 2500 episodes for hard task" (Sec. V-D),
+# as fractions of its budgets (500 and 3,000), so they scale with a sweep's budgets.
+SETTLED = {"easy": 400 / 500, "hard": 2_500 / 3_000}
+VERDICTS = ("reproduced", "no meaningful effect", "opposite", "inconclusive")
 
 
 def smoothing_window(n_episodes: int) -> int:
@@ -26,266 +38,559 @@ def smoothing_window(n_episodes: int) -> int:
 
 
 def compute_seconds(arm: results.ArmData) -> np.ndarray:
-    """Comparable compute time of each run, `[S, n_stages]` seconds per stage.
+    """Compute time of each run as the sweep ran it, `[S, n_stages]` seconds per stage.
 
-    Arms run in groups of different sizes, so a run's own wall clock is not comparable
-    across groups. The cost of one run-step of the arm's program is the group's run time
-    over the run-steps it computed (``lane_steps``, idle lanes of busy tiles included);
-    a run's compute time is that cost times the run's steps (environment steps
-    / n_envs) in each stage.
+    The cost of one run-step of the arm's program is the group's run time over the
+    run-steps it computed (``lane_steps``, idle lanes of busy tiles included); a run's
+    compute time is that cost times the run's steps (environment steps / n_envs) in each
+    stage. Groups differ in size and load, so this is not a controlled comparison
+    (``step_timing`` is).
     """
     group = arm.run["group"]
     per_step = group["run_seconds"] / max(group["lane_steps"], 1)
+    return per_step * _stage_steps(arm) / arm.config.n_envs
+
+
+def _stage_steps(arm: results.ArmData) -> np.ndarray:
+    """`[S, n_stages]` environment steps of each run in each stage."""
     steps = arm.results["metrics_env_steps"].astype(np.float64)
     ends = [steps[:, arm.stage_episodes(i).stop - 1] for i in range(len(arm.stage_names))]
     ends[-1] = arm.results["env_steps"].astype(np.float64)  # a run may step past its last episode
-    per_stage = np.diff(np.stack([np.zeros_like(ends[0])] + ends, axis=1), axis=1)
-    return per_step * per_stage / arm.config.n_envs
+    return np.diff(np.stack([np.zeros_like(ends[0])] + ends, axis=1), axis=1)
+
+
+# ----------------------------------------------------------------------- per-run metrics
+
+
+class Side(NamedTuple):
+    """One side of a claim: an arm's per-run values, or a fixed reference."""
+
+    label: str
+    values: np.ndarray | None  # [S] or [S, k] per-run values; None: the reference
+    seeds: np.ndarray  # [S]
+    censored: np.ndarray | None = None  # [S] bool: never reached (value = its budget)
+    reference: float = 0.0  # the value compared with, when ``values`` is None
+
+
+class Context(NamedTuple):
+    """What the claims need beyond the sweep's arrays, computed by the figures command."""
+
+    paths: paths.PathSet | None = None
+    constraints: dict | None = None  # paths.constraint_counts(res)
+    timing: dict | None = None  # step_timing(...): label -> [R] seconds per run-step
+
+
+def _real_evals(arm: results.ArmData) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Per seed, the env steps `[C_i]` and final-task greedy return / V* `[C_i]` of its
+    real evaluations (those after a run ended repeat its last step count: dropped)."""
+    steps = arm.results["eval_env_steps"].astype(np.float64)
+    frac = arm.results["eval_greedy_fraction"][..., len(arm.stage_names) - 1].astype(np.float64)
+    keep = [np.concatenate([[True], np.diff(x) > 0]) for x in steps]
+    return [x[k] for x, k in zip(steps, keep, strict=True)], [
+        y[k] for y, k in zip(frac, keep, strict=True)
+    ]
+
+
+def converged_at(frac: np.ndarray) -> int:
+    """Index of the first evaluation from which ``RUN_OF_EVALS`` in a row (or all that are
+    left) reach ``CONVERGED``; -1 if none does."""
+    hit = np.asarray(frac) >= CONVERGED
+    for c in range(len(hit)):
+        if hit[c : c + RUN_OF_EVALS].all():
+            return c
+    return -1
+
+
+def greedy_time(arm: results.ArmData, unit: str) -> tuple[np.ndarray, np.ndarray]:
+    """`[S]` env steps (``unit="steps"``) or episodes (``"episodes"``), both stages
+    counted, until the greedy policy converges from the final task's start, and `[S]`
+    censored: never converged, valued at the run's total (a lower bound)."""
+    steps, frac = _real_evals(arm)
+    ends = arm.results["metrics_env_steps"].astype(np.float64)  # [S, E] at each episode's end
+    out, censored = [], []
+    for i, (x, y) in enumerate(zip(steps, frac, strict=True)):
+        c = converged_at(y)
+        at = x[c] if c >= 0 else float(arm.results["env_steps"][i])
+        out.append(at if unit == "steps" else float(np.sum(ends[i] <= at)))
+        censored.append(c < 0)
+    return np.array(out), np.array(censored)
+
+
+def final_greedy(arm: results.ArmData) -> np.ndarray:
+    """`[S]` greedy return / V* from the final task's start of the run's final weights."""
+    return arm.results["final_greedy_fraction"][:, len(arm.stage_names) - 1].astype(np.float64)
+
+
+def _normalized(arm: results.ArmData, metric: str, task: str) -> np.ndarray:
+    """`[S, E]` a per-episode metric of ``task``'s stage over the exact V*(start)."""
+    stage = arm.stage_index(task)
+    return arm.metric(metric, stage) / arm.v_start[stage]
+
+
+def _part(values: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    n = values.shape[1]
+    start, stop = int(round(lo * n)), max(int(round(hi * n)), int(round(lo * n)) + 1)
+    return values[:, start:stop]
+
+
+def fluctuation(arm: results.ArmData, metric: str, task: str, lo: float, hi: float) -> np.ndarray:
+    """`[S]` detrended fluctuation: the standard deviation, over episodes ``[lo, hi)``
+    (fractions of the stage), of the per-episode metric / V*(start) minus its centred
+    moving average (``smoothing_window`` episodes, ``stats.detrended``)."""
+    values = _normalized(arm, metric, task)
+    residual = stats.detrended(values, smoothing_window(values.shape[1]))
+    return np.nanstd(_part(residual, lo, hi), axis=1)
+
+
+def mean_part(arm: results.ArmData, metric: str, task: str, lo: float, hi: float) -> np.ndarray:
+    """`[S]` mean of the per-episode metric / V*(start) over episodes ``[lo, hi)``."""
+    return np.nanmean(_part(_normalized(arm, metric, task), lo, hi), axis=1)
+
+
+# ------------------------------------------------------------------------------ claims
+
+Measure = Callable[[results.Results, Context], tuple[Side, Side] | None]
 
 
 class Claim(NamedTuple):
     id: str
-    ablation: str
+    section: str  # where the paper says it
     paper: str  # the paper's statement
     metric: str  # the metric, precisely
-    a: str  # the difference is a - b
-    b: str
-    direction: int  # +1: the paper says a > b; -1: a < b; 0: a and b differ little
+    direction: int  # +1: the paper says A > B; -1: A < B; 0: A and B differ little
+    margin: float  # smallest difference that matters, in ``units``
+    units: str
+    relative: bool  # compare (IQM_A - IQM_B) / |IQM_B|
     figure: str
-    per_run: Callable[[results.ArmData], list[np.ndarray]]  # one array [S] per stratum (stage)
+    measure: Measure
+    time_to_threshold: bool = False  # censored counts shown
 
 
-def _last(values: np.ndarray, fraction: float) -> np.ndarray:
-    n = values.shape[1]
-    return values[:, n - max(1, int(round(fraction * n))) :]
+def _arm_side(res, ablation: str, label: str, per_run: Callable) -> Side | None:
+    arm = res.arm(ablation, label)
+    if arm is None or len(arm.seeds) == 0:
+        return None
+    out = per_run(arm)
+    values, censored = out if isinstance(out, tuple) else (out, None)
+    return Side(label, values, arm.seeds, censored)
 
 
-def _normalized_return(arm: results.ArmData, task: str) -> np.ndarray:
-    """`[S, E]` discounted return of each episode of ``task`` over the exact V*(start)."""
-    stage = arm.stage_index(task)
-    return arm.metric("discounted_return", stage) / arm.v_start[stage]
+def between(ablation: str, a: str, b: str, per_run: Callable) -> Measure:
+    """Two arms of one ablation on the same per-run metric (``per_run(arm)`` -> `[S]`,
+    `[S, k]`, or (values, censored))."""
+
+    def measure(res: results.Results, _: Context):
+        sides = (_arm_side(res, ablation, a, per_run), _arm_side(res, ablation, b, per_run))
+        return None if None in sides else sides
+
+    return measure
 
 
-def _final_return(task: str) -> Callable[[results.ArmData], list[np.ndarray]]:
-    def f(arm: results.ArmData) -> list[np.ndarray]:
-        return [_last(_normalized_return(arm, task), 0.10).mean(axis=1)]
+def against(ablation: str, a: str, per_run: Callable, reference: float, name: str) -> Measure:
+    """One arm's per-run metric against a fixed ``reference`` value."""
 
-    return f
+    def measure(res: results.Results, _: Context):
+        side = _arm_side(res, ablation, a, per_run)
+        return None if side is None else (side, Side(name, None, side.seeds, None, reference))
 
-
-def _episodes_to_converge(task: str) -> Callable[[results.ArmData], list[np.ndarray]]:
-    def f(arm: results.ArmData) -> list[np.ndarray]:
-        ret = _normalized_return(arm, task)
-        return [stats.first_reaching(ret, CONVERGED, smoothing_window(ret.shape[1]))]
-
-    return f
+    return measure
 
 
-def _fluctuation(tasks: Sequence[str]) -> Callable[[results.ArmData], list[np.ndarray]]:
-    def f(arm: results.ArmData) -> list[np.ndarray]:
-        return [_last(_normalized_return(arm, task), 0.5).std(axis=1) for task in tasks]
-
-    return f
-
-
-def _mean_max_q(arm: results.ArmData) -> list[np.ndarray]:
-    return [_last(arm.metric("mean_max_q", arm.stage_index("hard")), 0.5).mean(axis=1)]
+def _paths_reach(res: results.Results, ctx: Context):
+    p = ctx.paths
+    if p is None:
+        return None
+    return Side("after", p.after_fraction, p.arm.seeds), Side("before", p.before_fraction, p.arm.seeds)
 
 
-def _compute_total(arm: results.ArmData) -> list[np.ndarray]:
-    return [compute_seconds(arm).sum(axis=1)]
+def _path_constraint(field: str) -> Measure:
+    def measure(res: results.Results, ctx: Context):
+        if ctx.paths is None or ctx.constraints is None:
+            return None
+        arm = ctx.paths.arm
+        learned, _ = ctx.constraints[arm.key]
+        values = getattr(learned, field).astype(np.float64)
+        return Side("trained", values, arm.seeds), Side("0 steps", None, arm.seeds, None, 0.0)
+
+    return measure
 
 
+def _actions_time(res: results.Results, ctx: Context):
+    """Per-run env steps (both stages) of each actions arm, scaled in ``evaluate_claims``
+    by the controlled per-step timings of ``ctx.timing``."""
+    if ctx.timing is None:
+        return None
+    sides = []
+    for label in ("reduced", "joint"):
+        arm = res.arm("actions", label)
+        if arm is None or len(arm.seeds) == 0 or label not in ctx.timing:
+            return None
+        sides.append(Side(label, arm.results["env_steps"].astype(np.float64), arm.seeds))
+    return tuple(sides)
+
+
+V = "fraction of V*(start)"
+_LATE_GREEDY = (
+    "per seed, the greedy return / V*(start) from the final task's start of the final "
+    "weights (at the end of the paper's budget)"
+)
+_TO_GREEDY = (
+    "per seed, {unit} of the run (both stages counted, a curriculum's easy stage "
+    f"included) until the greedy return / V*(start) of the final task reaches {CONVERGED} "
+    f"at {RUN_OF_EVALS} evaluations in a row (or all that are left); a run that never "
+    "does counts as its total, a lower bound (censored)"
+)
 _FLUCT = (
-    "per seed, the standard deviation of the discounted return over the last half of "
-    "the {stage}'s episodes, divided by V*(start) (a fraction of the optimum)"
+    "per seed, detrended fluctuation of the {what} / V*(start): the std over {part} of each "
+    "episode's value minus its centred moving average (5% of the stage's episodes)"
 )
-_CONVERGE = (
-    "episodes until the moving average (window: 5% of the stage's episodes, full windows "
-    f"only) of the discounted return over V*(start) first reaches {CONVERGED}; a seed that "
-    "never does counts as the stage's episode budget"
-)
+_STEP_MARGIN = "0.02 = 1 - γ: what one step more on the way costs the final reward"
+_FLUCT_MARGIN = "0.01: half of what one step costs"
 CLAIMS = (
-    Claim(
-        "bounds-converge",
-        "bounds",
-        "penalty reward does not converge; constrained action does",
-        "per seed, the mean over the last 10% of the easy-task episodes of the discounted "
-        "return over V*(start) (ε-greedy training episodes; 1 = optimal)",
-        "clamp",
-        "penalty",
-        +1,
-        "fig5_bounds",
-        _final_return("easy"),
-    ),
-    Claim(
-        "bounds-fast",
-        "bounds",
-        "constrained action converges fast (faster than penalty)",
-        _CONVERGE,
-        "clamp",
-        "penalty",
-        -1,
-        "fig5_bounds",
-        _episodes_to_converge("easy"),
-    ),
-    Claim(
-        "sampling-stable",
-        "sampling",
-        "revised sampling is more stable in discounted return",
-        "fluctuation: " + _FLUCT.format(stage="hard task"),
-        "revised",
-        "random",
-        -1,
-        "fig6_sampling_return",
-        _fluctuation(["hard"]),
-    ),
-    Claim(
-        "sampling-maxq",
-        "sampling",
-        "average max-Q differs little between the two",
-        "per seed, the mean over the last half of the hard-task episodes of the episode's "
-        "average of max_a Q(s, a); compared as the relative difference "
-        f"(IQM_revised − IQM_random) / |IQM_random|, within ±{TOLERANCE:.0%}",
-        "revised",
-        "random",
-        0,
-        "fig7_sampling_maxq",
-        _mean_max_q,
-    ),
-    Claim(
-        "curriculum-fast",
-        "curriculum",
-        "curriculum learning converges faster",
-        "hard-stage " + _CONVERGE + " (the curriculum's easy-stage episodes are not "
-        "counted, as in the paper's Fig. 8)",
-        "curriculum",
-        "normal",
-        -1,
-        "fig8_curriculum",
-        _episodes_to_converge("hard"),
-    ),
-    Claim(
-        "curriculum-stable",
-        "curriculum",
-        "curriculum learning converges more stably",
-        "fluctuation: " + _FLUCT.format(stage="hard stage"),
-        "curriculum",
-        "normal",
-        -1,
-        "fig8_curriculum",
-        _fluctuation(["hard"]),
-    ),
-    Claim(
-        "actions-time",
-        "actions",
-        "reduced actions are faster in wall time (paper: 556 + 3297 s vs 820 + 5897 s)",
-        "compute time per run, both stages: the group's run seconds / the run-steps it "
-        "computed (idle lanes of its busy tiles included), times the run's steps (arms run "
-        "in groups of different sizes, so a run's own wall clock is not comparable)",
-        "reduced",
-        "joint",
-        -1,
-        "fig9_actions",
-        _compute_total,
-    ),
-    Claim(
-        "actions-fluctuate",
-        "actions",
-        "reduced actions make the return fluctuate more",
-        "fluctuation: " + _FLUCT.format(stage="stage") + "; both stages, each a stratum",
-        "reduced",
-        "joint",
-        +1,
-        "fig9_actions",
-        _fluctuation(["easy", "hard"]),
-    ),
-)
-PATH_CLAIM = Claim(
-    "paths",
-    "paths",
-    "before training the robots move meaninglessly; after it they reach the target (Fig. 10, 11)",
-    "greedy discounted return from the hard start / V*(start), of the trained network vs "
-    "the same seed's untrained network",
-    "after",
-    "before",
-    +1,
-    "fig11_paths_after",
-    lambda arm: [],
-)
+    Claim("bounds-converge", "V-A", "penalty reward does not converge; constrained action does",
+          _LATE_GREEDY + "; easy task", +1, 0.02, V, False, "fig5_bounds",
+          between("bounds", "clamp", "penalty", final_greedy)),
+    Claim("bounds-penalty", "V-A", "penalty reward does not show any convergence",
+          _LATE_GREEDY + f"; against the convergence threshold {CONVERGED}", -1, 0.02, V,
+          False, "fig5_bounds",
+          against("bounds", "penalty", final_greedy, CONVERGED, f"{CONVERGED} V*")),
+    Claim("bounds-fast", "V-A", "constrained action converges faster",
+          _TO_GREEDY.format(unit="environment steps"), -1, 0.2, "fraction of B's", True,
+          "fig_greedy_fraction",
+          between("bounds", "clamp", "penalty", lambda a: greedy_time(a, "steps")),
+          time_to_threshold=True),
+    Claim("sampling-return", "V-B", "the two sampling methods show no remarkable difference",
+          "per seed, the mean discounted return / V*(start) of the last 10% of the hard "
+          "task's ε-greedy training episodes (both arms earn the same reward terms)",
+          0, 0.02, V, False, "fig6_sampling_return",
+          between("sampling", "revised", "random",
+                  lambda a: mean_part(a, "discounted_return", "hard", 0.9, 1.0))),
+    Claim("sampling-stable", "V-B", "revised sampling is more stable (discounted return)",
+          _FLUCT.format(what="discounted return", part="the hard task's last half"), -1, 0.01,
+          V, False, "fig6_sampling_return",
+          between("sampling", "revised", "random",
+                  lambda a: fluctuation(a, "discounted_return", "hard", 0.5, 1.0))),
+    Claim("sampling-early", "V-B, VI-A",
+          "revised sampling steadies the early, low-exploration phase",
+          _FLUCT.format(what="discounted return", part="the hard task's first 10% (ε decays)"),
+          -1, 0.01, V, False, "fig6_sampling_return",
+          between("sampling", "revised", "random",
+                  lambda a: fluctuation(a, "discounted_return", "hard", 0.0, 0.1))),
+    Claim("sampling-maxq", "V-B", "average max-Q looks only a little different",
+          "per seed, the mean over the hard task's last half of each episode's mean of "
+          "max_a Q(s, a) − V*(s) (the exact value error), / V*(start)", 0, 0.02, V, False,
+          "fig7_sampling_maxq",
+          between("sampling", "revised", "random",
+                  lambda a: mean_part(a, "mean_overestimation", "hard", 0.5, 1.0))),
+    Claim("sampling-maxq-stable", "V-B", "random sampling's max-Q is more stable than revised's",
+          _FLUCT.format(what="episode's mean max-Q", part="the hard task's last half"), +1,
+          0.01, V, False, "fig7_sampling_maxq",
+          between("sampling", "revised", "random",
+                  lambda a: fluctuation(a, "mean_max_q", "hard", 0.5, 1.0))),
+    Claim("sampling-maxq-early", "V-B",
+          "random sampling's max-Q rises fast early; revised's rises steadily (lower)",
+          "per seed, the mean episode max-Q / V*(start) over the hard task's first 10%", -1,
+          0.02, V, False, "fig7_sampling_maxq",
+          between("sampling", "revised", "random",
+                  lambda a: mean_part(a, "mean_max_q", "hard", 0.0, 0.1))),
+    Claim("curriculum-fast", "V-C, VI-A", "curriculum learning converges much faster",
+          _TO_GREEDY.format(unit="environment steps"), -1, 0.2, "fraction of B's", True,
+          "fig8_curriculum",
+          between("curriculum", "curriculum", "normal", lambda a: greedy_time(a, "steps")),
+          time_to_threshold=True),
+    Claim("curriculum-stable", "V-C, VI-A", "curriculum learning becomes more stable",
+          _FLUCT.format(what="discounted return", part="the hard stage's last half"), -1,
+          0.01, V, False, "fig8_curriculum",
+          between("curriculum", "curriculum", "normal",
+                  lambda a: fluctuation(a, "discounted_return", "hard", 0.5, 1.0))),
+    Claim("curriculum-greater", "V-C", "curriculum learning achieves greater performance",
+          _LATE_GREEDY + "; hard start", +1, 0.02, V, False, "fig_greedy_fraction",
+          between("curriculum", "curriculum", "normal", final_greedy)),
+    Claim("actions-time", "V-D, VI-A",
+          "reduced actions lower the computation time (paper: 556 + 3297 s vs 820 + 5897 s)",
+          "per seed, compute seconds of the run, both stages: its env steps times the median "
+          "seconds per run-step of its program, timed side by side (both programs, "
+          "alternating, same width); resampled over seeds and over timing repeats", -1, 0.1,
+          "fraction of B's", True, "fig9_actions", _actions_time),
+    Claim("actions-episodes", "V-D", "reduced actions need more episodes to converge",
+          _TO_GREEDY.format(unit="episodes"), +1, 0.2, "fraction of B's", True,
+          "fig9_actions",
+          between("actions", "reduced", "joint", lambda a: greedy_time(a, "episodes")),
+          time_to_threshold=True),
+    Claim("actions-fluctuate", "V-D, VI-A", "reduced actions fluctuate more until enough "
+          "exploration", _FLUCT.format(what="discounted return", part="each stage's episodes "
+          "before the paper's 400 / 2,500 (of 500 / 3,000)") + "; a run's two stages pooled",
+          +1, 0.01, V, False, "fig9_actions",
+          between("actions", "reduced", "joint", lambda a: np.stack(
+              [fluctuation(a, "discounted_return", t, 0.0, SETTLED[t]) for t in SETTLED], 1))),
+    Claim("actions-settle", "V-D", "after 400 easy / 2,500 hard episodes reduced actions "
+          "become quite stable", _FLUCT.format(what="discounted return", part="each stage's "
+          "episodes after the paper's 400 / 2,500") + "; a run's two stages pooled", 0, 0.01,
+          V, False, "fig9_actions",
+          between("actions", "reduced", "joint", lambda a: np.stack(
+              [fluctuation(a, "discounted_return", t, SETTLED[t], 1.0) for t in SETTLED], 1))),
+    Claim("paths-reach", "VI-A", "before training the robots move meaninglessly; after it "
+          "they reach the target (Fig. 10, 11)", "greedy return / V*(start) from the hard "
+          "start of the trained network vs the same seed's untrained network", +1, 0.5, V,
+          False, "fig11_paths_after", _paths_reach),
+    Claim("paths-separation", "VI-A", "the trained robots keep their distance under the limit",
+          "per seed, steps of the trained greedy path from the hard start (to the target, or "
+          "to its first repeated state) with the robots farther apart than the limit", 0,
+          0.5, "steps per path", False, "fig11_paths_after",
+          _path_constraint("beyond_separation")),
+    Claim("paths-obstacles", "VI-A", "the trained robots avoid the obstacles",
+          "per seed, steps of the same path with a robot within the obstacle radius of an "
+          "obstacle", 0, 0.5, "steps per path", False, "fig11_paths_after",
+          _path_constraint("on_obstacle")),
+)  # fmt: skip
+
+
+def margin_reason(claim: Claim) -> str:
+    """Why the claim's margin is what it is (REPORT.md prints it)."""
+    if claim.id == "paths-reach":
+        return "0.5: reaching the target (about 0.9-1) against not reaching it (about 0 or less)"
+    if claim.id == "actions-time":
+        return "0.1: a tenth of the compute time"
+    if claim.units == V:
+        return _FLUCT_MARGIN if "fluctuation" in claim.metric else _STEP_MARGIN
+    if claim.units == "steps per path":
+        return "0.5: under one step per path in the IQM"
+    return "0.2: a fifth of B's time to converge"
+
+
+# ----------------------------------------------------------------------------- verdict
+
+
+def outcome_p_values(values: np.ndarray, direction: int, margin: float) -> dict[str, float]:
+    """Bootstrap p-value of each decisive outcome from the resampled differences
+    `[reps]` (two-sided, as the equal-tailed interval: an outcome holds at level alpha
+    exactly when its p-value is below alpha).
+
+    ``direction != 0``: reproduced (interval beyond +margin in the paper's direction),
+    no meaningful effect (inside +-margin), opposite (beyond 0 the other way).
+    ``direction == 0`` ("differs little"): reproduced (inside +-margin), opposite (beyond
+    the margin on either side: a meaningful difference).
+    """
+    tail = lambda t, above: min(1.0, 2 * stats.tail_fraction(values, t, above))
+    inside = max(tail(-margin, False), tail(margin, True))
+    if direction == 0:
+        return {"reproduced": inside, "opposite": min(tail(margin, False), tail(-margin, True))}
+    d = direction
+    return {
+        "reproduced": tail(d * margin, d < 0),
+        "no meaningful effect": inside,
+        "opposite": tail(0.0, d > 0),
+    }
+
+
+def verdict(p_values: dict[str, float], level: float = ALPHA) -> tuple[str, float]:
+    """The first outcome (in ``VERDICTS`` order) whose p-value is below ``level``, and that
+    p-value; ("inconclusive", the smallest p-value) if none is."""
+    for name in VERDICTS[:-1]:
+        p = p_values.get(name, np.nan)
+        if np.isfinite(p) and p < level:
+            return name, p
+    finite = [p for p in p_values.values() if np.isfinite(p)]
+    return "inconclusive", min(finite) if finite else float("nan")
 
 
 class Row(NamedTuple):
     claim: Claim
-    a: stats.Interval | None
-    b: stats.Interval | None
+    a: Side | None
+    b: Side | None
+    a_iqm: stats.Interval | None
+    b_iqm: stats.Interval | None  # None: B is a fixed reference
     diff: stats.Interval | None
     n: tuple[int, int]
+    paired: bool
+    correlation: float  # across paired seeds; NaN when unpaired
+    p: float  # p-value of the raw verdict's test (of the smallest, if inconclusive)
     verdict: str
+    p_adjusted: float  # Holm's, across the family of claims
+    adjusted: str
 
 
-def verdict(diff: stats.Interval, direction: int, n: tuple[int, int]) -> str:
-    """The report's rule (see ``VERDICT_RULE``)."""
-    lo, hi = float(diff.lo), float(diff.hi)
-    if min(n) < MIN_RUNS or not (np.isfinite(lo) and np.isfinite(hi)):
-        return "inconclusive"
-    if direction == 0:
-        if -TOLERANCE <= lo and hi <= TOLERANCE:
-            return "reproduced"
-        if lo > TOLERANCE or hi < -TOLERANCE:
-            return "not reproduced"
-        return "inconclusive"
-    lo, hi = sorted((direction * lo, direction * hi))
-    if lo > 0:
-        return "reproduced"
-    if hi < 0:
-        return "not reproduced"
-    return "inconclusive"
+def _censored(side: Side | None) -> int | None:
+    return None if side is None or side.censored is None else int(side.censored.sum())
 
 
-VERDICT_RULE = f"""\
-Each claim compares two arms on a per-run metric. The arms' values are summarised by
-their interquartile mean (IQM) over seeds; the 95% interval of the *difference* of
-the two IQMs comes from rliable's stratified percentile bootstrap ({stats.REPS}
-resamples: each arm's seeds — and, where a metric spans two stages, each stage's
-seeds — are resampled with replacement on their own).
+def censored_counts(row: Row) -> tuple[int | None, int | None]:
+    return _censored(row.a), _censored(row.b)
 
-* **Direction claims** ("A is more stable / faster / higher than B"):
-  **reproduced** if the interval of IQM(A) − IQM(B) excludes 0 in the paper's
-  direction; **not reproduced** if it excludes 0 in the opposite direction;
-  **inconclusive** if it contains 0.
-* **"Differs little" claims**: on the relative difference
-  (IQM(A) − IQM(B)) / |IQM(B)|: **reproduced** if its interval lies within
-  ±{TOLERANCE:.0%}; **not reproduced** if it lies wholly outside (above +{TOLERANCE:.0%}
-  or below −{TOLERANCE:.0%}); **inconclusive** otherwise.
-* An arm with fewer than {MIN_RUNS} usable seeds gives **inconclusive**, whatever the
-  interval (a bootstrap over one or two seeds has no spread to speak of). With few
-  seeds the percentile interval is also somewhat too narrow: read small effects warily.
+
+def _paired_rows(a: Side, b: Side) -> tuple[np.ndarray, np.ndarray] | None:
+    """A's and B's values on their common seeds, in A's order (None: fewer than MIN_RUNS)."""
+    common = [s for s in a.seeds if s in set(b.seeds.tolist())]
+    if len(common) < MIN_RUNS:
+        return None
+    ia = [int(np.flatnonzero(a.seeds == s)[0]) for s in common]
+    ib = [int(np.flatnonzero(b.seeds == s)[0]) for s in common]
+    return a.values[ia], b.values[ib]
+
+
+def _bootstrap(claim: Claim, a: Side, b: Side, ctx: Context) -> tuple[stats.Bootstrap, bool, float]:
+    """The difference's bootstrap, whether it was paired, and the between-arm correlation."""
+    kw = {"relative": claim.relative, "reps": CLAIM_REPS}
+    if b.values is None:
+        return stats.independent_difference(a.values, None, reference=b.reference, **kw), False, np.nan
+    if claim.id == "actions-time":
+        return _time_bootstrap(a, b, ctx.timing), True, stats.correlation(a.values, b.values)
+    pair = _paired_rows(a, b)
+    if pair is None:
+        return stats.independent_difference(a.values, b.values, **kw), False, np.nan
+    return stats.paired_difference(*pair, **kw), True, stats.correlation(*pair)
+
+
+def _time_bootstrap(a: Side, b: Side, timing: dict, seed: int = 0) -> stats.Bootstrap:
+    """Relative difference of per-run compute seconds, ``IQM(steps) x median(step time)``
+    per arm: seeds resampled jointly, and the timing repeats (measured in alternation,
+    so repeat ``r`` of both arms ran side by side) resampled jointly too."""
+    ta, tb = np.asarray(timing[a.label]), np.asarray(timing[b.label])
+    rng = np.random.default_rng(seed)
+    (idx,) = stats.stratified_indices(rng, [len(a.values)], CLAIM_REPS)
+    (rdx,) = stats.stratified_indices(rng, [len(ta)], CLAIM_REPS)
+    cost = lambda steps, t: stats.iqm(steps, axis=-1) * np.median(t, axis=-1)
+    rel = lambda ca, cb: (ca - cb) / np.abs(cb)
+    point = rel(cost(a.values, ta), cost(b.values, tb))
+    values = rel(cost(a.values[idx], ta[rdx]), cost(b.values[idx], tb[rdx]))
+    return stats.Bootstrap(stats.percentile_interval(point, values), values)
+
+
+def _row(claim: Claim, sides: tuple[Side, Side] | None, ctx: Context) -> Row:
+    if sides is None:
+        return Row(claim, None, None, None, None, None, (0, 0), False, np.nan, np.nan,
+                   "inconclusive", np.nan, "inconclusive")  # fmt: skip
+    a, b = sides
+    n = (len(a.seeds), len(b.seeds) if b.values is not None else len(a.seeds))
+    a_iqm = _side_iqm(a, claim, ctx)
+    b_iqm = None if b.values is None else _side_iqm(b, claim, ctx)
+    if min(n) < MIN_RUNS:
+        return Row(claim, a, b, a_iqm, b_iqm, None, n, False, np.nan, np.nan, "inconclusive",
+                   np.nan, "inconclusive")  # fmt: skip
+    boot, paired, rho = _bootstrap(claim, a, b, ctx)
+    name, p = verdict(outcome_p_values(boot.values, claim.direction, claim.margin))
+    return Row(claim, a, b, a_iqm, b_iqm, boot.interval, n, paired, rho, p, name, np.nan, name)
+
+
+def _side_iqm(side: Side, claim: Claim, ctx: Context) -> stats.Interval:
+    values = side.values
+    if claim.id == "actions-time":
+        values = values * float(np.median(ctx.timing[side.label]))  # seconds per run
+    return stats.independent_difference(values, None, reps=stats.REPS).interval
+
+
+def evaluate_claims(
+    res: results.Results,
+    path_set: paths.PathSet | None = None,
+    constraints: dict | None = None,
+    timing: dict | None = None,
+) -> list[Row]:
+    """Every claim's row, with Holm's adjusted verdict across the family.
+
+    Holm's step-down correction is applied to the p-value of each claim's raw verdict
+    (one test per claim): a raw verdict keeps its name when its adjusted p-value is below
+    ``ALPHA``, else it reads inconclusive.
+    """
+    ctx = Context(path_set, constraints, timing)
+    rows = [_row(claim, claim.measure(res, ctx), ctx) for claim in CLAIMS]
+    decisive = [r.p if r.verdict != "inconclusive" else np.nan for r in rows]
+    tested = [r.p for r in rows]
+    adjusted = stats.holm(tested)
+    out = []
+    for row, p_adj, p_raw in zip(rows, adjusted, decisive, strict=True):
+        keep = np.isfinite(p_raw) and p_adj < ALPHA
+        out.append(row._replace(p_adjusted=p_adj, adjusted=row.verdict if keep else "inconclusive"))
+    return out
+
+
+def flips(first: list[Row], second: list[Row], adjusted: bool = False) -> int:
+    """How many claims' verdicts differ between two grids' rows (same claims, in order)."""
+    pick = (lambda r: r.adjusted) if adjusted else (lambda r: r.verdict)
+    return sum(pick(x) != pick(y) for x, y in zip(first, second, strict=True))
+
+
+# ------------------------------------------------------------------------ step timing
+
+
+def measure_step_seconds(
+    configs: dict[str, config.TrainConfig], *, width: int = 8, steps: int = 500, repeats: int = 15
+) -> dict[str, list[float]]:
+    """Seconds per run-step of each config's training program, timed side by side.
+
+    Each program steps ``width`` runs (seeds 0..width-1), first past its learning start,
+    then ``repeats`` times ``steps`` lockstep steps, the programs taking turns (their
+    order alternating each repeat) so load on the machine falls on both alike. A time is
+    divided by the environment steps the runs actually took.
+
+    Returns:
+      label -> `[repeats]` seconds per run-step.
+    """
+    programs = {}
+    for label, cfg in configs.items():
+        trainer = train.make_train(cfg)
+        specs = runspec.stack([runspec.make_spec(cfg)] * width)
+        keys = jnp.stack([jax.random.PRNGKey(s) for s in range(width)])
+        chunk = jax.jit(trainer.run_chunk)
+        state = jax.jit(jax.vmap(trainer.init))(keys, specs)
+        state = jax.block_until_ready(chunk(state, specs, jnp.int32(cfg.dqn.learning_starts + steps)))
+        programs[label] = [chunk, state, specs]
+    times: dict[str, list[float]] = {label: [] for label in configs}
+    labels = list(configs)
+    for r in range(repeats):
+        for label in labels if r % 2 == 0 else labels[::-1]:
+            chunk, state, specs = programs[label]
+            before = int(np.sum(state.env_steps))
+            start = time.perf_counter()
+            state = jax.block_until_ready(chunk(state, specs, jnp.int32(steps)))
+            seconds = time.perf_counter() - start
+            programs[label][1] = state
+            times[label].append(seconds / max(int(np.sum(state.env_steps)) - before, 1))
+    return times
+
+
+def step_timing(res: results.Results, path) -> dict[str, list[float]] | None:
+    """The actions arms' per-run-step timings: read from ``path`` (JSON) when it holds
+    both arms' configs, else measured (``measure_step_seconds``) and written there."""
+    arms = {label: res.arm("actions", label) for label in ("joint", "reduced")}
+    if any(a is None for a in arms.values()):
+        return None
+    keys = {label: a.key for label, a in arms.items()}
+    try:
+        saved = io.load_json(path)
+        if saved.get("arms") == keys:
+            return saved["seconds_per_run_step"]
+    except (FileNotFoundError, io.CorruptFileError):
+        pass
+    seconds = measure_step_seconds({label: a.config for label, a in arms.items()})
+    io.atomic_write_json(path, {"arms": keys, "machine": results.machine(),
+                                "seconds_per_run_step": seconds})  # fmt: skip
+    return seconds
+
+
+VERDICT_RULE = f"""Each claim compares two sides on a per-run metric: two arms, or one arm against a fixed
+value. Each side is summarised by its interquartile mean (IQM) over seeds. The interval
+is the 95% percentile bootstrap ({CLAIM_REPS:,} resamples) of IQM(A) − IQM(B) (over
+\|IQM(B)\| where the claim's units are "fraction of B's"). Arms share their seeds (seed
+k of every arm starts from the same initialisation and random stream), so the bootstrap
+is **paired**: one draw of seed indices resamples both arms, and a run's stages go with
+the run; the table gives the between-arm correlation of the per-seed values. An arm
+against a fixed value resamples its own seeds.
+
+Each claim declares, before any data, a **margin** m in its own units: the smallest
+difference that matters. With the interval [lo, hi] and the paper's direction:
+
+* **reproduced**: the interval lies beyond +m in the paper's direction;
+* **no meaningful effect**: it lies inside ±m (checked second);
+* **opposite**: it lies beyond 0 the other way;
+* **inconclusive**: none of these.
+
+A "differs little" claim (paper: A ≈ B) is **reproduced** when the interval lies
+inside ±m, **opposite** (a meaningful difference) when it lies beyond ±m, else
+inconclusive. An arm with fewer than {MIN_RUNS} usable seeds gives inconclusive.
+
+Each verdict rests on one test (the interval beyond or inside a bound), whose bootstrap
+p-value is below 0.05 exactly when the 95% interval says so. **Holm's correction**
+across the family of claims adjusts those p-values; the *adjusted* verdict keeps the raw
+one when its adjusted p-value is below 0.05 and reads inconclusive otherwise. Read the
+adjusted column for the family's claims at once, the raw one claim by claim.
 """
-
-
-def evaluate_claims(res: results.Results, paths: paths.PathSet | None) -> list[Row]:
-    rows = []
-    for claim in CLAIMS:
-        arms = res.pair(claim.ablation)
-        if arms is None:
-            rows.append(Row(claim, None, None, None, (0, 0), "inconclusive"))
-            continue
-        by_label = {arm.name(claim.ablation): arm for arm in arms}
-        a = claim.per_run(by_label[claim.a])
-        b = claim.per_run(by_label[claim.b])
-        rows.append(_row(claim, a, b))
-    if paths is None:
-        rows.append(Row(PATH_CLAIM, None, None, None, (0, 0), "inconclusive"))
-    else:
-        rows.append(_row(PATH_CLAIM, [paths.after_fraction], [paths.before_fraction]))
-    return rows
-
-
-def _row(claim: Claim, a: list[np.ndarray], b: list[np.ndarray]) -> Row:
-    diff = stats.difference_ci(a, b, relative=claim.direction == 0)
-    n = (min(len(x) for x in a), min(len(x) for x in b))
-    return Row(
-        claim, stats.pooled_iqm_ci(a), stats.pooled_iqm_ci(b), diff, n,
-        verdict(diff, claim.direction, n),
-    )  # fmt: skip

@@ -1,6 +1,6 @@
 """The paper's figures, drawn from a sweep's results, and the benchmark's bar chart.
 
-    python -m carryjax.figures runs/paper [--out figures]
+    python -m carryjax.figures runs/paper [--out figures] [--replication runs/replication]
     python -m carryjax.figures --bench figures/bench.json [--png figures/bench.png]
 
 The first reads ``runs/<sweep>/`` as written by ``python -m carryjax.sweep`` and writes,
@@ -10,15 +10,16 @@ and ``REPORT.md`` (``carryjax.report``):
   fig5_bounds            discounted return vs episode, penalty vs clamp (easy)
   fig6_sampling_return   discounted return vs episode, random vs revised (hard)
   fig7_sampling_maxq     average max-Q vs episode, and max-Q minus the exact V*
-  fig8_curriculum        easy stage of the curriculum; hard with curriculum; hard without
-  fig9_actions           joint vs reduced actions: return vs episode; compute time per run
+  fig8_curriculum        curriculum vs normal against env steps, the easy stage's cost shaded
+  fig9_actions           joint vs reduced actions: return / V* vs episode; compute time per run
   fig10_paths_before     greedy paths of the untrained network, and the exact optimum
   fig11_paths_after      greedy paths of the trained network, and the exact optimum
   fig_greedy_fraction    greedy return / V*(start) vs environment steps, every arm
 
-Every curve is the interquartile mean (IQM) over seeds with a 95% stratified-bootstrap
-band (``carryjax.stats``); per-episode curves are first smoothed per seed by a trailing
-moving average whose window the axis label states. A seed whose training went
+Every curve is the interquartile mean (IQM) over seeds with a pointwise 95% bootstrap
+band (``carryjax.stats``: each x on its own, not a band for the whole curve); per-episode
+curves are first smoothed per seed by a trailing moving average whose window the axis
+label states. A seed whose training went
 non-finite (``failed_episode >= 0``) is left out of every figure and statistic, with a
 printed note and a line in the report. The second draws ``bench.png`` from the report
 ``python -m carryjax.bench`` writes. Plotting lives here and nowhere else.
@@ -119,12 +120,12 @@ def _return_figure(
 
 
 def fig5_bounds(res: results.Results, out: Path) -> bool:
-    title = "Fig. 5: map bounds, easy task (IQM, 95% CI)"
+    title = "Fig. 5: map bounds, easy task (IQM, pointwise 95% CI)"
     return _return_figure(res, out, "fig5_bounds", "bounds", "easy", title)
 
 
 def fig6_sampling_return(res: results.Results, out: Path) -> bool:
-    title = "Fig. 6: minibatch sampling, hard task (IQM, 95% CI)"
+    title = "Fig. 6: minibatch sampling, hard task (IQM, pointwise 95% CI)"
     return _return_figure(res, out, "fig6_sampling_return", "sampling", "hard", title)
 
 
@@ -142,14 +143,30 @@ def fig7_sampling_maxq(res: results.Results, out: Path) -> bool:
     ax_q.set_title("(a) average max-Q per episode")
     ax_o.axhline(0.0, color="k", lw=0.8)
     ax_o.set_ylabel(f"episode mean of max$_a$ Q − V*(s) (mov. avg., {window} ep.)")
-    ax_o.set_title("(b) overestimation against the exact V*")
+    ax_o.set_title(f"(b) max-Q against the exact V*: {_error_sign(res, arms)}")
     for ax in (ax_q, ax_o):
         ax.set_xlabel("episode")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8, loc="best")
-    fig.suptitle("Fig. 7: minibatch sampling, hard task (IQM over seeds, 95% CI)")
+    fig.suptitle("Fig. 7: minibatch sampling, hard task (IQM over seeds, pointwise 95% CI)")
     _save(fig, out, "fig7_sampling_maxq")
     return True
+
+
+def _error_sign(res: results.Results, arms: list[results.ArmData]) -> str:
+    """"underestimation" if every arm's IQM curve of max-Q − V* lies below 0,
+    "overestimation" if above, "over- and underestimation" otherwise."""
+    curves = [
+        stats.iqm(arm.metric("mean_overestimation", arm.stage_index("hard")), axis=0)
+        for arm in arms
+    ]
+    values = np.concatenate(curves)
+    values = values[np.isfinite(values)]
+    if len(values) and np.all(values < 0):
+        return "underestimation (below V* throughout)"
+    if len(values) and np.all(values > 0):
+        return "overestimation (above V* throughout)"
+    return "over- and underestimation"
 
 
 def fig8_curriculum(res: results.Results, out: Path) -> bool:
@@ -161,26 +178,58 @@ def fig8_curriculum(res: results.Results, out: Path) -> bool:
     if curriculum.stage_names != ("easy", "hard"):
         _skip("fig8_curriculum", "the curriculum arm does not run easy then hard")
         return False
-    fig = plt.figure(figsize=(11.5, 7.6), layout="constrained")
-    grid = fig.add_gridspec(2, 2)
-    ax_easy = fig.add_subplot(grid[0, :])
-    ax_cur = fig.add_subplot(grid[1, 0])
-    ax_norm = fig.add_subplot(grid[1, 1], sharey=ax_cur)
-    panels = (
-        (ax_easy, curriculum, 0, "(a) curriculum: easy stage"),
-        (ax_cur, curriculum, 1, "(b) curriculum: hard stage, from the easy-trained weights"),
-        (ax_norm, normal, normal.stage_index("hard"), "(c) normal: hard task from scratch"),
-    )
-    for ax, arm, stage, title in panels:
-        window = _episode_curve(ax, arm, "discounted_return", stage, arm.name("curriculum"))
-        _v_star_line(ax, arm, stage)
-        _return_axes(ax, window, title)
-    fig.suptitle("Fig. 8: curriculum vs normal learning (IQM over seeds, 95% CI)")
+    fig, (ax_g, ax_r) = plt.subplots(1, 2, figsize=(13, 4.6), layout="constrained")
+    easy_end = claims._stage_steps(curriculum)[:, 0]  # [S] env steps of the easy stage
+    for arm in arms:
+        x, runs = _greedy_fraction_runs(arm)
+        _band(ax_g, x, runs, color=arm.color, label=arm.name("curriculum"))
+        x, runs = _return_vs_steps(arm, "hard")
+        _band(ax_r, x, runs, color=arm.color, label=arm.name("curriculum") + ", hard stage")
+    cost = stats.iqm(easy_end)
+    for ax in (ax_g, ax_r):
+        ax.axvspan(0, cost, color=curriculum.color, alpha=0.08, lw=0,
+                   label=f"curriculum's easy stage (IQM {cost:,.0f} env steps)")  # fmt: skip
+        ax.axhline(1.0, color="k", ls="--", lw=0.8)
+        ax.set_xlabel("environment steps of the run (both stages; easy stage included)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="lower right")
+    ax_g.set_ylabel("greedy return / V*(hard start)")
+    ax_g.set_title("(a) greedy policy from the hard start, evaluated after every chunk")
+    window = claims.smoothing_window(normal.metric("discounted_return", 0).shape[1])
+    ax_r.set_ylabel(f"training return / V*(hard start), mov. avg. {window} ep.")
+    ax_r.set_title("(b) hard-task training episodes (ε-greedy)")
+    fig.suptitle("Fig. 8: curriculum vs normal learning, costed in environment steps "
+                 "(IQM over seeds, pointwise 95% CI)")  # fmt: skip
     _save(fig, out, "fig8_curriculum")
     return True
 
 
-def fig9_actions(res: results.Results, out: Path) -> bool:
+def _return_vs_steps(
+    arm: results.ArmData, task: str, points: int = 300
+) -> tuple[np.ndarray, np.ndarray]:
+    """Each seed's smoothed training return / V*(start) of ``task``'s stage against the
+    run's environment steps at each episode's end, on one grid `[G]`: runs `[S, G]`, NaN
+    outside a seed's own range."""
+    stage = arm.stage_index(task)
+    values = arm.metric("discounted_return", stage) / arm.v_start[stage]
+    smooth = stats.moving_average(values, claims.smoothing_window(values.shape[1]))
+    steps = arm.metric("env_steps", stage)
+    grid = np.linspace(np.nanmin(steps[:, 0]), np.nanmax(steps), points)
+    runs = [np.interp(grid, x, y, left=np.nan, right=np.nan) for x, y in zip(steps, smooth, strict=True)]
+    return grid, np.stack(runs)
+
+
+def _run_seconds(arm: results.ArmData, timing: dict | None) -> np.ndarray:
+    """`[S, n_stages]` compute seconds per run and stage: the stage's env steps times the
+    arm's controlled median seconds per run-step (``claims.step_timing``), else as the
+    sweep ran it (``claims.compute_seconds``)."""
+    label = arm.name("actions")
+    if timing is None or label not in timing:
+        return claims.compute_seconds(arm)
+    return claims._stage_steps(arm) * float(np.median(timing[label]))
+
+
+def fig9_actions(res: results.Results, out: Path, timing: dict | None = None) -> bool:
     arms = res.pair("actions")
     if arms is None:
         _skip("fig9_actions", "the sweep has no complete actions ablation")
@@ -191,13 +240,18 @@ def fig9_actions(res: results.Results, out: Path) -> bool:
     fig, axes = plt.subplots(1, 3, figsize=(16, 4.4), layout="constrained")
     for stage, (ax, task) in enumerate(zip(axes[:2], ("easy", "hard"), strict=True)):
         for arm in arms:
-            window = _episode_curve(ax, arm, "discounted_return", stage, arm.name("actions"))
-            _v_star_line(ax, arm, stage, label=False)
-        _return_axes(ax, window, f"({'ab'[stage]}) {task} stage (dashed: V*(start))")
+            values = arm.metric("discounted_return", stage) / arm.v_start[stage]
+            window = claims.smoothing_window(values.shape[1])
+            episodes = np.arange(1, values.shape[1] + 1)
+            label = f"{arm.name('actions')}, V* = {arm.v_start[stage]:.0f}"
+            _band(ax, episodes, stats.moving_average(values, window), color=arm.color, label=label)
+        ax.axhline(1.0, color="k", ls="--", lw=0.8, label="optimal (each arm's own V*)")
+        _return_axes(ax, window, f"({'ab'[stage]}) {task} stage")
+        ax.set_ylabel(f"discounted return / V*(start) (moving avg., {window} ep.)")
     ax = axes[2]
     width = 0.38
     for i, arm in enumerate(arms):
-        seconds = claims.compute_seconds(arm)
+        seconds = _run_seconds(arm, timing)
         ci = [stats.iqm_ci(seconds[:, s]) for s in range(2)]
         x = np.arange(2) + (i - 0.5) * width
         point = np.array([c.point for c in ci])
@@ -207,9 +261,10 @@ def fig9_actions(res: results.Results, out: Path) -> bool:
     ax.set_ylim(0, 1.45 * ax.get_ylim()[1])  # room for the paper's numbers and the legend
     ax.set_xticks(np.arange(2), ["easy stage", "hard stage"])
     ax.set_ylabel("compute time per run (s)")
-    ax.set_title("(c) compute time per run (IQM, 95% CI)")
+    how = "env steps x timed step cost" if timing else "as the sweep ran it"
+    ax.set_title(f"(c) compute time per run, {how} (IQM, 95% CI)")
     paper = ", ".join(f"{label} {e:.0f} + {h:.0f} s" for label, (e, h) in PAPER_SECONDS.items())
-    ours = [stats.iqm(claims.compute_seconds(a).sum(axis=1)) for a in arms]
+    ours = [stats.iqm(_run_seconds(a, timing).sum(axis=1)) for a in arms]
     paper_ratio = sum(PAPER_SECONDS["reduced"]) / sum(PAPER_SECONDS["joint"])
     ratio = f"reduced / joint, both stages: ours {ours[1] / ours[0]:.2f}, paper {paper_ratio:.2f}"
     ax.text(
@@ -218,7 +273,8 @@ def fig9_actions(res: results.Results, out: Path) -> bool:
     )  # fmt: skip
     ax.legend(fontsize=8, loc="upper right")
     ax.grid(alpha=0.3, axis="y")
-    fig.suptitle("Fig. 9: joint (25) vs reduced (10) actions, with curriculum (IQM, 95% CI)")
+    fig.suptitle("Fig. 9: joint (25) vs reduced (10) actions, with curriculum, return over each "
+                 "arm's own optimum (IQM over seeds, pointwise 95% CI)")  # fmt: skip
     _save(fig, out, "fig9_actions")
     return True
 
@@ -252,7 +308,7 @@ def fig_greedy_fraction(res: results.Results, out: Path) -> bool:
         return False
     fig.suptitle(
         "Greedy policy evaluated after every chunk of training, from the final task's start "
-        "(IQM over seeds, 95% CI)"
+        "(IQM over seeds, pointwise 95% CI)"
     )
     _save(fig, out, "fig_greedy_fraction")
     return True
@@ -397,17 +453,26 @@ def paths_gif(path_set: paths.PathSet, out: Path, fps: int = 3) -> None:
 # ------------------------------------------------------------------------------- main
 
 
-def make_figures(directory: Path | str, out: Path | str = "figures") -> list[claims.Row]:
-    """Draw every figure and write REPORT.md; returns the claims' rows."""
+def make_figures(
+    directory: Path | str, out: Path | str = "figures", replication: Path | str | None = None
+) -> list[claims.Row]:
+    """Draw every figure and write REPORT.md; returns the claims' rows.
+
+    With ``replication`` (a second sweep of the same arms on other seeds), REPORT.md sets
+    each claim's verdicts in both grids side by side. The actions arms' step timings are
+    read from ``out/step_timing.json`` or measured once and written there; both grids use
+    them."""
     res = results.load_results(directory)
+    second = None if replication is None else results.load_results(replication)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     drawn = []
-    for fig in (
-        fig5_bounds, fig6_sampling_return, fig7_sampling_maxq, fig8_curriculum, fig9_actions,
-    ):  # fmt: skip
+    timing = claims.step_timing(res, out / "step_timing.json")
+    for fig in (fig5_bounds, fig6_sampling_return, fig7_sampling_maxq, fig8_curriculum):
         if fig(res, out):
             drawn.append(fig.__name__)
+    if fig9_actions(res, out, timing):
+        drawn.append("fig9_actions")
     path_set = paths.compute_paths(res)
     if path_set is None:
         _skip("fig10/fig11 paths", "no arm with a hard stage and a usable seed")
@@ -418,8 +483,17 @@ def make_figures(directory: Path | str, out: Path | str = "figures") -> list[cla
         drawn += ["fig10_paths_before", "fig11_paths_after"]
     if fig_greedy_fraction(res, out):
         drawn.append("fig_greedy_fraction")
-    rows = claims.evaluate_claims(res, path_set)
-    report.write_report(res, rows, drawn, out, path_set)
+    constraints = paths.constraint_counts(res)
+    rows = claims.evaluate_claims(res, path_set, constraints, timing)
+    grid = None
+    if second is not None:
+        rows2 = claims.evaluate_claims(
+            second, paths.compute_paths(second), paths.constraint_counts(second), timing
+        )
+        grid = report.Grid(second, rows2)
+    report.write_report(
+        res, rows, drawn, out, path_set, replication=grid, constraints=constraints, timing=timing
+    )
     return rows
 
 
@@ -487,6 +561,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     parser.add_argument("results", type=Path, nargs="?", help="a sweep's results, e.g. runs/paper")
     parser.add_argument("--out", type=Path, default=Path("figures"), help="default: figures/")
+    parser.add_argument(
+        "--replication", type=Path, help="a second grid (same arms, other seeds) for REPORT.md"
+    )
     parser.add_argument("--bench", type=Path, help="draw the bench chart from this bench.json")
     parser.add_argument("--png", type=Path, help="the bench chart's file; default: beside --bench")
     args = parser.parse_args(argv)
@@ -496,13 +573,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _bench_main(args.bench, args.png or args.bench.with_suffix(".png"))
     if args.png is not None:
         parser.error("--png goes with --bench")
+    if args.replication is not None and args.results is None:
+        parser.error("--replication goes with a results directory")
     try:
-        rows = make_figures(args.results, args.out)
+        rows = make_figures(args.results, args.out, args.replication)
     except results.MissingResults as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     for row in rows:
-        print(f"{row.claim.id:18s} {row.verdict}")
+        print(f"{row.claim.id:22s} {row.verdict:22s} (Holm: {row.adjusted})")
     return 0
 
 

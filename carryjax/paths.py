@@ -5,6 +5,11 @@ exact optimum (JAX inference over a sweep's saved weights).
 network Q over every lattice state, and follows the greedy action from the hard start,
 for the untrained weights (re-created from the seed) and the trained ones
 (``params.npz``), and for the exact Q of value iteration.
+
+``constraint_counts(res)`` counts, per greedy path of every arm's trained networks from
+its final task's start (and of the exact optimum), the steps at which the robots are
+farther apart than the separation limit (``env.beyond_separation``) and the steps at
+which a robot touches an obstacle (``env.on_obstacle``).
 """
 
 from __future__ import annotations
@@ -17,7 +22,7 @@ import jax
 import numpy as np
 from flax import traverse_util
 
-from carryjax import config, env, io, optimal, results, runspec, train
+from carryjax import config, env, evaluate, io, optimal, results, runspec, train
 
 PATH_SEEDS = 3  # seeds drawn in the path figures
 
@@ -112,3 +117,80 @@ def compute_paths(res: results.Results) -> PathSet | None:
         before_fraction=np.array([p.discounted_return for p in before]) / arm.v_start[stage],
         after_fraction=arm.results["final_greedy_fraction"][:, stage].astype(np.float64),
     )
+
+
+# ------------------------------------------------------------------ constraint counts
+
+
+class Constraints(NamedTuple):
+    """Per greedy path (``[S]`` over seeds, or ``[]`` for the optimum), counted over the
+    states after each step, up to success, else up to the first repeated state (the
+    path the figures draw), else the whole horizon."""
+
+    beyond_separation: np.ndarray  # steps with the robots farther apart than the limit
+    on_obstacle: np.ndarray  # steps with a robot within the obstacle radius of one
+    length: np.ndarray  # steps counted
+    success: np.ndarray  # the path reaches the target
+
+
+def path_length(cells: np.ndarray, steps: int) -> int:
+    """Steps of a rollout's path `[T + 1, 2, 2]`: to success (``steps >= 0``), else to
+    the first repeated state, else all ``T``."""
+    if steps >= 0:
+        return int(steps)
+    seen: set[bytes] = set()
+    for t, c in enumerate(cells):
+        if c.tobytes() in seen:
+            return t
+        seen.add(c.tobytes())
+    return len(cells) - 1
+
+
+def count_constraints(cells: np.ndarray, steps: int, env_params) -> tuple[int, int, int]:
+    """(steps beyond the separation limit, steps on an obstacle, steps counted) of one
+    rollout's path `[T + 1, 2, 2]` (the start state not counted)."""
+    length = path_length(np.asarray(cells), int(steps))
+    after = jax.numpy.asarray(cells[1 : length + 1])
+    beyond = jax.vmap(env.beyond_separation, (0, None))(after, env_params)
+    touch = jax.vmap(env.on_obstacle, (0, None))(after, env_params)
+    return int(np.sum(beyond)), int(np.sum(touch)), length
+
+
+def _counts(rollouts: list[tuple[np.ndarray, int]], env_params) -> Constraints:
+    counted = np.array([count_constraints(c, s, env_params) for c, s in rollouts]).reshape(-1, 3)
+    success = np.array([s >= 0 for _, s in rollouts])
+    return Constraints(counted[:, 0], counted[:, 1], counted[:, 2], success)
+
+
+def arm_constraints(
+    arm: results.ArmData, directory
+) -> tuple[Constraints, Constraints]:
+    """Constraint counts of the arm's trained greedy policies `[S]` (the network queried
+    at each step, so penalty mode may leave the map) and of the exact optimum `[1]`, from
+    the final task's start."""
+    train_config = arm.config
+    env_params = config.env_params(train_config.env, train_config.stages[-1])
+    trainer = train.make_train(train_config)
+    flat = io.load_npz(directory / arm.key / "params.npz")
+    trained = traverse_util.unflatten_dict({k: v[arm.kept] for k, v in flat.items()}, sep="/")
+    horizon = train_config.eval_horizon
+
+    def one(params):
+        policy = lambda c: evaluate.greedy_action(trainer.network, params, c, env_params)
+        path = optimal.rollout(policy, env_params.start, env_params, horizon)
+        return path.cells, path.steps
+
+    cells, steps = jax.jit(jax.vmap(one))(trained)
+    learned = _counts(list(zip(np.asarray(cells), np.asarray(steps), strict=True)), env_params)
+    best = optimal.greedy_rollout(results.exact_solution(train_config).q, env_params)
+    exact = _counts([(np.asarray(best.cells), int(best.steps))], env_params)
+    return learned, exact
+
+
+def constraint_counts(res: results.Results) -> dict[str, tuple[Constraints, Constraints]]:
+    """``arm_constraints`` of every arm with seeds, by arm key."""
+    return {
+        key: arm_constraints(arm, res.directory)
+        for key, arm in res.arms.items()
+        if len(arm.seeds) > 0
+    }

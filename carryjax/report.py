@@ -1,14 +1,18 @@
 """REPORT.md: the sweep, each claim's verdict, the final policies, caveats and figures.
 
 ``write_report`` assembles the page from one writer per section (``_header``,
-``_claims_section``, ``_policies_section``, ``_excluded_section``, ``_figures_section``),
-each returning its markdown lines.
+``_claims_section``, ``_grids_section``, ``_constraints_section``, ``_timing_section``,
+``_policies_section``, ``_excluded_section``, ``_figures_section``), each returning its
+markdown lines. With a second grid's rows (the replication grid: the same arms on other
+seeds), ``_grids_section`` sets each claim's verdicts in both side by side and counts
+the flips.
 """
 
 from __future__ import annotations
 
 import sys
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -38,11 +42,14 @@ def _cell(text: str) -> str:
     return text.replace("|", "\\|")
 
 
-DIRECTION_TEXT = {
-    +1: "paper: A > B",
-    -1: "paper: A < B",
-    0: f"paper: within ±{claims.TOLERANCE:.0%}",
-}
+DIRECTION_TEXT = {+1: "A > B", -1: "A < B", 0: "A ≈ B"}
+
+
+class Grid(NamedTuple):
+    """A sweep's results and its claims' rows."""
+
+    res: results.Results
+    rows: list[claims.Row]
 
 
 def write_report(
@@ -51,20 +58,32 @@ def write_report(
     drawn: list[str],
     out: Path,
     paths: paths.PathSet | None,
+    *,
+    replication: Grid | None = None,
+    constraints: dict | None = None,
+    timing: dict | None = None,
 ) -> Path:
     """Write ``out/REPORT.md`` from the claims' rows, the figures drawn and the paths.
 
     Args:
       res: the sweep's results.
-      rows: ``claims.evaluate_claims(res, paths)``.
+      rows: ``claims.evaluate_claims(res, ...)``.
       drawn: names of the figures written (linked; the rest read "not drawn").
       out: the output folder.
       paths: the path figures' data, or None if they were not drawn.
+      replication: a second grid (same arms, other seeds) to set beside this one.
+      constraints: ``paths.constraint_counts(res)``, or None.
+      timing: ``claims.step_timing(...)``, or None.
 
     Returns:
       The path of the report written.
     """
-    lines = _header(res) + _claims_section(rows, drawn) + _policies_section(res)
+    lines = _header(res, "paper grid")
+    if replication is not None:
+        lines = lines[:-1] + _header(replication.res, "replication grid")[4:]
+    lines += _claims_section(rows, drawn)
+    lines += _grids_section(rows, replication) + _constraints_section(res, constraints, paths)
+    lines += _timing_section(timing) + _policies_section(res)
     lines += ["", "## Caveats", ""] + _caveats(res)
     lines += _excluded_section(res) + _figures_section(drawn, paths)
     path = out / "REPORT.md"
@@ -73,7 +92,7 @@ def write_report(
     return path
 
 
-def _header(res: results.Results) -> list[str]:
+def _header(res: results.Results, what: str) -> list[str]:
     """Title, seeds, wall time and machine of the sweep."""
     s = res.summary
     machine = s.get("machine", {})
@@ -89,48 +108,172 @@ def _header(res: results.Results) -> list[str]:
         f"Written by `python -m carryjax.figures {res.directory}`. Paper: `../shared/paper.md`; "
         "every number of the task: `../shared/SPEC.md`.",
         "",
-        f"- **Seeds:** {n_seeds} per arm ({', '.join(map(str, s['seeds']))}); "
-        f"{len(res.arms)} arms in {len(groups)} compiled programs",
-        f"- **Wall time:** {s.get('wall_seconds', float('nan')):.1f} s for the sweep command "
-        f"(groups: {compile_s:.1f} s compiling + {run_s:.1f} s running, "
-        f"{group_wall:.1f} s wall in total)",
-        f"- **Machine:** {machine.get('cpu', '?')}, {machine.get('cores', '?')} cores, "
-        f"{machine.get('platform', '?')}; JAX devices: {', '.join(s.get('devices', []))}; "
-        f"jax {versions.get('jax', '?')}, python {versions.get('python', '?')}",
+        f"- **{what.capitalize()}** (`{res.directory}`): {n_seeds} seeds per arm "
+        f"({', '.join(map(str, s['seeds']))}); {len(res.arms)} arms in {len(groups)} compiled "
+        f"programs; {s.get('wall_seconds', float('nan')):.1f} s for the sweep command (groups: "
+        f"{compile_s:.1f} s compiling + {run_s:.1f} s running, {group_wall:.1f} s wall in "
+        f"total, at once); {machine.get('cpu', '?')}, {machine.get('cores', '?')} cores; JAX "
+        f"devices: {', '.join(s.get('devices', []))}; jax {versions.get('jax', '?')}",
         "",
     ]
 
 
+def _side(row: claims.Row, which: str) -> str:
+    side = row.a if which == "a" else row.b
+    label = row.claim.id if side is None else side.label
+    if side is None:
+        return "n/a"
+    if side.values is None:
+        return f"{label} (fixed)"
+    return f"{label} (n={row.n[0] if which == 'a' else row.n[1]})"
+
+
+def _censored(row: claims.Row) -> str:
+    if not row.claim.time_to_threshold:
+        return ""
+    ca, cb = claims.censored_counts(row)
+    if ca is None:
+        return "n/a"
+    return f"{ca}/{row.n[0]} · {cb}/{row.n[1]}"
+
+
+def _diff(row: claims.Row) -> str:
+    return _ci(row.diff, pct=row.claim.relative)
+
+
+def _p(p: float) -> str:
+    return "n/a" if not np.isfinite(p) else ("<1e-4" if p < 1e-4 else f"{p:.2g}")
+
+
 def _claims_section(rows: list[claims.Row], drawn: list[str]) -> list[str]:
-    """The verdict rule, one table row per claim, and the count of each verdict."""
+    """The verdict rule, the margins, one table row per claim, the count of each verdict."""
     lines = [
         "## Verdict rule",
         "",
         claims.VERDICT_RULE,
-        "## The paper's claims",
+        "## The paper's claims (paper grid)",
         "",
-        "| claim | paper's statement | metric | A | B | IQM of A [95% CI] | IQM of B [95% CI] "
-        "| A − B [95% CI] | verdict | figure |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "Time-to-threshold claims give the censored runs (never converged, counted at their "
+        "total: a lower bound) as A · B. ρ: the between-arm correlation of the per-seed "
+        "values (paired claims).",
+        "",
+        "| claim | Sec. | paper's statement | metric | A | B | IQM of A [95% CI] | IQM of B "
+        "[95% CI] | A − B [95% CI] | paper | margin (units) | ρ | censored | verdict | "
+        "Holm-adjusted (p) | figure |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for row in rows:
         c = row.claim
-        diff = _ci(row.diff, pct=c.direction == 0)
         figure = f"[{c.figure}]({c.figure}.png)" if c.figure in drawn else "not drawn"
-        metric = _cell(c.metric + f" ({DIRECTION_TEXT[c.direction]})")
-        n_a, n_b = row.n
+        b_iqm = _ci(row.b_iqm) if row.b_iqm is not None else (
+            _fmt(row.b.reference) if row.b is not None else "n/a")  # fmt: skip
+        margin = f"±{100 * c.margin:.0f}%" if c.relative else f"{c.margin:g}"
+        rho = f"{row.correlation:+.2f}" if np.isfinite(row.correlation) else "—"
         lines.append(
-            f"| {c.id} | {_cell(c.paper)} | {metric} | {c.a} (n={n_a}) | {c.b} (n={n_b}) | "
-            f"{_ci(row.a)} | {_ci(row.b)} | {diff} | **{row.verdict}** | {figure} |"
+            f"| {c.id} | {c.section} | {_cell(c.paper)} | {_cell(c.metric)} | {_side(row, 'a')} "
+            f"| {_side(row, 'b')} | {_ci(row.a_iqm)} | {b_iqm} | {_diff(row)} | "
+            f"{DIRECTION_TEXT[c.direction]} | {margin} ({c.units}) | {rho} | {_censored(row)} | "
+            f"**{row.verdict}** | **{row.adjusted}** ({_p(row.p_adjusted)}) | {figure} |"
         )
-    counts = {v: sum(r.verdict == v for r in rows) for v in ("reproduced", "not reproduced")}
+    lines += ["", _count_line(rows, "raw"), _count_line(rows, "adjusted"), ""]
+    lines += ["Margins, declared with each claim before the data:", ""]
+    reasons = dict.fromkeys(f"- {c.id}: {claims.margin_reason(c)}" for c in (r.claim for r in rows))
+    return lines + list(reasons) + [""]
+
+
+def _count_line(rows: list[claims.Row], which: str) -> str:
+    pick = (lambda r: r.verdict) if which == "raw" else (lambda r: r.adjusted)
+    counts = ", ".join(f"{sum(pick(r) == v for r in rows)} {v}" for v in claims.VERDICTS)
+    return f"- {which.capitalize()} verdicts of the {len(rows)} claims: {counts}."
+
+
+def _grids_section(rows: list[claims.Row], replication: Grid | None) -> list[str]:
+    """Each claim's verdicts in the paper and the replication grid, and the flips."""
+    lines = ["## The verdicts in two grids", ""]
+    if replication is None:
+        return lines + [
+            "No replication grid given (`python -m carryjax.figures runs/paper "
+            "--replication runs/replication`).",
+            "",
+        ]
+    lines += [
+        f"The same arms, budgets and code on two sets of seeds (replication grid: seeds "
+        f"{', '.join(map(str, replication.res.summary['seeds']))}); a flip is a claim whose "
+        "verdict differs between the grids.",
+        "",
+        "| claim | paper grid: A − B [95% CI] | raw | adjusted | replication: A − B [95% CI] "
+        "| raw | adjusted | flips |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for x, y in zip(rows, replication.rows, strict=True):
+        flip = [w for w, f in (("raw", x.verdict != y.verdict), ("adjusted", x.adjusted != y.adjusted)) if f]
+        lines.append(
+            f"| {x.claim.id} | {_diff(x)} | {x.verdict} | {x.adjusted} | {_diff(y)} | "
+            f"{y.verdict} | {y.adjusted} | {', '.join(flip) or '—'} |"
+        )
+    n = len(rows)
+    raw, adj = claims.flips(rows, replication.rows), claims.flips(rows, replication.rows, True)
     return lines + [
         "",
-        f"{counts['reproduced']} of {len(rows)} claims reproduced, "
-        f"{counts['not reproduced']} not reproduced, "
-        f"{len(rows) - sum(counts.values())} inconclusive.",
+        f"Raw verdicts flip in {raw} of {n} claims; Holm-adjusted verdicts in {adj} of {n}.",
         "",
     ]
+
+
+def _constraints_section(
+    res: results.Results, constraints: dict | None, path_set: paths.PathSet | None
+) -> list[str]:
+    """Per arm, the constraint steps of the trained greedy paths and of the exact optimum."""
+    lines = ["## Constraints along the greedy paths", ""]
+    if not constraints:
+        return lines + ["Not computed.", ""]
+    lines += [
+        "Per greedy path from the arm's final task's start (to the target, else to the first "
+        "repeated state): steps with the robots farther apart than the separation limit, and "
+        "steps with a robot within the obstacle radius of an obstacle (the states after each "
+        "step). Trained: mean per path over seeds [min, max], and the seeds with any; "
+        "optimum: the exact Q*'s greedy path. The reward charges −2 × separation per step "
+        "beyond the limit and −1 per step at an obstacle.",
+        "",
+        "| arm | task | trained: steps beyond limit | seeds with any | trained: steps at an "
+        "obstacle | seeds with any | trained path length | optimum: beyond limit | "
+        "optimum: at an obstacle | optimum path length |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for key, (learned, exact) in constraints.items():
+        arm = res.arms[key]
+        n = len(learned.length)
+        stat = lambda x: f"{np.mean(x):.1f} [{np.min(x)}, {np.max(x)}]"
+        lines.append(
+            f"| {arm.name()} | {arm.stage_names[-1]} | {stat(learned.beyond_separation)} | "
+            f"{int(np.sum(learned.beyond_separation > 0))}/{n} | {stat(learned.on_obstacle)} | "
+            f"{int(np.sum(learned.on_obstacle > 0))}/{n} | {stat(learned.length)} | "
+            f"{int(exact.beyond_separation[0])} | {int(exact.on_obstacle[0])} | "
+            f"{int(exact.length[0])} |"
+        )
+    return lines + [""]
+
+
+def _timing_section(timing: dict | None) -> list[str]:
+    """The controlled per-step timings of the two action sets."""
+    lines = ["## Step timing of the two action sets", ""]
+    if not timing:
+        return lines + ["Not measured.", ""]
+    lines += [
+        "actions-time's per-step costs: each program (joint, reduced; curriculum, 8 runs "
+        "vmapped on one device) timed for repeated chunks of 500 lockstep steps in "
+        "alternation, after its learning start, in one process on the machine below (shared "
+        "with other jobs: the spread says how much). Seconds per run-step:",
+        "",
+        "| program | median | 25%-75% | min-max | repeats |",
+        "|---|---|---|---|---|",
+    ]
+    for label, values in timing.items():
+        v = np.asarray(values) * 1e6
+        q1, q3 = np.percentile(v, [25, 75])
+        lines.append(f"| {label} | {np.median(v):.2f} µs | {q1:.2f}-{q3:.2f} µs | "
+                     f"{v.min():.2f}-{v.max():.2f} µs | {len(v)} |")  # fmt: skip
+    return lines + [""]
 
 
 def _policies_section(res: results.Results) -> list[str]:
@@ -183,9 +326,13 @@ def _excluded_section(res: results.Results) -> list[str]:
 CAPTIONS = {
     "fig5_bounds": "discounted return vs episode, penalty vs clamp, easy task",
     "fig6_sampling_return": "discounted return vs episode, random vs revised, hard task",
-    "fig7_sampling_maxq": "average max-Q vs episode, and max-Q − exact V* (overestimation)",
-    "fig8_curriculum": "easy stage of the curriculum; hard with curriculum; hard without",
-    "fig9_actions": "joint vs reduced actions: return per stage; compute time per run",
+    "fig7_sampling_maxq": "average max-Q vs episode, and max-Q − exact V* (its sign in the "
+    "panel's title)",
+    "fig8_curriculum": "curriculum vs normal against the run's environment steps, both "
+    "stages counted (shaded: the curriculum's easy stage): greedy return / V* from the hard "
+    "start, and the hard-task training return / V*",
+    "fig9_actions": "joint vs reduced actions: return / V*(start) per stage (each arm over "
+    "its own optimum); compute time per run: env steps x the timed cost of a run-step",
     "fig10_paths_before": "greedy paths of the untrained network from the hard start",
     "fig11_paths_after": "greedy paths of the trained network from the hard start",
     "fig_greedy_fraction": "greedy return / V*(start) vs environment steps, every arm",
@@ -202,8 +349,8 @@ def _figures_section(drawn: list[str], path_set: paths.PathSet | None) -> list[s
     return lines + [
         "",
         f"Curves: IQM over seeds of each seed's trailing moving average (window: 5% of the "
-        f"stage's episodes, 1 to 50; stated on each axis), band: pointwise 95% stratified "
-        f"bootstrap. Paths: arm {path_set.arm.name() if path_set else 'n/a'}, first "
+        f"stage's episodes, 1 to 50; stated on each axis). Bands: pointwise 95% bootstrap "
+        f"intervals of the IQM, each x on its own (not a band the whole curve lies in with 95%). Paths: arm {path_set.arm.name() if path_set else 'n/a'}, first "
         f"{paths.PATH_SEEDS} seeds, greedy actions on the tabulated network Q, drawn until the "
         "target or the first repeated state (a greedy policy then loops).",
         "",

@@ -12,6 +12,17 @@ interval is the ``alpha / 2`` and ``1 - alpha / 2`` percentiles of those values.
 
     point, lo, hi = stats.iqm_ci(returns)              # returns: [seed, ...]
     point, lo, hi = stats.difference_ci(a, b)           # IQM(a) - IQM(b), a and b: [seed]
+
+Where two arms share their seeds (arm A's seed k and arm B's seed k start from the same
+initialisation and random stream), ``paired_difference`` resamples seed indices jointly,
+so each resample keeps the pairs; a run's several values (one per stage, `[seed, stage]`)
+are resampled together with the run. ``independent_difference`` resamples each arm's runs
+on its own (rows still kept whole), for arms that share no seeds. Both return the
+resampled statistic too (a ``Bootstrap``), from which ``tail_fraction`` gives the
+one-sided bootstrap p-values the claims' verdicts use.
+
+    boot = stats.paired_difference(a, b)                 # a, b: [seed] or [seed, stage]
+    boot.interval, stats.correlation(a, b)
 """
 
 from __future__ import annotations
@@ -199,3 +210,159 @@ def first_reaching(x: np.ndarray, threshold: float, window: int) -> np.ndarray:
     hit = full >= threshold
     first = np.where(hit.any(axis=1), np.argmax(hit, axis=1) + window, n_episodes)
     return first.astype(np.float64)
+
+
+# ------------------------------------------------------------------ paired and unpaired
+
+
+class Bootstrap(NamedTuple):
+    interval: Interval  # point estimate and percentile interval
+    values: np.ndarray  # [reps] the statistic on each resample (NaN where undefined)
+
+
+def _runs(x: np.ndarray) -> np.ndarray:
+    """`[n]` or `[n, k]` per-run values as `[n, k]` float64 rows (one row a run)."""
+    x = np.asarray(x, np.float64)
+    if x.ndim == 1:
+        x = x[:, None]
+    if x.ndim != 2 or x.shape[0] < 1:
+        raise ValueError(f"per-run values must be [runs] or [runs, k], got shape {x.shape}")
+    return x
+
+
+def _pooled_difference(xa: np.ndarray, xb: np.ndarray | None, reference: float, relative: bool):
+    """IQM over the pooled values of `[r, n, k]` resamples, minus B's (or ``reference``)."""
+    ia = iqm(xa.reshape(xa.shape[0], -1), axis=1)
+    ib = np.full_like(ia, reference) if xb is None else iqm(xb.reshape(xb.shape[0], -1), axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return (ia - ib) / np.abs(ib) if relative else ia - ib
+
+
+def percentile_interval(point: float, values: np.ndarray, alpha: float = ALPHA) -> Interval:
+    """The ``alpha / 2`` and ``1 - alpha / 2`` percentiles of ``values`` `[reps]` (NaNs
+    ignored) around ``point``; NaN ends if every value is NaN."""
+    values = np.asarray(values, np.float64)
+    if not np.any(np.isfinite(values)):
+        return Interval(np.float64(point), np.float64(np.nan), np.float64(np.nan))
+    lo, hi = np.nanpercentile(values, [100 * alpha / 2, 100 * (1 - alpha / 2)])
+    return Interval(np.float64(point), np.float64(lo), np.float64(hi))
+
+
+def paired_difference(
+    a: np.ndarray,
+    b: np.ndarray,
+    *,
+    relative: bool = False,
+    reps: int = REPS,
+    alpha: float = ALPHA,
+    seed: int = 0,
+) -> Bootstrap:
+    """``IQM(a) - IQM(b)`` (over ``|IQM(b)|`` if ``relative``) for arms that share seeds.
+
+    Row ``i`` of ``a`` and of ``b`` is the same seed; every resample draws one set of
+    ``n`` row indices with replacement and applies it to both arms, so the pairing and a
+    run's stages stay together. The IQM is over all values of the resampled rows.
+
+    Args:
+      a, b: `[n]` or `[n, k]` per-run values (``k`` per run, e.g. one per stage), the
+        same ``n`` for both.
+    """
+    a, b = _runs(a), _runs(b)
+    if a.shape[0] != b.shape[0]:
+        raise ValueError(f"paired arms need the same runs, got {a.shape[0]} and {b.shape[0]}")
+    idx = stratified_indices(np.random.default_rng(seed), [a.shape[0]], reps)[0]
+    point = _pooled_difference(a[None], b[None], 0.0, relative)[0]
+    values = _pooled_difference(a[idx], b[idx], 0.0, relative)
+    return Bootstrap(percentile_interval(point, values, alpha), values)
+
+
+def independent_difference(
+    a: np.ndarray,
+    b: np.ndarray | None,
+    *,
+    reference: float = 0.0,
+    relative: bool = False,
+    reps: int = REPS,
+    alpha: float = ALPHA,
+    seed: int = 0,
+) -> Bootstrap:
+    """``IQM(a) - IQM(b)`` for arms whose seeds do not pair: each arm's rows resampled on
+    their own (a run's stages together); with ``b=None``, ``IQM(a) - reference``.
+
+    Args:
+      a, b: `[n_a]` or `[n_a, k]`, `[n_b]` or `[n_b, k']` per-run values.
+    """
+    a = _runs(a)
+    rng = np.random.default_rng(seed)
+    if b is None:
+        (ia,) = stratified_indices(rng, [a.shape[0]], reps)
+        point = _pooled_difference(a[None], None, reference, relative)[0]
+        values = _pooled_difference(a[ia], None, reference, relative)
+    else:
+        b = _runs(b)
+        ia, ib = stratified_indices(rng, [a.shape[0], b.shape[0]], reps)
+        point = _pooled_difference(a[None], b[None], 0.0, relative)[0]
+        values = _pooled_difference(a[ia], b[ib], 0.0, relative)
+    return Bootstrap(percentile_interval(point, values, alpha), values)
+
+
+def correlation(a: np.ndarray, b: np.ndarray) -> float:
+    """Pearson correlation across seeds of two arms' per-run values (each run's mean over
+    its `[k]` values); NaN if either has no spread or fewer than 3 runs."""
+    a, b = _runs(a).mean(axis=1), _runs(b).mean(axis=1)
+    ok = np.isfinite(a) & np.isfinite(b)
+    a, b = a[ok], b[ok]
+    if len(a) < 3 or np.std(a) == 0 or np.std(b) == 0:
+        return float("nan")
+    return float(np.corrcoef(a, b)[0, 1])
+
+
+def tail_fraction(values: np.ndarray, threshold: float, above: bool) -> float:
+    """Share of the finite resampled ``values`` at or beyond ``threshold`` (``>=`` if
+    ``above``, else ``<=``): a one-sided bootstrap p-value; NaN if none is finite."""
+    values = np.asarray(values, np.float64)
+    values = values[np.isfinite(values)]
+    if len(values) == 0:
+        return float("nan")
+    return float(np.mean(values >= threshold if above else values <= threshold))
+
+
+def holm(p_values: Sequence[float]) -> np.ndarray:
+    """Holm's step-down adjusted p-values, `[m]` in the input order; NaN stays NaN and is
+    not counted in the family."""
+    p = np.asarray(p_values, np.float64)
+    out = np.full(p.shape, np.nan)
+    finite = np.flatnonzero(np.isfinite(p))
+    m = len(finite)
+    order = finite[np.argsort(p[finite], kind="stable")]
+    running = 0.0
+    for rank, i in enumerate(order):
+        running = max(running, min(1.0, (m - rank) * p[i]))
+        out[i] = running
+    return out
+
+
+def centred_average(x: np.ndarray, window: int) -> np.ndarray:
+    """Centred moving average along the last axis, `[..., T]` -> `[..., T]`: entry ``t``
+    averages ``x[..., t - window // 2 : t - window // 2 + window]``, clipped to the
+    array (near the ends it averages what there is); NaNs are skipped."""
+    if window < 1:
+        raise ValueError(f"window={window} must be >= 1")
+    x = np.asarray(x, np.float64)
+    n = x.shape[-1]
+    finite = np.isfinite(x)
+    pad = [(0, 0)] * (x.ndim - 1) + [(1, 0)]
+    csum = np.pad(np.cumsum(np.where(finite, x, 0.0), axis=-1), pad)
+    ccount = np.pad(np.cumsum(finite, axis=-1), pad)
+    start = np.clip(np.arange(n) - window // 2, 0, n)
+    stop = np.clip(np.arange(n) - window // 2 + window, 0, n)
+    total = csum[..., stop] - csum[..., start]
+    count = ccount[..., stop] - ccount[..., start]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(count > 0, total / np.maximum(count, 1), np.nan)
+
+
+def detrended(x: np.ndarray, window: int) -> np.ndarray:
+    """``x`` minus its centred ``window`` moving average (``centred_average``), `[..., T]`:
+    the fluctuation left once the learning trend is taken out."""
+    return np.asarray(x, np.float64) - centred_average(x, window)

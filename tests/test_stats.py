@@ -103,3 +103,126 @@ def test_first_reaching__full_windows_and_censoring():
         ]
     )
     np.testing.assert_array_equal(stats.first_reaching(x, 1.0, window=2), [5, 6, 2])
+
+
+# ------------------------------------------------------------------ paired and unpaired
+
+
+def test_paired_difference__keeps_the_pairs_and_a_runs_stages_together():
+    # B is A shifted by 1, run by run and stage by stage: a draw that pairs seed k of A with
+    # seed k of B (and keeps each run's two stages) gives exactly -1 every time.
+    rng = np.random.default_rng(5)
+    a = rng.normal(0.0, 10.0, size=(10, 2))
+    boot = stats.paired_difference(a, a + 1.0, reps=500)
+    assert boot.values.shape == (500,)
+    np.testing.assert_allclose([boot.interval.point, boot.interval.lo, boot.interval.hi], -1.0)
+    # Resampled independently, the same arms give a wide interval.
+    wide = stats.independent_difference(a, a + 1.0, reps=500).interval
+    assert wide.hi - wide.lo > 5.0
+    with pytest.raises(ValueError, match="same runs"):
+        stats.paired_difference(a, a[:5])
+
+
+def test_independent_difference__resamples_a_runs_stages_together():
+    # Each run's two stages are x and -x: a resample of whole runs is symmetric about 0, so
+    # its pooled IQM is 0; resampling the stages as separate strata would not be.
+    x = np.arange(1.0, 11.0)
+    runs = np.stack([x, -x], axis=1)
+    boot = stats.independent_difference(runs, None, reps=300)
+    np.testing.assert_allclose(boot.values, 0.0, atol=1e-12)
+    split = stats.pooled_iqm_ci([runs[:, 0], runs[:, 1]], reps=300)
+    assert split.hi - split.lo > 1.0
+    # Against a reference value, relative: (IQM - 2) / 2.
+    rel = stats.independent_difference(np.full(5, 3.0), None, reference=2.0, relative=True)
+    assert rel.interval.point == pytest.approx(0.5)
+
+
+def test_correlation__pearson_over_seeds_of_the_runs_means():
+    a = np.array([1.0, 2.0, 3.0, 4.0])
+    assert stats.correlation(a, 2 * a + 1) == pytest.approx(1.0)
+    assert stats.correlation(a, -a) == pytest.approx(-1.0)
+    assert np.isnan(stats.correlation(a, np.ones(4)))
+    assert np.isnan(stats.correlation(a[:2], a[:2]))
+    runs = np.stack([a, a + 10], axis=1)  # [S, stage]: each run's mean
+    assert stats.correlation(runs, a) == pytest.approx(1.0)
+
+
+def test_tail_fraction__share_at_or_beyond_and_nan_ignored():
+    values = np.array([0.0, 1.0, 2.0, 3.0, np.nan])
+    assert stats.tail_fraction(values, 2.0, above=True) == pytest.approx(0.5)
+    assert stats.tail_fraction(values, 0.0, above=False) == pytest.approx(0.25)
+    assert np.isnan(stats.tail_fraction(np.array([np.nan]), 0.0, above=True))
+
+
+def test_holm__step_down_adjusted_p_values():
+    # Sorted 0.005, 0.01, 0.03, 0.04 (m = 4): 4 x 0.005, 3 x 0.01, 2 x 0.03, 1 x 0.04,
+    # each at least the one before.
+    adjusted = stats.holm([0.01, 0.04, 0.03, np.nan, 0.005])
+    np.testing.assert_allclose(adjusted, [0.03, 0.06, 0.06, np.nan, 0.02])
+    np.testing.assert_allclose(stats.holm([0.9, 0.01]), [0.9, 0.02])
+    assert stats.holm([0.6, 0.7]).max() <= 1.0
+
+
+def test_centred_average_and_detrended__remove_a_linear_trend():
+    x = np.arange(20.0)
+    np.testing.assert_allclose(stats.centred_average(x, 3)[[0, 1, 10, 19]], [0.5, 1.0, 10.0, 18.5])
+    trend = 3.0 * x + np.where(np.arange(20) % 2 == 0, 1.0, -1.0)  # a trend plus +-1
+    residual = stats.detrended(trend, 3)
+    # Away from the ends a centred window of 3 takes the trend out exactly and averages the
+    # +-1 to -+1/3: each residual is +-4/3.
+    np.testing.assert_allclose(np.abs(residual[1:-1]), np.full(18, 4 / 3))
+    with pytest.raises(ValueError, match="window"):
+        stats.centred_average(x, 0)
+
+
+def _coverage(rho: float, trials: int = 600, n: int = 10) -> dict[str, float]:
+    """Coverage of the true difference (1) and mean widths, paired and independent, for
+    normal arms whose seeds correlate by ``rho`` (population IQM = mean, symmetric law)."""
+    rng = np.random.default_rng(11)
+    hits = {"paired": 0, "independent": 0}
+    width = {"paired": 0.0, "independent": 0.0}
+    for t in range(trials):
+        shared = rng.normal(size=n)
+        a = 1.0 + np.sqrt(rho) * shared + np.sqrt(1 - rho) * rng.normal(size=n)
+        b = np.sqrt(rho) * shared + np.sqrt(1 - rho) * rng.normal(size=n)
+        for name, fn in (("paired", stats.paired_difference), ("independent", stats.independent_difference)):
+            ci = fn(a, b, reps=1_000, seed=t).interval
+            hits[name] += bool(ci.lo <= 1.0 <= ci.hi)
+            width[name] += float(ci.hi - ci.lo) / trials
+    return {**{k: v / trials for k, v in hits.items()}, **{f"{k}_width": v for k, v in width.items()}}
+
+
+@pytest.mark.slow
+def test_paired_and_independent__cover_about_95_percent_when_seeds_do_not_correlate():
+    # 600 trials: about +-0.018 (two standard errors) around the true coverage.
+    cov = _coverage(rho=0.0)
+    assert 0.91 <= cov["paired"] <= 0.98
+    assert 0.91 <= cov["independent"] <= 0.98
+    assert cov["paired_width"] == pytest.approx(cov["independent_width"], rel=0.1)
+
+
+@pytest.mark.slow
+def test_paired__covers_about_95_percent_and_independent_is_too_wide_when_seeds_correlate():
+    cov = _coverage(rho=0.8)
+    assert 0.91 <= cov["paired"] <= 0.98
+    assert cov["independent"] >= 0.99  # far wider than it needs to be
+    # Var(a - b) falls by 1 - rho: the paired interval is about sqrt(0.2) = 0.45 as wide.
+    assert cov["paired_width"] < 0.6 * cov["independent_width"]
+
+
+@pytest.mark.slow
+def test_stages_resampled_with_their_run__cover_and_as_strata_do_not():
+    # One arm, two stages per run correlated by 0.8, true pooled IQM 0: resampling whole
+    # runs covers about 95%; resampling the stages as independent strata under-covers.
+    rng = np.random.default_rng(12)
+    trials, n, rho = 600, 10, 0.8
+    together = strata = 0
+    for t in range(trials):
+        shared = rng.normal(size=(n, 1))
+        runs = np.sqrt(rho) * shared + np.sqrt(1 - rho) * rng.normal(size=(n, 2))
+        ci = stats.independent_difference(runs, None, reps=1_000, seed=t).interval
+        together += bool(ci.lo <= 0.0 <= ci.hi)
+        ci = stats.pooled_iqm_ci([runs[:, 0], runs[:, 1]], reps=1_000, seed=t)
+        strata += bool(ci.lo <= 0.0 <= ci.hi)
+    assert 0.89 <= together / trials <= 0.98
+    assert strata / trials < 0.88
