@@ -200,7 +200,9 @@ def _paths_reach(res: results.Results, ctx: Context):
     p = ctx.paths
     if p is None:
         return None
-    return Side("after", p.after_fraction, p.arm.seeds), Side("before", p.before_fraction, p.arm.seeds)
+    return Side("after", p.after_fraction, p.arm.seeds), Side(
+        "before", p.before_fraction, p.arm.seeds
+    )
 
 
 def _path_constraint(field: str) -> Measure:
@@ -432,7 +434,11 @@ def _bootstrap(claim: Claim, a: Side, b: Side, ctx: Context) -> tuple[stats.Boot
     """The difference's bootstrap, whether it was paired, and the between-arm correlation."""
     kw = {"relative": claim.relative, "reps": CLAIM_REPS}
     if b.values is None:
-        return stats.independent_difference(a.values, None, reference=b.reference, **kw), False, np.nan
+        return (
+            stats.independent_difference(a.values, None, reference=b.reference, **kw),
+            False,
+            np.nan,
+        )
     if claim.id == "actions-time":
         return _time_bootstrap(a, b, ctx.timing), True, stats.correlation(a.values, b.values)
     pair = _paired_rows(a, b)
@@ -532,7 +538,9 @@ def measure_step_seconds(
         keys = jnp.stack([jax.random.PRNGKey(s) for s in range(width)])
         chunk = jax.jit(trainer.run_chunk)
         state = jax.jit(jax.vmap(trainer.init))(keys, specs)
-        state = jax.block_until_ready(chunk(state, specs, jnp.int32(cfg.dqn.learning_starts + steps)))
+        state = jax.block_until_ready(
+            chunk(state, specs, jnp.int32(cfg.dqn.learning_starts + steps))
+        )
         programs[label] = [chunk, state, specs]
     times: dict[str, list[float]] = {label: [] for label in configs}
     labels = list(configs)
@@ -567,10 +575,11 @@ def step_timing(res: results.Results, path) -> dict[str, list[float]] | None:
     return seconds
 
 
-VERDICT_RULE = f"""Each claim compares two sides on a per-run metric: two arms, or one arm against a fixed
+VERDICT_RULE = f"""\
+Each claim compares two sides on a per-run metric: two arms, or one arm against a fixed
 value. Each side is summarised by its interquartile mean (IQM) over seeds. The interval
 is the 95% percentile bootstrap ({CLAIM_REPS:,} resamples) of IQM(A) − IQM(B) (over
-\|IQM(B)\| where the claim's units are "fraction of B's"). Arms share their seeds (seed
+\\|IQM(B)\\| where the claim's units are "fraction of B's"). Arms share their seeds (seed
 k of every arm starts from the same initialisation and random stream), so the bootstrap
 is **paired**: one draw of seed indices resamples both arms, and a run's stages go with
 the run; the table gives the between-arm correlation of the per-seed values. An arm

@@ -154,8 +154,8 @@ def fig7_sampling_maxq(res: results.Results, out: Path) -> bool:
 
 
 def _error_sign(res: results.Results, arms: list[results.ArmData]) -> str:
-    """"underestimation" if every arm's IQM curve of max-Q − V* lies below 0,
-    "overestimation" if above, "over- and underestimation" otherwise."""
+    """The sign of max-Q − V* for Fig. 7b's title: underestimation if every arm's IQM
+    curve lies below 0, overestimation if above, both otherwise."""
     curves = [
         stats.iqm(arm.metric("mean_overestimation", arm.stage_index("hard")), axis=0)
         for arm in arms
@@ -215,7 +215,9 @@ def _return_vs_steps(
     smooth = stats.moving_average(values, claims.smoothing_window(values.shape[1]))
     steps = arm.metric("env_steps", stage)
     grid = np.linspace(np.nanmin(steps[:, 0]), np.nanmax(steps), points)
-    runs = [np.interp(grid, x, y, left=np.nan, right=np.nan) for x, y in zip(steps, smooth, strict=True)]
+    runs = [
+        np.interp(grid, x, y, left=np.nan, right=np.nan) for x, y in zip(steps, smooth, strict=True)
+    ]
     return grid, np.stack(runs)
 
 

@@ -162,9 +162,7 @@ def _counts(rollouts: list[tuple[np.ndarray, int]], env_params) -> Constraints:
     return Constraints(counted[:, 0], counted[:, 1], counted[:, 2], success)
 
 
-def arm_constraints(
-    arm: results.ArmData, directory
-) -> tuple[Constraints, Constraints]:
+def arm_constraints(arm: results.ArmData, directory) -> tuple[Constraints, Constraints]:
     """Constraint counts of the arm's trained greedy policies `[S]` (the network queried
     at each step, so penalty mode may leave the map) and of the exact optimum `[1]`, from
     the final task's start."""

@@ -206,7 +206,8 @@ def _grids_section(rows: list[claims.Row], replication: Grid | None) -> list[str
         "|---|---|---|---|---|---|---|---|",
     ]
     for x, y in zip(rows, replication.rows, strict=True):
-        flip = [w for w, f in (("raw", x.verdict != y.verdict), ("adjusted", x.adjusted != y.adjusted)) if f]
+        flip = [w for w, f in (("raw", x.verdict != y.verdict),
+                               ("adjusted", x.adjusted != y.adjusted)) if f]  # fmt: skip
         lines.append(
             f"| {x.claim.id} | {_diff(x)} | {x.verdict} | {x.adjusted} | {_diff(y)} | "
             f"{y.verdict} | {y.adjusted} | {', '.join(flip) or '—'} |"
@@ -348,9 +349,10 @@ def _figures_section(drawn: list[str], path_set: paths.PathSet | None) -> list[s
         lines.append("- [paths_after.gif](paths_after.gif): the trained pair moving")
     return lines + [
         "",
-        f"Curves: IQM over seeds of each seed's trailing moving average (window: 5% of the "
-        f"stage's episodes, 1 to 50; stated on each axis). Bands: pointwise 95% bootstrap "
-        f"intervals of the IQM, each x on its own (not a band the whole curve lies in with 95%). Paths: arm {path_set.arm.name() if path_set else 'n/a'}, first "
+        "Curves: IQM over seeds of each seed's trailing moving average (window: 5% of the "
+        "stage's episodes, 1 to 50; stated on each axis). Bands: pointwise 95% bootstrap "
+        "intervals of the IQM, each x on its own (not a band the whole curve lies in with "
+        f"95%). Paths: arm {path_set.arm.name() if path_set else 'n/a'}, first "
         f"{paths.PATH_SEEDS} seeds, greedy actions on the tabulated network Q, drawn until the "
         "target or the first repeated state (a greedy policy then loops).",
         "",

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from carryjax import claims, results, stats
+from carryjax import claims, config, results
 
 
 @pytest.mark.slow
@@ -18,33 +18,112 @@ def test_compute_seconds__group_cost_times_the_run_steps(smoke_runs):
         assert np.all(seconds > 0)
 
 
-def _interval(lo: float, hi: float) -> stats.Interval:
-    return stats.Interval(np.float64((lo + hi) / 2), np.float64(lo), np.float64(hi))
+def _values(lo: float, hi: float) -> np.ndarray:
+    """Resampled differences spread evenly from lo to hi: their 95% interval is about
+    [lo + 2.5%, hi - 2.5%] of the range."""
+    return np.linspace(lo, hi, 2_001)
 
 
 @pytest.mark.parametrize(
     ("lo", "hi", "direction", "expected"),
     [
-        (0.1, 0.5, +1, "reproduced"),
-        (-0.5, -0.1, +1, "not reproduced"),
-        (-0.1, 0.5, +1, "inconclusive"),
-        (-0.5, -0.1, -1, "reproduced"),
-        (0.1, 0.5, -1, "not reproduced"),
-        (-0.05, 0.08, 0, "reproduced"),
-        (0.15, 0.4, 0, "not reproduced"),
-        (-0.3, -0.12, 0, "not reproduced"),
-        (0.05, 0.2, 0, "inconclusive"),
+        (0.05, 0.5, +1, "reproduced"),  # beyond the margin 0.02 in the paper's direction
+        (0.001, 0.5, +1, "inconclusive"),  # beyond 0, not beyond the margin
+        (-0.015, 0.015, +1, "no meaningful effect"),  # inside +-0.02
+        (-0.5, -0.05, +1, "opposite"),
+        (-0.015, -0.001, +1, "no meaningful effect"),  # the other way, but inside the margin
+        (-0.5, -0.05, -1, "reproduced"),
+        (0.05, 0.5, -1, "opposite"),
+        (-0.1, 0.5, -1, "inconclusive"),
+        (-0.015, 0.015, 0, "reproduced"),  # "differs little": inside the margin
+        (0.05, 0.4, 0, "opposite"),  # a meaningful difference
+        (-0.4, -0.05, 0, "opposite"),
+        (0.0, 0.2, 0, "inconclusive"),
     ],
 )
 def test_verdict__rule_as_stated(lo, hi, direction, expected):
-    assert claims.verdict(_interval(lo, hi), direction, (10, 10)) == expected
+    name, p = claims.verdict(claims.outcome_p_values(_values(lo, hi), direction, 0.02))
+    assert name == expected
+    assert (p < claims.ALPHA) == (expected != "inconclusive")
 
 
-def test_verdict__too_few_runs_is_inconclusive():
-    assert claims.verdict(_interval(0.1, 0.5), +1, (2, 10)) == "inconclusive"
+def test_outcome_p_values__match_the_interval():
+    # 4% of the resamples at or below the margin: the 95% interval's lower end (2.5%) is
+    # below it, the 90% interval's (5%) above it.
+    values = np.concatenate([np.full(40, 0.0), np.full(960, 1.0)])
+    p = claims.outcome_p_values(values, +1, 0.5)["reproduced"]
+    assert p == pytest.approx(0.08)
+    assert claims.verdict({"reproduced": p})[0] == "inconclusive"
+    assert claims.verdict({"reproduced": p}, level=0.10)[0] == "reproduced"
+
+
+def test_converged_at__three_evaluations_in_a_row_or_all_that_are_left():
+    hi, lo = 0.95, 0.1
+    assert claims.converged_at(np.array([lo, hi, lo, hi, hi, hi, lo])) == 3
+    assert claims.converged_at(np.array([lo, lo, hi, hi])) == 2  # the last two: all left
+    assert claims.converged_at(np.array([hi, lo, hi, lo])) == -1
+    assert claims.converged_at(np.array([lo, lo])) == -1
+
+
+def _side(values, seeds, censored=None) -> claims.Side:
+    return claims.Side("x", np.asarray(values, np.float64), np.asarray(seeds), censored)
+
+
+def test_paired_rows__match_seeds_and_need_three_in_common():
+    a = _side([1.0, 2.0, 3.0, 4.0], [0, 1, 2, 3])
+    b = _side([30.0, 10.0, 20.0], [2, 0, 1])
+    pa, pb = claims._paired_rows(a, b)
+    np.testing.assert_array_equal(pa, [1.0, 2.0, 3.0])
+    np.testing.assert_array_equal(pb, [10.0, 20.0, 30.0])
+    assert claims._paired_rows(a, _side([1.0, 2.0], [0, 1])) is None
+
+
+def test_evaluate__holm_adjusts_a_family_and_flips_count_differences():
+    row = lambda v, p: claims.Row(claims.CLAIMS[0], None, None, None, None, None, (10, 10),
+                                  True, 0.0, p, v, np.nan, v)  # fmt: skip
+    rows = [row("reproduced", 0.001), row("reproduced", 0.02), row("inconclusive", 0.3)]
+    assert claims.flips(rows, rows) == 0
+    other = [rows[0], rows[2], rows[2]]
+    assert claims.flips(rows, other) == 1
+    assert claims.flips(rows, other, adjusted=True) == 1
+
+
+def test_time_bootstrap__steps_times_step_cost_paired_over_repeats():
+    a = _side(np.full(5, 200.0), range(5))
+    b = _side(np.full(5, 100.0), range(5))
+    a = a._replace(label="reduced")
+    b = b._replace(label="joint")
+    # Repeat r of both programs ran side by side: reduced's step costs half of joint's.
+    joint = np.linspace(1.0, 3.0, 9)
+    boot = claims._time_bootstrap(a, b, {"reduced": joint / 2, "joint": joint})
+    # 200 steps x t/2 against 100 steps x t: the same cost, in every resample.
+    np.testing.assert_allclose(boot.values, 0.0, atol=1e-12)
 
 
 def test_smoothing_window__five_percent_between_1_and_50():
     assert claims.smoothing_window(10) == 1
     assert claims.smoothing_window(200) == 10
     assert claims.smoothing_window(3_000) == 50
+
+
+@pytest.mark.slow
+def test_measure_step_seconds__every_repeat_of_every_program_timed(smoke_runs):
+    res = results.load_results(smoke_runs)
+    configs = {label: res.arm("actions", label).config for label in ("joint", "reduced")}
+    configs = {k: config.apply_overrides(c, {"hard.episodes": 40}) for k, c in configs.items()}
+    times = claims.measure_step_seconds(configs, width=2, steps=20, repeats=3)
+    assert set(times) == {"joint", "reduced"}
+    assert all(len(v) == 3 and all(t > 0 for t in v) for v in times.values())
+
+
+@pytest.mark.slow
+def test_evaluate_claims__every_claim_a_row_with_raw_and_adjusted_verdicts(smoke_runs):
+    res = results.load_results(smoke_runs)
+    rows = claims.evaluate_claims(res)
+    assert [r.claim.id for r in rows] == [c.id for c in claims.CLAIMS]
+    for r in rows:
+        assert r.verdict in claims.VERDICTS and r.adjusted in claims.VERDICTS
+        # Holm never turns an inconclusive raw verdict into a decisive one.
+        assert r.adjusted in (r.verdict, "inconclusive")
+    fast = next(r for r in rows if r.claim.id == "bounds-fast")
+    assert fast.paired and fast.a.censored is not None

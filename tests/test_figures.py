@@ -6,6 +6,7 @@ from pathlib import Path
 
 import matplotlib.colors
 import matplotlib.pyplot as plt
+import numpy as np
 import pytest
 import smoke
 
@@ -33,7 +34,8 @@ def drawn(smoke_runs, tmp_path_factory):
     shutil.copytree(smoke_runs, runs)
     key = smoke.mark_failed(runs, "bounds", "clamp")
     out = tmp_path_factory.mktemp("figures")
-    assert figures.main([str(runs), "--out", str(out)]) == 0
+    argv = [str(runs), "--out", str(out), "--replication", str(runs)]
+    assert figures.main(argv) == 0
     return out, runs, key
 
 
@@ -59,6 +61,18 @@ def test_figures__report_links_every_figure_and_lists_the_failed_run(drawn):
         assert f"]({name}.png)" in report
     excluded = f"excluded: `{key}` seed {smoke.FAILED_SEED}, non-finite at episode "
     assert excluded + f"{smoke.FAILED_EPISODE}" in report
+
+
+@pytest.mark.slow
+def test_figures__report_sets_the_replication_grid_beside_and_keeps_the_timing(drawn):
+    out, _, _ = drawn
+    report = (out / "REPORT.md").read_text()
+    assert "## The verdicts in two grids" in report
+    # The same results given twice: no claim flips.
+    assert "Raw verdicts flip in 0 of 19 claims; Holm-adjusted verdicts in 0 of 19." in report
+    assert "## Constraints along the greedy paths" in report
+    timing = io.load_json(out / "step_timing.json")
+    assert set(timing["seconds_per_run_step"]) == {"joint", "reduced"}
 
 
 @pytest.mark.slow
@@ -111,3 +125,21 @@ def test_arm_colours__are_matplotlibs_tab10_in_order():
     assert len(results.PALETTE) == len(tab10)
     for name, rgb in zip(results.PALETTE, tab10, strict=True):
         assert matplotlib.colors.to_rgba(name) == matplotlib.colors.to_rgba(rgb)
+
+
+class _Arm:
+    def __init__(self, error):
+        self.error = np.asarray(error, np.float64)
+
+    def stage_index(self, task):
+        return 0
+
+    def metric(self, name, stage):
+        return self.error
+
+
+def test_error_sign__fig7b_title_follows_the_sign_of_max_q_minus_v_star():
+    below, above = _Arm([[-5.0, -1.0]] * 3), _Arm([[2.0, 1.0]] * 3)
+    assert figures._error_sign(None, [below, below]).startswith("underestimation")
+    assert figures._error_sign(None, [above]).startswith("overestimation")
+    assert figures._error_sign(None, [below, above]) == "over- and underestimation"

@@ -56,3 +56,47 @@ def test_greedy_path__stops_at_the_first_repeated_state_of_a_loop():
     assert path.steps == -1 and path.loops
     seen = [c.tobytes() for c in path.cells]
     assert seen[-1] in seen[:-1] and len(set(seen[:-1])) == len(seen) - 1
+
+
+def test_count_constraints__separation_and_obstacle_steps_of_a_hand_path():
+    train_config = config.TrainConfig()
+    env_params = config.env_params(train_config.env, train_config.hard)
+    # Cells are half map units: the obstacle at (3, 3) is cell (6, 6); the limit is 2.0
+    # map units = 4 cells.
+    cells = np.array(
+        [
+            [[4, 8], [4, 10]],  # the hard start: not counted
+            [[6, 6], [6, 8]],  # robot 1 on the obstacle
+            [[5, 8], [10, 8]],  # 5 cells apart: beyond the limit
+            [[6, 6], [11, 6]],  # both at once
+            [[7, 7], [8, 7]],
+        ]
+    )
+    beyond, touch, length = paths.count_constraints(cells, steps=4, env_params=env_params)
+    assert (beyond, touch, length) == (2, 2, 4)
+    # Never reaching, with a repeat at t = 3: the path is counted to it (3 steps).
+    looped = np.concatenate([cells[:3], cells[1:2], cells[4:]])
+    assert paths.path_length(looped, -1) == 3
+    assert paths.count_constraints(looped, -1, env_params) == (1, 2, 3)
+    # Without a repeat, the whole rollout.
+    assert paths.path_length(cells, -1) == 4
+
+
+@pytest.mark.slow
+def test_constraint_counts__every_arm_trained_and_exact(smoke_runs):
+    res = results.load_results(smoke_runs)
+    counts = paths.constraint_counts(res)
+    assert set(counts) == set(res.arms)
+    for key, (learned, exact) in counts.items():
+        n = len(res.arms[key].seeds)
+        assert learned.beyond_separation.shape == learned.on_obstacle.shape == (n,)
+        assert np.all(learned.beyond_separation <= learned.length)
+        assert np.all(learned.on_obstacle <= learned.length)
+        assert exact.success.all()
+    # The exact optimum from the hard start with joint actions: SPEC.md's 11 steps, within
+    # the separation limit, and it clips an obstacle once (the -1 costs less than a detour).
+    hard = next(k for k, a in res.arms.items() if a.name("sampling") == "random")
+    exact = counts[hard][1]
+    assert (int(exact.length[0]), int(exact.beyond_separation[0]), int(exact.on_obstacle[0])) == (
+        11, 0, 1,
+    )  # fmt: skip

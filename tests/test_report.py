@@ -10,7 +10,7 @@ import smoke
 
 from carryjax import claims, report, results, stats
 
-VERDICTS = ("**reproduced**", "**not reproduced**", "**inconclusive**")
+VERDICTS = tuple(f"**{v}**" for v in claims.VERDICTS)
 
 
 @pytest.fixture(scope="module")
@@ -27,7 +27,7 @@ def failed_report(smoke_runs, tmp_path_factory) -> tuple[str, str]:
 
 
 def _claim_rows(text: str) -> dict[str, list[str]]:
-    ids = [c.id for c in claims.CLAIMS] + [claims.PATH_CLAIM.id]
+    ids = [c.id for c in claims.CLAIMS]
     rows: dict[str, list[str]] = {i: [] for i in ids}
     for line in text.splitlines():
         m = re.match(r"\| ([\w-]+) \|", line)
@@ -42,11 +42,13 @@ def test_report__one_row_per_claim_each_with_a_verdict(failed_report):
     assert "# Reproduction report: sweep `smoke`" in text
     assert "## Verdict rule" in text
     table = _claim_rows(text)
-    assert len(table) == 9  # 8 rows for SPEC.md's four ablations, 1 for Fig. 10/11
-    header = text.splitlines()[text.splitlines().index("## The paper's claims") + 2]
+    assert len(table) == 19  # every claim of Sec. V-VI
+    lines_ = text.splitlines()
+    header = next(x for x in lines_ if x.startswith("| claim | Sec. |"))
     for claim, lines in table.items():
         assert len(lines) == 1, f"{claim}: {len(lines)} rows"
-        assert sum(v in lines[0] for v in VERDICTS) == 1, lines[0]
+        # The raw verdict and the Holm-adjusted one.
+        assert sum(lines[0].count(v) for v in VERDICTS) == 2, lines[0]
         # Every row has the header's cells: no unescaped "|" inside a cell.
         cells = lambda line: len(re.split(r"(?<!\\)\|", line))
         assert cells(lines[0]) == cells(header), lines[0]
@@ -89,3 +91,31 @@ def test_ci__point_and_interval_or_percent():
 
 def test_cell__escapes_the_column_bar():
     assert report._cell("a | b") == "a \\| b"
+
+
+def _row(claim_id: str, verdict: str, adjusted: str) -> claims.Row:
+    claim = next(c for c in claims.CLAIMS if c.id == claim_id)
+    diff = stats.Interval(np.float64(0.1), np.float64(0.05), np.float64(0.2))
+    return claims.Row(claim, None, None, None, None, diff, (10, 10), True, 0.5, 0.01, verdict,
+                      0.04, adjusted)  # fmt: skip
+
+
+def test_grids_section__both_grids_side_by_side_and_the_flips_counted():
+    first = [_row("bounds-fast", "reproduced", "reproduced"),
+             _row("sampling-stable", "opposite", "inconclusive")]  # fmt: skip
+    second = [_row("bounds-fast", "reproduced", "inconclusive"),
+              _row("sampling-stable", "inconclusive", "inconclusive")]  # fmt: skip
+    grid = report.Grid(type("R", (), {"summary": {"seeds": [10, 11]}})(), second)
+    lines = report._grids_section(first, grid)
+    table = [x for x in lines if x.startswith("| bounds-fast") or x.startswith("| sampling-")]
+    assert table[0].endswith("| adjusted |") and table[1].endswith("| raw |")
+    assert "Raw verdicts flip in 1 of 2 claims; Holm-adjusted verdicts in 1 of 2." in lines
+    assert "No replication grid" in report._grids_section(first, None)[2]
+
+
+def test_count_line__every_verdict_counted():
+    rows = [_row("bounds-fast", "reproduced", "inconclusive")] * 2
+    assert report._count_line(rows, "raw") == (
+        "- Raw verdicts of the 2 claims: 2 reproduced, 0 no meaningful effect, 0 opposite, "
+        "0 inconclusive."
+    )

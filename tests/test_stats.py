@@ -185,11 +185,17 @@ def _coverage(rho: float, trials: int = 600, n: int = 10) -> dict[str, float]:
         shared = rng.normal(size=n)
         a = 1.0 + np.sqrt(rho) * shared + np.sqrt(1 - rho) * rng.normal(size=n)
         b = np.sqrt(rho) * shared + np.sqrt(1 - rho) * rng.normal(size=n)
-        for name, fn in (("paired", stats.paired_difference), ("independent", stats.independent_difference)):
+        for name, fn in (
+            ("paired", stats.paired_difference),
+            ("independent", stats.independent_difference),
+        ):
             ci = fn(a, b, reps=1_000, seed=t).interval
             hits[name] += bool(ci.lo <= 1.0 <= ci.hi)
             width[name] += float(ci.hi - ci.lo) / trials
-    return {**{k: v / trials for k, v in hits.items()}, **{f"{k}_width": v for k, v in width.items()}}
+    return {
+        **{k: v / trials for k, v in hits.items()},
+        **{f"{k}_width": v for k, v in width.items()},
+    }
 
 
 @pytest.mark.slow

@@ -289,3 +289,16 @@ def test_full_rate_of__this_cpus_best_training_row_on_the_devices(tmp_path):
     io.atomic_write_json(path, {"machine": {"cpu_model": "another CPU"}, "train": rows})
     assert sweep.full_rate_of(path, 2) is None
     assert sweep.full_rate_of(tmp_path / "missing.json", 2) is None
+
+
+def test_parse_sweep__first_seed_shifts_the_seeds_and_defaults_to_zero():
+    text = (SWEEPS / "paper.toml").read_text()
+    assert sweep.parse_sweep(text).seeds == tuple(range(10))
+    shifted = sweep.parse_sweep(text.replace("seeds = 10", "seeds = 10\nfirst_seed = 10"))
+    assert shifted.seeds == tuple(range(10, 20))
+    replication = sweep.load_sweep(SWEEPS / "replication.toml")
+    assert replication.seeds == tuple(range(10, 20))
+    assert list(replication.arms) == list(sweep.parse_sweep(text).arms)  # the same arms
+    for bad in ("-1", "1.5", "true", '"10"'):
+        with pytest.raises(config.ConfigError, match="first_seed"):
+            sweep.parse_sweep(text.replace("seeds = 10", f"seeds = 10\nfirst_seed = {bad}"))
