@@ -28,16 +28,20 @@ lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 
+# Both grids: the paper's seeds 0-9 and the replication's 10-19 (same arms), then the
+# figures and REPORT.md with each claim's verdict in both side by side.
 sweep: $(STAMP)
 	$(BIN)/python -m carryjax.sweep sweeps/paper.toml
-	$(BIN)/python -m carryjax.figures runs/paper
+	$(BIN)/python -m carryjax.sweep sweeps/replication.toml
+	$(BIN)/python -m carryjax.figures runs/paper --replication runs/replication
 
 quick: $(STAMP)
 	$(BIN)/python -m carryjax.sweep sweeps/quick.toml
 	$(BIN)/python -m carryjax.figures runs/quick --out runs/quick/figures
 
 figures: $(STAMP)
-	$(BIN)/python -m carryjax.figures runs/paper
+	$(BIN)/python -m carryjax.figures runs/paper \
+		$(if $(wildcard runs/replication/sweep.json),--replication runs/replication)
 
 # The peers of the benchmark (rejax, gymnax, gymnasium, Stable-Baselines3, CPU torch) go
 # into the same .venv: they pin nothing that conflicts with requirements.lock.

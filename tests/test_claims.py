@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from carryjax import claims, config, results
+from carryjax import claims, config, io, results
 
 
 @pytest.mark.slow
@@ -83,9 +83,10 @@ def test_evaluate__holm_adjusts_a_family_and_flips_count_differences():
                                   True, 0.0, p, v, np.nan, v)  # fmt: skip
     rows = [row("reproduced", 0.001), row("reproduced", 0.02), row("inconclusive", 0.3)]
     assert claims.flips(rows, rows) == 0
-    other = [rows[0], rows[2], rows[2]]
-    assert claims.flips(rows, other) == 1
-    assert claims.flips(rows, other, adjusted=True) == 1
+    other = [rows[0], rows[2], row("reproduced", 0.3)._replace(adjusted="inconclusive")]
+    other[2] = other[2]._replace(verdict="inconclusive", adjusted="reproduced")
+    assert claims.flips(rows, other) == 1  # row 1
+    assert claims.flips(rows, other, adjusted=True) == 2  # rows 1 and 2
 
 
 def test_time_bootstrap__steps_times_step_cost_paired_over_repeats():
@@ -126,4 +127,22 @@ def test_evaluate_claims__every_claim_a_row_with_raw_and_adjusted_verdicts(smoke
         # Holm never turns an inconclusive raw verdict into a decisive one.
         assert r.adjusted in (r.verdict, "inconclusive")
     fast = next(r for r in rows if r.claim.id == "bounds-fast")
-    assert fast.paired and fast.a.censored is not None
+    assert fast.a.censored is not None and fast.n == (2, 2)  # 2 seeds: no verdict
+    assert fast.verdict == "inconclusive" and not fast.paired
+
+
+def test_step_timing__reused_on_this_cpu_and_measured_again_elsewhere(tmp_path, monkeypatch):
+    arm = lambda key: type("Arm", (), {"key": key, "config": None})()
+    res = type("Res", (), {"arm": lambda self, ablation, label: arm(f"{label}-key")})()
+    keys = {"joint": "joint-key", "reduced": "reduced-key"}
+    path = tmp_path / "step_timing.json"
+    measured = {"joint": [2.0], "reduced": [1.0]}
+    monkeypatch.setattr(claims, "measure_step_seconds", lambda configs: measured)
+    saved = {"joint": [9.0], "reduced": [9.0]}
+    io.atomic_write_json(path, {"arms": keys, "machine": {"cpu": results.cpu_model()},
+                                "seconds_per_run_step": saved})  # fmt: skip
+    assert claims.step_timing(res, path) == saved
+    io.atomic_write_json(path, {"arms": keys, "machine": {"cpu": "another CPU"},
+                                "seconds_per_run_step": saved})  # fmt: skip
+    assert claims.step_timing(res, path) == measured
+    assert io.load_json(path)["seconds_per_run_step"] == measured

@@ -65,7 +65,7 @@ def test_count_constraints__separation_and_obstacle_steps_of_a_hand_path():
     # map units = 4 cells.
     cells = np.array(
         [
-            [[4, 8], [4, 10]],  # the hard start: not counted
+            [[6, 6], [11, 5]],  # the start: not counted (though on an obstacle and apart)
             [[6, 6], [6, 8]],  # robot 1 on the obstacle
             [[5, 8], [10, 8]],  # 5 cells apart: beyond the limit
             [[6, 6], [11, 6]],  # both at once

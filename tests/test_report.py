@@ -21,7 +21,7 @@ def failed_report(smoke_runs, tmp_path_factory) -> tuple[str, str]:
     shutil.copytree(smoke_runs, runs)
     key = smoke.mark_failed(runs, "bounds", "clamp")
     res = results.load_results(runs)
-    rows = claims.evaluate_claims(res, paths=None)
+    rows = claims.evaluate_claims(res)
     out = tmp_path_factory.mktemp("report")
     return report.write_report(res, rows, [], out, paths=None).read_text(), key
 
@@ -67,7 +67,7 @@ def test_report__failed_run_listed_and_its_claims_count_one_seed_less(failed_rep
 @pytest.mark.slow
 def test_report__says_so_when_nothing_was_excluded(smoke_runs, tmp_path):
     res = results.load_results(smoke_runs)
-    rows = claims.evaluate_claims(res, paths=None)
+    rows = claims.evaluate_claims(res)
     text = report.write_report(res, rows, [], tmp_path, paths=None).read_text()
     assert "None: every run's loss and weights stayed finite." in text
     assert "excluded: `" not in text
@@ -103,13 +103,16 @@ def _row(claim_id: str, verdict: str, adjusted: str) -> claims.Row:
 def test_grids_section__both_grids_side_by_side_and_the_flips_counted():
     first = [_row("bounds-fast", "reproduced", "reproduced"),
              _row("sampling-stable", "opposite", "inconclusive")]  # fmt: skip
-    second = [_row("bounds-fast", "reproduced", "inconclusive"),
-              _row("sampling-stable", "inconclusive", "inconclusive")]  # fmt: skip
+    second = [_row("bounds-fast", "opposite", "reproduced"),
+              _row("sampling-stable", "opposite", "reproduced")]  # fmt: skip
     grid = report.Grid(type("R", (), {"summary": {"seeds": [10, 11]}})(), second)
     lines = report._grids_section(first, grid)
     table = [x for x in lines if x.startswith("| bounds-fast") or x.startswith("| sampling-")]
-    assert table[0].endswith("| adjusted |") and table[1].endswith("| raw |")
+    assert table[0].endswith("| raw |") and table[1].endswith("| adjusted |")
     assert "Raw verdicts flip in 1 of 2 claims; Holm-adjusted verdicts in 1 of 2." in lines
+    same = [_row("bounds-fast", "opposite", "reproduced")] * 2
+    lines = report._grids_section(same[:1] + first[1:], report.Grid(grid.res, same))
+    assert "Raw verdicts flip in 0 of 2 claims; Holm-adjusted verdicts in 1 of 2." in lines
     assert "No replication grid" in report._grids_section(first, None)[2]
 
 

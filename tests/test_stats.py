@@ -198,7 +198,6 @@ def _coverage(rho: float, trials: int = 600, n: int = 10) -> dict[str, float]:
     }
 
 
-@pytest.mark.slow
 def test_paired_and_independent__cover_about_95_percent_when_seeds_do_not_correlate():
     # 600 trials: about +-0.018 (two standard errors) around the true coverage.
     cov = _coverage(rho=0.0)
@@ -207,7 +206,6 @@ def test_paired_and_independent__cover_about_95_percent_when_seeds_do_not_correl
     assert cov["paired_width"] == pytest.approx(cov["independent_width"], rel=0.1)
 
 
-@pytest.mark.slow
 def test_paired__covers_about_95_percent_and_independent_is_too_wide_when_seeds_correlate():
     cov = _coverage(rho=0.8)
     assert 0.91 <= cov["paired"] <= 0.98
@@ -216,7 +214,6 @@ def test_paired__covers_about_95_percent_and_independent_is_too_wide_when_seeds_
     assert cov["paired_width"] < 0.6 * cov["independent_width"]
 
 
-@pytest.mark.slow
 def test_stages_resampled_with_their_run__cover_and_as_strata_do_not():
     # One arm, two stages per run correlated by 0.8, true pooled IQM 0: resampling whole
     # runs covers about 95%; resampling the stages as independent strata under-covers.
