@@ -261,10 +261,11 @@ def _timing_section(timing: dict | None) -> list[str]:
     if not timing:
         return lines + ["Not measured.", ""]
     lines += [
-        "actions-time's per-step costs: each program (joint, reduced; curriculum, 8 runs "
-        "vmapped on one device) timed for repeated chunks of 500 lockstep steps in "
-        "alternation, after its learning start, in one process on the machine below (shared "
-        "with other jobs: the spread says how much). Seconds per run-step:",
+        "actions-time's per-step costs (`step_timing.json`, with the CPU that measured them): "
+        "each program (joint, reduced; curriculum, 8 runs vmapped on one device) timed for "
+        "repeated chunks of 500 lockstep steps, the two taking turns, after its learning "
+        "start, in one process. The spread shows how steady the machine was; actions-time's "
+        "interval resamples these repeats. Seconds per run-step:",
         "",
         "| program | median | 25%-75% | min-max | repeats |",
         "|---|---|---|---|---|",
@@ -387,5 +388,14 @@ def _caveats(res: results.Results) -> list[str]:
         "runs.",
         "- Training-curve metrics are of the ε-greedy behaviour policy (ε ends at 0.1), "
         "so even a converged run stays below V*(start) on average.",
+        "- With 10 seeds the percentile bootstrap covers a little under 95%: on synthetic "
+        "normal data with a known answer (tests/test_stats.py), 92-94% for the paired and "
+        "the independent interval alike.",
+        "- Greedy evaluations come once a chunk of environment steps and jump between "
+        "reaching and not reaching the target, so a time to converge has that resolution; "
+        "a run that never converges is counted at its total steps (a lower bound) and "
+        "listed as censored.",
+        "- The claims share arms, so their tests are not independent; Holm's correction "
+        "holds whatever their dependence.",
     ]  # fmt: skip
     return out
