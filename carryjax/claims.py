@@ -38,14 +38,10 @@ def smoothing_window(n_episodes: int) -> int:
 
 
 def compute_seconds(arm: results.ArmData) -> np.ndarray:
-    """Compute time of each run as the sweep ran it, `[S, n_stages]` seconds per stage.
-
-    The cost of one run-step of the arm's program is the group's run time over the
-    run-steps it computed (``lane_steps``, idle lanes of busy tiles included); a run's
-    compute time is that cost times the run's steps (environment steps / n_envs) in each
-    stage. Groups differ in size and load, so this is not a controlled comparison
-    (``step_timing`` is).
-    """
+    """Compute time of each run as the sweep ran it, `[S, n_stages]` seconds per stage:
+    the group's run time over the run-steps it computed (``lane_steps``, idle lanes
+    included) times the run's steps (env steps / n_envs) in each stage. Not a controlled
+    comparison across groups (``step_timing`` is)."""
     group = arm.run["group"]
     per_step = group["run_seconds"] / max(group["lane_steps"], 1)
     return per_step * _stage_steps(arm) / arm.config.n_envs
@@ -412,12 +408,10 @@ class Row(NamedTuple):
     adjusted: str
 
 
-def _censored(side: Side | None) -> int | None:
-    return None if side is None or side.censored is None else int(side.censored.sum())
-
-
 def censored_counts(row: Row) -> tuple[int | None, int | None]:
-    return _censored(row.a), _censored(row.b)
+    """Censored runs of A and of B (None where the metric has no threshold)."""
+    count = lambda x: None if x is None or x.censored is None else int(x.censored.sum())
+    return count(row.a), count(row.b)
 
 
 def _paired_rows(a: Side, b: Side) -> tuple[np.ndarray, np.ndarray] | None:
@@ -525,11 +519,8 @@ def measure_step_seconds(
 
     Each program steps ``width`` runs (seeds 0..width-1), first past its learning start,
     then ``repeats`` times ``steps`` lockstep steps, the programs taking turns (their
-    order alternating each repeat) so load on the machine falls on both alike. A time is
-    divided by the environment steps the runs actually took.
-
-    Returns:
-      label -> `[repeats]` seconds per run-step.
+    order alternating each repeat) so load on the machine falls on both alike. Returns
+    label -> `[repeats]` seconds per run-step (over the env steps the runs actually took).
     """
     programs = {}
     for label, cfg in configs.items():

@@ -160,8 +160,7 @@ def _error_sign(res: results.Results, arms: list[results.ArmData]) -> str:
         stats.iqm(arm.metric("mean_overestimation", arm.stage_index("hard")), axis=0)
         for arm in arms
     ]
-    values = np.concatenate(curves)
-    values = values[np.isfinite(values)]
+    values = np.concatenate(curves)[np.isfinite(np.concatenate(curves))]
     if len(values) and np.all(values < 0):
         return "underestimation (below V* throughout)"
     if len(values) and np.all(values > 0):
@@ -208,8 +207,7 @@ def _return_vs_steps(
     arm: results.ArmData, task: str, points: int = 300
 ) -> tuple[np.ndarray, np.ndarray]:
     """Each seed's smoothed training return / V*(start) of ``task``'s stage against the
-    run's environment steps at each episode's end, on one grid `[G]`: runs `[S, G]`, NaN
-    outside a seed's own range."""
+    run's env steps at each episode's end, on one grid `[G]`: `[S, G]` (NaN off its range)."""
     stage = arm.stage_index(task)
     values = arm.metric("discounted_return", stage) / arm.v_start[stage]
     smooth = stats.moving_average(values, claims.smoothing_window(values.shape[1]))
@@ -222,9 +220,8 @@ def _return_vs_steps(
 
 
 def _run_seconds(arm: results.ArmData, timing: dict | None) -> np.ndarray:
-    """`[S, n_stages]` compute seconds per run and stage: the stage's env steps times the
-    arm's controlled median seconds per run-step (``claims.step_timing``), else as the
-    sweep ran it (``claims.compute_seconds``)."""
+    """`[S, n_stages]` seconds per run and stage: env steps x the arm's timed median cost
+    of a run-step (``claims.step_timing``), else as the sweep ran it (``compute_seconds``)."""
     label = arm.name("actions")
     if timing is None or label not in timing:
         return claims.compute_seconds(arm)
