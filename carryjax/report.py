@@ -80,6 +80,9 @@ def write_report(
     """
     lines = _header(res, "paper grid")
     if replication is not None:
+        lines[2] = lines[2].replace(
+            f"{res.directory}`", f"{res.directory} --replication {replication.res.directory}`"
+        )
         lines = lines[:-1] + _header(replication.res, "replication grid")[4:]
     lines += _claims_section(rows, drawn)
     lines += _grids_section(rows, replication) + _constraints_section(res, constraints, paths)
