@@ -66,9 +66,13 @@ class DQNConfig:
     eps_end: float = 0.1
     eps_fraction: float = 0.1  # of a stage's episodes, annealed linearly
     sampling: str = "random"  # "random" | "revised" (traced: both share a program)
+    # static: "central" (one Q-network over env.action_set's actions, the paper's),
+    # "iql" or "vdn" (a head of 5 moves per robot, both robots moving at once)
+    learner: str = "central"
 
 
 SCHEDULES = ("easy", "hard", "curriculum")
+LEARNERS = ("central", "iql", "vdn")
 
 
 @dataclass(frozen=True)
@@ -255,6 +259,12 @@ def _check(config: TrainConfig) -> None:
     need(0 <= d.eps_end <= d.eps_start <= 1, "dqn.eps_start", "need 0 <= eps_end <= eps_start <= 1")
     need(0 < d.eps_fraction <= 1, "dqn.eps_fraction", "must be in (0, 1]")
     need(d.sampling in ("random", "revised"), "dqn.sampling", "must be 'random' or 'revised'")
+    need(d.learner in LEARNERS, "dqn.learner", f"must be one of {LEARNERS}, got {d.learner!r}")
+    need(
+        d.learner == "central" or e.action_set == "joint",
+        "dqn.learner",
+        f"{d.learner!r} moves both robots at once: needs env.action_set='joint'",
+    )
     need(e.bounds in env.BOUNDS, "env.bounds", f"must be one of {env.BOUNDS}")
     need(e.action_set in env.ACTION_SETS, "env.action_set", f"must be one of {env.ACTION_SETS}")
     need(0 <= e.slip <= 1, "env.slip", f"must be in [0, 1], got {e.slip}")

@@ -18,7 +18,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from carryjax import config, env, optimal, runspec, train
+from carryjax import config, env, networks, optimal, runspec, train
 from carryjax.networks import QNetwork
 
 
@@ -50,8 +50,9 @@ def make_evaluate(static: runspec.Static | config.TrainConfig, network: QNetwork
 def greedy_action(
     network: QNetwork, params: Any, cells: jax.Array, env_params: env.EnvParams
 ) -> jax.Array:
-    """`[]` int32 the action of highest Q at ``cells`` `[2, 2]`."""
-    return jnp.argmax(network.apply(params, env.observation(cells, env_params))).astype(jnp.int32)
+    """`[]` int32 the action of highest Q at ``cells`` `[2, 2]` (of a factorised network,
+    each robot's best move: ``networks.greedy``)."""
+    return networks.greedy(network.apply(params, env.observation(cells, env_params)), network.heads)
 
 
 def evaluate(network: QNetwork, horizon: int, params: Any, spec: runspec.RunSpec) -> dict:
@@ -88,7 +89,7 @@ def evaluate_all_starts(
     valid = jax.vmap(env.valid_start, (0, None))(cells, env_params)
     if bounds == "clamp":
         obs = jax.vmap(env.observation, (0, None))(cells, env_params)
-        table = jnp.argmax(network.apply(params, obs), axis=-1).astype(jnp.int32)
+        table = networks.greedy(network.apply(params, obs), network.heads)
         policy = lambda c: table[optimal.state_index(c, env_params)]
     else:
         policy = lambda c: greedy_action(network, params, c, env_params)

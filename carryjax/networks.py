@@ -1,4 +1,10 @@
-"""The paper's Q-network (Sec. IV-E): an MLP from the observation to one value per action."""
+"""The paper's Q-network (Sec. IV-E): an MLP from the observation to one value per action.
+
+A factorised network (``heads=2``: the IQL and VDN learners) has the same MLP torso and
+one block of outputs per robot, `[..., 2 * 5]`; ``split_heads`` reshapes them to
+`[..., 2, 5]` and ``greedy`` turns any network's outputs into the env's action index
+(``5 * a1 + a2`` for two heads: each robot's best move, both at once).
+"""
 
 from __future__ import annotations
 
@@ -128,6 +134,8 @@ class Dense(nn.Module):
 class QNetwork(nn.Module):
     """MLP ``obs -> hidden... -> n_actions`` with ReLU (paper: widths 16 and 32);
     ``activation`` may be any function with ``nn.relu``'s values (``opaque_relu``).
+    ``heads`` > 1 reads the outputs as that many equal blocks, one per robot (the torso
+    and the output layer are the same; ``split_heads``, ``greedy``).
 
     Call on one observation `[obs_dim]` or a batch `[..., obs_dim]`; returns
     `[..., n_actions]` action values, or with ``actions`` `[...]` the value of each
@@ -138,6 +146,7 @@ class QNetwork(nn.Module):
     n_actions: int
     hidden: Sequence[int] = (16, 32)
     activation: Callable[[jax.Array], jax.Array] = nn.relu
+    heads: int = 1
 
     @nn.compact
     def __call__(self, obs: jax.Array, actions: jax.Array | None = None) -> jax.Array:
@@ -145,3 +154,25 @@ class QNetwork(nn.Module):
         for width in self.hidden:
             x = self.activation(Dense(width)(x))
         return Dense(self.n_actions)(x, actions)
+
+
+def split_heads(q: jax.Array, heads: int) -> jax.Array:
+    """`[..., heads * M] -> [..., heads, M]`: a factorised network's values per robot."""
+    return q.reshape(*q.shape[:-1], heads, q.shape[-1] // heads)
+
+
+def joint_action(moves: jax.Array, n_moves: int) -> jax.Array:
+    """`[..., H]` per-robot moves -> `[...]` int32 joint index ``sum_i moves[i] * M^(H-1-i)``
+    (``5 * a1 + a2`` for two robots of ``n_moves = 5``: the env's joint action)."""
+    heads = moves.shape[-1]
+    weights = jnp.asarray([n_moves ** (heads - 1 - i) for i in range(heads)], jnp.int32)
+    return jnp.sum(moves.astype(jnp.int32) * weights, axis=-1)
+
+
+def greedy(q: jax.Array, heads: int = 1) -> jax.Array:
+    """`[..., A] -> [...]` int32 greedy action: the argmax of one head; with several heads
+    each head's argmax, combined by ``joint_action``."""
+    if heads == 1:
+        return jnp.argmax(q, axis=-1).astype(jnp.int32)
+    per_head = split_heads(q, heads)
+    return joint_action(jnp.argmax(per_head, axis=-1), per_head.shape[-1])

@@ -60,6 +60,7 @@ class Static:
     capacity: int
     n_envs: int
     eval_horizon: int
+    learner: str = "central"  # "central" | "iql" | "vdn" (config.DQNConfig.learner)
 
 
 def static_of(cfg: config.TrainConfig) -> Static:
@@ -76,6 +77,7 @@ def static_of(cfg: config.TrainConfig) -> Static:
         capacity=cfg.dqn.capacity,
         n_envs=cfg.n_envs,
         eval_horizon=cfg.eval_horizon,
+        learner=cfg.dqn.learner,
     )
 
 

@@ -37,7 +37,7 @@ import numpy as np
 import optax
 from flax import struct
 
-from carryjax import buffer, config, dqn, env, optimal, rng
+from carryjax import buffer, config, dqn, env, networks, optimal, rng
 from carryjax.networks import QNetwork, opaque_relu
 from carryjax.runspec import N_STAGES, RunSpec, static_of
 
@@ -113,6 +113,7 @@ class Program(NamedTuple):
     n_envs: int  # parallel environments of a run
     max_episodes: int  # length of the per-episode metric arrays
     obs_dim: int
+    learner: str = "central"  # "central", or "iql" / "vdn" (a head of 5 moves per robot)
 
 
 class Acted(NamedTuple):
@@ -167,7 +168,10 @@ def make_train(cfg: config.TrainConfig, max_episodes: int | None = None) -> Trai
     """
     config.validate(cfg)
     static = static_of(cfg)
-    network = QNetwork(n_actions=env.num_actions(static.action_set), hidden=static.hidden)
+    if static.learner == "central":
+        network = QNetwork(n_actions=env.num_actions(static.action_set), hidden=static.hidden)
+    else:  # one head of moves per robot on the paper's torso
+        network = QNetwork(n_actions=2 * env.N_MOVES, hidden=static.hidden, heads=2)
     program = Program(
         network=network,
         # The TD target's forward pass: the same network and bits, compiled faster.
@@ -176,6 +180,7 @@ def make_train(cfg: config.TrainConfig, max_episodes: int | None = None) -> Trai
         n_envs=static.n_envs,
         max_episodes=int(max_episodes or cfg.total_episodes),
         obs_dim=2 * (3 + static.n_obstacles),
+        learner=static.learner,
     )
     return Trainer(
         init=partial(init, program),
@@ -254,6 +259,43 @@ def td_loss(
     return dqn.squared_td_loss_of_taken(qa_tm1, batch.reward, discount_t, q_t)
 
 
+def factored_td_loss(
+    learner: str,
+    network: QNetwork,
+    target_network: QNetwork,
+    params: Any,
+    target_params: Any,
+    batch: buffer.Transition,
+    env_params: env.EnvParams,
+) -> jax.Array:
+    """`[]` the IQL or VDN loss of a minibatch (``dqn.squared_factored_loss``): the
+    stored joint actions split into the robots' moves, the values into their heads."""
+    observe = jax.vmap(env.observation, (0, None))
+    heads = network.heads
+    q_tm1 = network.apply(params, observe(batch.cells.astype(jnp.int32), env_params))
+    q_t = target_network.apply(
+        target_params, observe(batch.next_cells.astype(jnp.int32), env_params)
+    )
+    moves = jax.vmap(env.action_moves, (0, None))(batch.action.astype(jnp.int32), "joint")
+    discount_t = jnp.where(batch.terminated, 0.0, env_params.discount)
+    return dqn.squared_factored_loss(
+        learner,
+        networks.split_heads(q_tm1, heads),
+        moves,
+        batch.reward,
+        discount_t,
+        networks.split_heads(q_t, heads),
+    )
+
+
+def estimated_value(program: Program, q: jax.Array) -> jax.Array:
+    """`[..., A] -> [...]` the learner's estimate of V(s) from the network's values: the
+    maximum (central), or ``dqn.factored_max_q`` of the heads (IQL, VDN)."""
+    if program.learner == "central":
+        return q.max(axis=-1)
+    return dqn.factored_max_q(program.learner, networks.split_heads(q, program.network.heads))
+
+
 def step(
     program: Program, state: TrainState, spec: RunSpec, axis_name: str | None = None
 ) -> TrainState:
@@ -303,7 +345,12 @@ def act(
     obs = jax.vmap(env.observation, (0, None))(cells, env_params)
     q = program.network.apply(state.params, obs)  # (n_envs, A)
     eps = dqn.epsilon(state.stage_episodes, budget, spec.eps_start, spec.eps_end, spec.eps_fraction)
-    actions = jax.vmap(dqn.epsilon_greedy, (0, 0, None))(act_keys, q, eps)
+    if program.learner == "central":
+        actions = jax.vmap(dqn.epsilon_greedy, (0, 0, None))(act_keys, q, eps)
+    else:  # each robot epsilon-greedy on its head, both moving at once
+        heads = networks.split_heads(q, program.network.heads)
+        moves = jax.vmap(dqn.epsilon_greedy_heads, (0, 0, None))(act_keys, heads, eps)
+        actions = networks.joint_action(moves, env.N_MOVES)
     _, env_state, reward, terminated, truncated, info = jax.vmap(
         env.step_autoreset, (0, 0, 0, None)
     )(env_keys, state.env_state, actions, env_params)
@@ -342,6 +389,10 @@ def learn(
     """
     do_update = stored.do_update
     loss_fn = partial(td_loss, program.network, program.target_network)
+    if program.learner != "central":
+        loss_fn = partial(
+            factored_td_loss, program.learner, program.network, program.target_network
+        )
 
     def update(params, target_params, opt_state, batch):
         loss, grads = jax.value_and_grad(loss_fn)(params, target_params, batch, env_params)
@@ -387,7 +438,7 @@ def record_episodes(
     episode that ended within the stage's budget (in env order), then a fresh episode."""
     n_envs = program.n_envs
     ep = state.episodes_in_flight
-    max_q = acted.q.max(axis=-1)
+    max_q = estimated_value(program, acted.q)
     v = optimal.lookup(spec.v_star, acted.cells, env_params)
     on_map = jnp.isfinite(v)
     reward = acted.reward

@@ -77,6 +77,10 @@ BAD_OVERRIDES = [
     pytest.param(["easy.episodes=0"], "easy.episodes", ">= 1", id="zero-episodes"),
     pytest.param(["hard.max_steps=0"], "hard.max_steps", ">= 1", id="zero-max-steps"),
     pytest.param(["easy.target_period=0"], "easy.target_period", ">= 1", id="zero-period"),
+    pytest.param(["dqn.learner=qmix"], "dqn.learner", "one of", id="unknown-learner"),
+    pytest.param(
+        ["dqn.learner=vdn", "env.action_set=reduced"], "dqn.learner", "joint", id="vdn-reduced"
+    ),
 ]
 
 

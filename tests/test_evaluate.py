@@ -9,7 +9,7 @@ import jax
 import numpy as np
 import pytest
 
-from carryjax import config, evaluate, runspec, train
+from carryjax import config, env, evaluate, runspec, train
 
 EASY = config.apply_overrides(
     config.TrainConfig(schedule="easy"), ["dqn.capacity=2000", "easy.episodes=20"]
@@ -53,4 +53,16 @@ def test_evaluate_all_starts__a_rate_between_zero_and_one(bounds):
     trainer, spec, params = first_params(cfg)
     rate = evaluate.make_evaluate(cfg, trainer.network).evaluate_all_starts(params, spec)
     chex.assert_shape(rate, ())
+    assert 0.0 <= float(rate) <= 1.0
+
+
+def test_greedy_action__a_factorised_network_takes_each_robots_best_move():
+    cfg = config.apply_overrides(EASY, ["dqn.learner=iql"])
+    trainer, spec, params = first_params(cfg)
+    env_params = train.stage_env(spec, 0)
+    cells = spec.start[0]
+    q = trainer.network.apply(params, env.observation(cells, env_params)).reshape(2, 5)
+    action = evaluate.greedy_action(trainer.network, params, cells, env_params)
+    assert int(action) == 5 * int(np.argmax(q[0])) + int(np.argmax(q[1]))
+    rate = evaluate.make_evaluate(cfg, trainer.network).evaluate_all_starts(params, spec)
     assert 0.0 <= float(rate) <= 1.0

@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from carryjax import config, env, runspec, train
+from carryjax import buffer, config, env, runspec, train
 
 SMALL = [
     "dqn.capacity=2000",
@@ -178,3 +178,69 @@ def test_init__state_shapes():
     chex.assert_shape(state.episodes_in_flight.ret, (n_envs,))
     assert state.buffer.data.cells.shape == (STEPPED.dqn.capacity, 2, 2)
     assert state.stage.shape == () and state.stage.dtype == jnp.int32
+
+
+# ------------------------------------------------------ factorised learners (IQL, VDN)
+
+
+@pytest.mark.parametrize("learner", ["iql", "vdn"])
+def test_make_train__factorised_learner_has_a_head_of_five_per_robot(learner):
+    cfg = config.apply_overrides(EASY, [f"dqn.learner={learner}"])
+    network = train.make_train(cfg).network
+    assert (network.n_actions, network.heads, tuple(network.hidden)) == (10, 2, (16, 32))
+    assert runspec.static_of(cfg) != runspec.static_of(EASY)  # a program of its own
+
+
+@pytest.mark.slow
+def test_act__greedy_factorised_actions_move_both_robots_by_their_heads_best_moves():
+    cfg = config.apply_overrides(STEPPED, ["dqn.learner=vdn", "dqn.eps_start=0", "dqn.eps_end=0"])
+    trainer = train.make_train(cfg)
+    spec = runspec.make_spec(cfg)
+    state = trainer.init(jax.random.PRNGKey(4), spec)
+    program = trainer.step.args[0]
+    env_params = train.stage_env(spec, jnp.int32(0))
+    keys = jax.random.split(jax.random.PRNGKey(5), 2)[:, None]
+    act = jax.jit(lambda s, p, e, b, k1, k2: train.act(program, s, p, e, b, k1, k2))
+    acted = act(state, spec, env_params, spec.episodes[0], keys[0], keys[1])
+    chex.assert_shape(acted.q, (1, 10))
+    best = jnp.argmax(acted.q[0].reshape(2, 5), axis=-1)
+    assert int(acted.actions[0]) == 5 * int(best[0]) + int(best[1])
+    moved = np.clip(np.asarray(acted.cells[0]) + env.MOVES[np.asarray(best)], 0, 14)
+    np.testing.assert_array_equal(acted.final_cells[0], moved)
+
+
+@pytest.mark.parametrize("learner", ["iql", "vdn"])
+def test_factored_td_loss__joint_action_splits_into_robot_one_then_robot_two(learner):
+    cfg = config.apply_overrides(EASY, [f"dqn.learner={learner}"])
+    trainer = train.make_train(cfg)
+    spec = runspec.make_spec(cfg)
+    params = trainer.init(jax.random.PRNGKey(0), spec).params
+    cells = jnp.asarray(spec.start[0])[None]
+    batch = buffer.to_transition(
+        cells, jnp.array([5 * 1 + 3]), jnp.array([2.0]), cells, jnp.array([False])
+    )
+    env_params = train.stage_env(spec, jnp.int32(0))
+    loss = lambda p: train.factored_td_loss(
+        learner, trainer.network, trainer.network, p, params, batch, env_params
+    )
+    bias_grad = np.asarray(jax.grad(loss)(params)["params"]["Dense_2"]["bias"])
+    assert set(np.flatnonzero(bias_grad)) == {1, 5 + 3}  # robot 1 moved 1, robot 2 moved 3
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("learner", ["iql", "vdn"])
+def test_train__factorised_learner_runs_a_whole_stage_and_learns(learner):
+    cfg = config.apply_overrides(EASY, [f"dqn.learner={learner}"])
+    trainer = train.make_train(cfg)
+    spec = runspec.make_spec(cfg)
+    first = trainer.init(jax.random.PRNGKey(0), spec)
+    state = jax.jit(trainer.train)(jax.random.PRNGKey(0), spec)
+    metrics = train.metrics_dict(np.asarray(state.metrics))
+    assert int(state.episodes) == 20 and int(state.total_updates) > 0
+    assert np.isfinite(metrics["mean_max_q"]).all() and int(state.failed_episode) == -1
+    assert not trees_equal(first.params, state.params)
+    # The buffer's counters are cleared when the run ends, its data stays.
+    written = min(int(state.env_steps), cfg.dqn.capacity)
+    actions = np.asarray(state.buffer.data.action[:written]).astype(int)
+    both_move = (actions // 5 != 4) & (actions % 5 != 4)
+    assert both_move.mean() > 0.3  # both robots at once, unlike the reduced action set
