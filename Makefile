@@ -4,9 +4,11 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 BENCH_STAMP := $(VENV)/.bench-installed
+EXTRAS_STAMP := $(VENV)/.extras-installed
+ADAPTER_TESTS := tests/test_compat.py tests/test_compat_pettingzoo.py tests/test_compat_jaxmarl.py
 
 .PHONY: install test test-all lint sweep quick figures bench clean
-.PHONY: bench-install
+.PHONY: bench-install extras test-adapters
 
 install: $(STAMP)
 
@@ -16,13 +18,27 @@ $(STAMP): requirements.lock pyproject.toml
 	$(BIN)/pip install --quiet --disable-pip-version-check --no-deps -e .
 	touch $(STAMP)
 
-# The fast tier: every test but the slow end-to-end ones (marked `slow`).
+# The optional extras of carryjax/compat/ (PettingZoo, JaxMARL, Gymnasium, gymnax) go into
+# the same .venv: they pin nothing that conflicts with requirements.lock.
+extras: $(EXTRAS_STAMP)
+
+$(EXTRAS_STAMP): $(STAMP) requirements-extras.lock
+	$(BIN)/pip install --quiet --disable-pip-version-check -r requirements.lock -r requirements-extras.lock
+	touch $(EXTRAS_STAMP)
+
+# The fast tier: every test but the slow end-to-end ones (marked `slow`). Without the
+# extras installed, the adapter tests skip.
 test: $(STAMP)
 	$(BIN)/python -m pytest -q -m "not slow"
 
-# The whole suite, the slow end-to-end tests included.
-test-all: $(STAMP)
+# The whole suite, the slow end-to-end tests and the adapter tests (extras) included.
+test-all: $(EXTRAS_STAMP)
 	$(BIN)/python -m pytest -q
+
+# The adapters against the third-party checks (PettingZoo's parallel_api_test, Gymnasium's
+# check_env, JaxMARL's wrappers), each test named as it passes.
+test-adapters: $(EXTRAS_STAMP)
+	$(BIN)/python -m pytest -v $(ADAPTER_TESTS)
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -4,10 +4,15 @@
   libraries such as rejax; ``LegacyCarryEnv`` has the pre-1.0 five-value ``step``.
 - ``carryjax.compat.gymnasium``: a Gymnasium ``Env`` (numpy, one episode), registered as
   ``CarryJax-Easy-v0`` and ``CarryJax-Hard-v0`` when the module is imported.
+- ``carryjax.compat.pettingzoo``: a PettingZoo ``ParallelEnv``, the two robots as two
+  agents of 5 moves each (numpy, one episode).
+- ``carryjax.compat.jaxmarl``: a JaxMARL ``MultiAgentEnv``, the same two agents in JAX
+  (vmappable, jittable; JaxMARL's wrappers run on it).
 
-Neither gymnax nor gymnasium is a dependency of carryjax: each is imported only by its
-own adapter module, so ``import carryjax`` never needs them. Install them from
-``requirements-bench.lock`` (``make bench`` does).
+None of these libraries is a dependency of carryjax: each is imported only by its own
+adapter module, so ``import carryjax`` never needs them. Install them from
+``requirements-extras.lock`` (``make extras``; ``make bench`` installs gymnax and
+gymnasium too).
 """
 
 from __future__ import annotations

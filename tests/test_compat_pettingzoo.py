@@ -1,0 +1,54 @@
+"""Tests for ``carryjax.compat.pettingzoo``: PettingZoo's own ``parallel_api_test`` and the
+numbers of carryjax's env (skipped when pettingzoo, an optional extra, is not installed)."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+pytest.importorskip("pettingzoo")
+
+from pettingzoo.test import parallel_api_test  # noqa: E402
+
+from carryjax import env  # noqa: E402
+from carryjax.compat.pettingzoo import AGENTS, CarryParallelEnv  # noqa: E402
+
+
+@pytest.mark.parametrize(("task", "max_steps"), [("easy", 40), ("hard", None)])
+def test_parallel_env__passes_pettingzoos_parallel_api_test(task, max_steps, capsys):
+    overrides = {} if max_steps is None else {"max_steps": max_steps}
+    parallel_api_test(CarryParallelEnv(task, **overrides), num_cycles=200)
+    assert "Passed Parallel API test" in capsys.readouterr().out
+
+
+def test_parallel_env__joint_step_team_reward_and_carryjax_numbers():
+    adapter = CarryParallelEnv("hard", max_steps=3, slip=0.1)
+    obs, infos = adapter.reset(seed=0)
+    assert set(obs) == set(infos) == set(AGENTS) and adapter.agents == list(AGENTS)
+    params = jax.device_put(env.make_task("hard", max_steps=3, slip=0.1))
+    step = jax.jit(env.step)
+    key = jax.random.PRNGKey(0)  # the Gymnasium adapter's stream: one split a step
+    _, state = env.reset(key, params)
+    for moves in ((3, 0), (1, 4), (2, 2)):
+        obs, rewards, terms, truncs, infos = adapter.step(dict(zip(AGENTS, moves, strict=True)))
+        key, step_key = jax.random.split(key)
+        ref_obs, state, reward, term, trunc, _ = step(
+            step_key, state, jnp.int32(5 * moves[0] + moves[1]), params
+        )
+        for agent in AGENTS:
+            np.testing.assert_array_equal(obs[agent], ref_obs)
+            assert rewards[agent] == float(reward)  # the team reward to both
+            assert terms[agent] == bool(term) and truncs[agent] == bool(trunc)
+        np.testing.assert_array_equal(adapter.state(), ref_obs)
+    assert truncs["robot_1"] and adapter.agents == []  # the task's own step limit
+    with pytest.raises(RuntimeError, match="reset"):
+        adapter.step(dict.fromkeys(AGENTS, 0))
+    assert adapter.action_space("robot_2").n == 5
+    assert adapter.observation_space("robot_1").shape == (10,)
+
+
+def test_parallel_env__rejects_the_reduced_action_set():
+    with pytest.raises(ValueError, match="action_set"):
+        CarryParallelEnv("easy", action_set="reduced")
