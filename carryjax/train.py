@@ -270,22 +270,13 @@ def factored_td_loss(
 ) -> jax.Array:
     """`[]` the IQL or VDN loss of a minibatch (``dqn.squared_factored_loss``): the
     stored joint actions split into the robots' moves, the values into their heads."""
-    observe = jax.vmap(env.observation, (0, None))
-    heads = network.heads
-    q_tm1 = network.apply(params, observe(batch.cells.astype(jnp.int32), env_params))
-    q_t = target_network.apply(
-        target_params, observe(batch.next_cells.astype(jnp.int32), env_params)
-    )
+    observe = lambda c: jax.vmap(env.observation, (0, None))(c.astype(jnp.int32), env_params)
+    q_tm1 = networks.split_heads(network.apply(params, observe(batch.cells)), network.heads)
+    q_t = target_network.apply(target_params, observe(batch.next_cells))
     moves = jax.vmap(env.action_moves, (0, None))(batch.action.astype(jnp.int32), "joint")
     discount_t = jnp.where(batch.terminated, 0.0, env_params.discount)
-    return dqn.squared_factored_loss(
-        learner,
-        networks.split_heads(q_tm1, heads),
-        moves,
-        batch.reward,
-        discount_t,
-        networks.split_heads(q_t, heads),
-    )
+    q_t = networks.split_heads(q_t, network.heads)
+    return dqn.squared_factored_loss(learner, q_tm1, moves, batch.reward, discount_t, q_t)
 
 
 def estimated_value(program: Program, q: jax.Array) -> jax.Array:
