@@ -244,6 +244,7 @@ def test_train_config__asdict_is_unchanged():
             "eps_end": 0.1,
             "eps_fraction": 0.1,
             "sampling": "random",
+            "learner": "central",
         },
         "easy": {
             "start": ((2.0, 5.0), (3.0, 6.0)),

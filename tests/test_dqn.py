@@ -374,26 +374,26 @@ def test_q_network__a_runs_gradient_has_the_same_bits_at_every_vmap_size():
 
 # ----------------------------------------------------- factorised learners (IQL, VDN)
 
-Q_TM1 = jnp.array([[1.0, 2.0, 3.0, 4.0, 5.0], [10.0, 20.0, 30.0, 40.0, 50.0]])
-Q_T = jnp.array([[0.0, 7.0, 1.0, 1.0, 1.0], [3.0, 0.0, 0.0, 0.0, 2.0]])
-A_TM1 = jnp.array([1, 3])
+HEADS_TM1 = jnp.array([[1.0, 2.0, 3.0, 4.0, 5.0], [10.0, 20.0, 30.0, 40.0, 50.0]])
+HEADS_T = jnp.array([[0.0, 7.0, 1.0, 1.0, 1.0], [3.0, 0.0, 0.0, 0.0, 2.0]])
+MOVES_TM1 = jnp.array([1, 3])
 
 
 def test_iql_td__each_robot_its_own_target_on_the_team_reward():
-    td = dqn.iql_td(Q_TM1, A_TM1, jnp.float32(1.0), jnp.float32(0.5), Q_T)
+    td = dqn.iql_td(HEADS_TM1, MOVES_TM1, jnp.float32(1.0), jnp.float32(0.5), HEADS_T)
     np.testing.assert_allclose(td, [1.0 + 0.5 * 7.0 - 2.0, 1.0 + 0.5 * 3.0 - 40.0])
 
 
 def test_vdn_td__target_on_the_sum_of_the_per_robot_maxima():
-    td = dqn.vdn_td(Q_TM1, A_TM1, jnp.float32(1.0), jnp.float32(0.5), Q_T)
+    td = dqn.vdn_td(HEADS_TM1, MOVES_TM1, jnp.float32(1.0), jnp.float32(0.5), HEADS_T)
     np.testing.assert_allclose(td, 1.0 + 0.5 * (7.0 + 3.0) - (2.0 + 40.0))
-    terminal = dqn.vdn_td(Q_TM1, A_TM1, jnp.float32(1.0), jnp.float32(0.0), Q_T)
+    terminal = dqn.vdn_td(HEADS_TM1, MOVES_TM1, jnp.float32(1.0), jnp.float32(0.0), HEADS_T)
     np.testing.assert_allclose(terminal, 1.0 - 42.0)
 
 
 def test_squared_factored_loss__vdn_mean_square_and_iql_sum_over_robots():
     batch = lambda x: jnp.stack([x, x])
-    args = (batch(Q_TM1), batch(A_TM1), jnp.ones(2), jnp.full(2, 0.5), batch(Q_T))
+    args = (batch(HEADS_TM1), batch(MOVES_TM1), jnp.ones(2), jnp.full(2, 0.5), batch(HEADS_T))
     vdn = dqn.squared_factored_loss("vdn", *args)
     iql = dqn.squared_factored_loss("iql", *args)
     np.testing.assert_allclose(vdn, (1.0 + 5.0 - 42.0) ** 2)
@@ -403,27 +403,28 @@ def test_squared_factored_loss__vdn_mean_square_and_iql_sum_over_robots():
 
 
 def test_squared_factored_loss__gradient_only_at_the_taken_moves_and_not_the_target():
-    args = (jnp.ones(1), jnp.full(1, 0.5), Q_T[None])
-    grad = jax.grad(lambda q: dqn.squared_factored_loss("vdn", q, A_TM1[None], *args))(Q_TM1[None])
+    args = (jnp.ones(1), jnp.full(1, 0.5), HEADS_T[None])
+    loss = lambda q: dqn.squared_factored_loss("vdn", q, MOVES_TM1[None], *args)
+    grad = jax.grad(loss)(HEADS_TM1[None])
     mask = np.zeros((1, 2, 5), bool)
     mask[0, 0, 1] = mask[0, 1, 3] = True
     assert np.all(grad[mask] != 0) and np.all(grad[~mask] == 0)
     grad_t = jax.grad(
-        lambda q: dqn.squared_factored_loss("iql", Q_TM1[None], A_TM1[None], *args[:2], q)
-    )(Q_T[None])
+        lambda q: dqn.squared_factored_loss("iql", HEADS_TM1[None], MOVES_TM1[None], *args[:2], q)
+    )(HEADS_T[None])
     assert np.all(grad_t == 0)
 
 
 def test_factored_max_q__vdn_sums_and_iql_averages_the_robots_maxima():
-    np.testing.assert_allclose(dqn.factored_max_q("vdn", Q_T), 10.0)
-    np.testing.assert_allclose(dqn.factored_max_q("iql", Q_T), 5.0)
+    np.testing.assert_allclose(dqn.factored_max_q("vdn", HEADS_T), 10.0)
+    np.testing.assert_allclose(dqn.factored_max_q("iql", HEADS_T), 5.0)
 
 
 def test_epsilon_greedy_heads__greedy_at_zero_and_each_robot_uniform_at_one():
     key = jax.random.PRNGKey(3)
-    np.testing.assert_array_equal(dqn.epsilon_greedy_heads(key, Q_T, jnp.float32(0.0)), [1, 0])
+    np.testing.assert_array_equal(dqn.epsilon_greedy_heads(key, HEADS_T, jnp.float32(0.0)), [1, 0])
     keys = jax.random.split(key, 4000)
-    moves = jax.vmap(dqn.epsilon_greedy_heads, (0, None, None))(keys, Q_T, jnp.float32(1.0))
+    moves = jax.vmap(dqn.epsilon_greedy_heads, (0, None, None))(keys, HEADS_T, jnp.float32(1.0))
     chex.assert_shape(moves, (4000, 2))
     for robot in range(2):
         counts = np.bincount(np.asarray(moves[:, robot]), minlength=5)
