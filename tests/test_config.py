@@ -77,6 +77,10 @@ BAD_OVERRIDES = [
     pytest.param(["easy.episodes=0"], "easy.episodes", ">= 1", id="zero-episodes"),
     pytest.param(["hard.max_steps=0"], "hard.max_steps", ">= 1", id="zero-max-steps"),
     pytest.param(["easy.target_period=0"], "easy.target_period", ">= 1", id="zero-period"),
+    pytest.param(["dqn.learner=qmix"], "dqn.learner", "one of", id="unknown-learner"),
+    pytest.param(
+        ["dqn.learner=vdn", "env.action_set=reduced"], "dqn.learner", "joint", id="vdn-reduced"
+    ),
 ]
 
 
@@ -240,6 +244,7 @@ def test_train_config__asdict_is_unchanged():
             "eps_end": 0.1,
             "eps_fraction": 0.1,
             "sampling": "random",
+            "learner": "central",
         },
         "easy": {
             "start": ((2.0, 5.0), (3.0, 6.0)),
