@@ -36,7 +36,7 @@ class Transition(NamedTuple):
     action: jax.Array  # () int8 action index (< 128)
     reward: jax.Array  # () float32
     next_cells: jax.Array  # (2, 2) int8 cells after the step (the final cells when it ended)
-    terminated: jax.Array  # () bool success: the TD target does not bootstrap
+    terminated: jax.Array  # () bool success or failure: the TD target does not bootstrap
 
 
 class BufferState(NamedTuple):
@@ -54,7 +54,7 @@ class Buffer(NamedTuple):
     """Pure functions over a ``BufferState``, built by ``make_buffer``."""
 
     init: Callable[[], BufferState]
-    add: Callable[[BufferState, Transition], BufferState]
+    add: Callable[..., BufferState]  # (state, batch, success=None)
     sample: Callable[[BufferState, chex.PRNGKey, jax.Array], Transition]
     can_sample: Callable[[BufferState], jax.Array]
 
@@ -98,7 +98,8 @@ def to_transition(
       action: `[...]` integer action index.
       reward: `[...]` reward.
       next_cells: `[..., 2, 2]` integer cells after the step.
-      terminated: `[...]` success flag (truncation is not termination).
+      terminated: `[...]` termination flag, a success or a failure (truncation is not
+        termination).
 
     Returns:
       A ``Transition`` with the same leading dims `[...]`: int8 cells and action,
@@ -197,17 +198,20 @@ def make_buffer(
             success_pos=zero,
         )
 
-    def add(state: BufferState, batch: Transition) -> BufferState:
+    def add(state: BufferState, batch: Transition, success: jax.Array | None = None) -> BufferState:
         """Writes a batch of transitions into the ring and copies its successes.
 
         Args:
           state: the buffer (no run axis; vmap for runs).
           batch: a ``Transition`` with leaves `[B, ...]`, ``1 <= B <= capacity``, in
             the storage dtypes (see ``to_transition``).
+          success: `[B]` bool, the rows for the success ring; default
+            ``batch.terminated`` (pass it where a termination may be a failure, which
+            is terminal for the TD target but no success).
 
         Returns:
-          The new state: rows at ``(pos + arange(B)) % capacity``; every row with
-          ``terminated`` also appended to the success ring, in batch order.
+          The new state: rows at ``(pos + arange(B)) % capacity``; every success row
+          also appended to the success ring, in batch order.
 
         Raises:
           AssertionError: (chex) a leaf's shape or dtype does not match ``Transition``.
@@ -240,7 +244,8 @@ def make_buffer(
         # Each success's rank among this batch's successes gives its slot; with more
         # successes than slots only the last success_capacity are written, so no two
         # writes share a slot. Every other row goes out of bounds and is dropped.
-        term = batch.terminated
+        term = batch.terminated if success is None else success
+        chex.assert_shape(term, (n_rows,))
         n_success = jnp.sum(term, dtype=jnp.int32)
         rank = jnp.cumsum(term, dtype=jnp.int32) - 1
         keep = term & (rank >= n_success - success_capacity)

@@ -37,6 +37,10 @@ class StageConfig:
     episodes: int
     max_steps: int
     target_period: int  # updates between hard target-network copies
+    # A named task (env.TASKS), or "" for none: it fixes the stage's start, step limit,
+    # start distribution and its EnvConfig overrides (over the run's env), and then
+    # ``start`` and ``max_steps`` above are not used.
+    task: str = ""
 
 
 EASY = StageConfig(
@@ -100,8 +104,17 @@ class TrainConfig:
 
 
 def env_params(env_cfg: EnvConfig, stage: StageConfig) -> env.EnvParams:
-    """``EnvParams`` for one stage of a run."""
+    """``EnvParams`` for one stage of a run: its named task's, if it names one, over
+    ``env_cfg`` (the start fixed; ``runspec.make_spec`` adds a start distribution)."""
+    if stage.task:
+        task = env.TASKS[stage.task]
+        return env.EnvParams.from_config(task.config(env_cfg), task.start, task.max_steps)
     return env.EnvParams.from_config(env_cfg, stage.start, stage.max_steps)
+
+
+def stage_env_config(env_cfg: EnvConfig, stage: StageConfig) -> EnvConfig:
+    """The ``EnvConfig`` of one stage: ``env_cfg`` with its named task's overrides."""
+    return env.TASKS[stage.task].config(env_cfg) if stage.task else env_cfg
 
 
 # ------------------------------------------------------------------------ overrides
@@ -264,6 +277,11 @@ def _check(config: TrainConfig) -> None:
     need(e.obstacle_radius >= 0, "env.obstacle_radius", "must be >= 0")
     for stage_name in ("easy", "hard"):
         s = getattr(config, stage_name)
+        need(
+            not s.task or s.task in env.TASKS,
+            f"{stage_name}.task",
+            f"{s.task!r} is unknown; choose one of {sorted(env.TASKS)}",
+        )
         need(s.episodes >= 1, f"{stage_name}.episodes", f"must be >= 1, got {s.episodes}")
         need(s.max_steps >= 1, f"{stage_name}.max_steps", f"must be >= 1, got {s.max_steps}")
         need(s.target_period >= 1, f"{stage_name}.target_period", "must be >= 1")
@@ -278,6 +296,27 @@ def _check(config: TrainConfig) -> None:
             raise ConfigError(
                 f"{_key(name, stage_name)}: {_keys_in(message, stage_name)}"
             ) from None
+
+    _check_stage_envs(config)
+
+
+def _check_stage_envs(config: TrainConfig) -> None:
+    """The stages of a run share one environment (one V*, one program): only the start,
+    its distribution and the step limit may differ from stage to stage."""
+    stages = {"easy": ["easy"], "hard": ["hard"], "curriculum": ["easy", "hard"]}[config.schedule]
+    first = stage_env_config(config.env, getattr(config, stages[0]))
+    for name in stages[1:]:
+        other = stage_env_config(config.env, getattr(config, name))
+        if other != first:
+            differ = [
+                f.name
+                for f in dataclasses.fields(first)
+                if getattr(first, f.name) != getattr(other, f.name)
+            ]
+            raise ConfigError(
+                f"{name}.task: the stages of a run must share one env; "
+                f"{stages[0]}'s and {name}'s differ in {', '.join(differ)}"
+            )
 
 
 _check_once = functools.lru_cache(maxsize=1024)(_check)

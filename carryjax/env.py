@@ -15,9 +15,18 @@ midpoint ``c1 + c2`` against the doubled target ``2 * target``.
     obs, state, reward, terminated, truncated, info = env.step(key, state, action, params)
 
 ``EnvParams`` is passed, never stored, so a curriculum is just another ``EnvParams``.
-The task's defaults live once, in ``EnvConfig`` (map units); the paper's named tasks
-(start and step limit) in ``TASKS``; ``check_start`` and ``valid_start`` say whether a
-start makes sense, for a config's validation and for measuring a policy from every state.
+The task's defaults live once, in ``EnvConfig`` (map units); the named tasks (the
+paper's two, and a family of harder ones: each its ``EnvConfig`` overrides, start, step
+limit and start distribution) in ``TASKS``; ``check_start`` and ``valid_start`` say
+whether a start makes sense, for a config's validation and for measuring a policy from
+every state.
+
+A carry that can fail (``EnvConfig.fail``, off for the paper's tasks): the object drops
+and the episode terminates as a failure, with reward ``-failure_penalty``, when the
+robots end a step beyond the separation limit, a robot on an obstacle, or the object
+(the segment between the robots, thickened by ``object_radius``) over an obstacle.
+A start distribution (``EnvParams.start_table``) makes ``reset`` draw the start; with
+none, the start is fixed and ``reset`` draws nothing.
 """
 
 from __future__ import annotations
@@ -25,8 +34,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Sequence
-from fractions import Fraction
-from typing import Any, NamedTuple
+from typing import Any
 
 import chex
 import jax
@@ -34,7 +42,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from carryjax import rng
+from carryjax import rng, tasks
+from carryjax.tasks import TASKS, EnvConfig  # their home is tasks: env.TASKS, env.EnvConfig
 
 # Moves in cell units, paper order: UP, DOWN, LEFT, RIGHT, STOP.
 # numpy, not jnp: importing carryjax must not start a JAX backend before XLA_FLAGS is set.
@@ -45,68 +54,9 @@ ACTION_SETS = ("joint", "reduced")
 BOUNDS = ("clamp", "penalty")
 
 
-@dataclasses.dataclass(frozen=True)
-class EnvConfig:
-    """The task's geometry, rewards and modes in map units: every default is SPEC.md's.
-
-    ``EnvParams.from_config`` turns it, with a start and a step limit, into the lattice
-    parameters the pure functions take.
-    """
-
-    width: float = 7.0
-    height: float = 7.0
-    cell: float = 0.5  # lattice spacing = velocity x dt
-    target: tuple[float, float] = (6.0, 6.0)
-    obstacles: tuple[tuple[float, float], ...] = ((4.0, 5.0), (3.0, 3.0))
-    reach_radius: float = 0.5
-    max_separation: float = 2.0
-    obstacle_radius: float = 0.5
-    success_reward: float = 1000.0
-    shaping_scale: float = 100.0
-    separation_scale: float = 2.0
-    obstacle_penalty: float = 1.0
-    out_of_map_penalty: float = 50.0
-    slip: float = 0.0  # probability the executed action is uniform
-    discount: float = 0.98
-    bounds: str = "clamp"  # static: "clamp" | "penalty"
-    action_set: str = "joint"  # static: "joint" (25) | "reduced" (10)
-    scale_obs: bool = True  # static: positions divided by the map size
-
-
-class Task(NamedTuple):
-    """A named task's start and step limit (paper Sec. IV-D)."""
-
-    start: tuple[tuple[float, float], tuple[float, float]]  # robot positions, map units
-    max_steps: int
-
-
-TASKS: dict[str, Task] = {
-    "easy": Task(start=((2.0, 5.0), (3.0, 6.0)), max_steps=2_000),
-    "hard": Task(start=((2.0, 4.0), (2.0, 5.0)), max_steps=10_000),
-}
-
-
 def num_actions(action_set: str) -> int:
     """25 joint actions (``5 * a1 + a2``) or 10 reduced ones (one robot moves a step)."""
     return N_MOVES * N_MOVES if action_set == "joint" else 2 * N_MOVES
-
-
-def _to_cells(value: float, cell: float, what: str) -> int:
-    """Exact conversion of a map coordinate to a lattice index, or a clear error."""
-    ratio = Fraction(repr(float(value))) / Fraction(repr(float(cell)))
-    if ratio.denominator != 1:
-        raise ValueError(f"{what}={value} is not on the lattice of spacing cell={cell}")
-    return int(ratio)
-
-
-def _squared_threshold(radius: float, cell: float, scale: int = 1) -> int:
-    """Largest integer ``q`` with ``q <= (scale * radius / cell) ** 2``, exactly.
-
-    ``dist2 <= q`` for an integer ``dist2`` is then the same test as
-    ``sqrt(dist2) <= scale * radius / cell`` on the reals, with no float comparison.
-    """
-    ratio = Fraction(repr(float(radius))) * scale / Fraction(repr(float(cell)))
-    return math.floor(ratio * ratio)
 
 
 @struct.dataclass
@@ -145,6 +95,15 @@ class EnvParams:
     slip: jax.Array | float  # () probability the executed action is uniform
     discount: jax.Array | float
     max_steps: jax.Array | int
+    # a carry that can fail; the object test |o - segment|^2 <= num / den (cells^2)
+    fail: bool = struct.field(pytree_node=False, default=False)
+    failure_penalty: jax.Array | float = 100.0
+    object_num: jax.Array | int = 1  # ((obstacle_radius + object_radius) / cell)^2 = num / den
+    object_den: jax.Array | int = 1
+    # a start distribution: None, the fixed ``start``; else draws from the first
+    # ``n_start_table`` entries of ``start_table`` `(M,)` int32 flat lattice indices
+    start_table: jax.Array | None = None
+    n_start_table: jax.Array | int | None = None
 
     @property
     def n_actions(self) -> int:
@@ -167,8 +126,9 @@ class EnvParams:
         """Parameters of a named task with ``EnvConfig`` fields overridden.
 
         Args:
-          task: "easy" or "hard" (default "easy") fills ``start`` and ``max_steps`` from
-            ``TASKS``; an explicit ``start`` or ``max_steps`` wins over the task's.
+          task: a name in ``TASKS`` (default "easy") fills ``start``, ``max_steps`` and
+            its ``EnvConfig`` overrides; an explicit argument wins over the task's. The
+            start is fixed: ``optimal.with_starts`` adds a task's start distribution.
           start: ``((x1, y1), (x2, y2))`` robot positions in map units, on the lattice.
           **fields: ``EnvConfig`` fields (map units; see SPEC.md), e.g. ``slip=0.1``.
 
@@ -176,10 +136,10 @@ class EnvParams:
           TypeError: a field is not one of ``EnvConfig``'s.
           ValueError: as ``from_config``, or the task is unknown.
         """
-        config = EnvConfig(**fields)
         if task is not None and task not in TASKS:
             raise ValueError(f"task={task!r} is unknown; choose one of {sorted(TASKS)}")
         named = TASKS[task or "easy"]
+        config = dataclasses.replace(named.config(), **fields)
         return cls.from_config(
             config,
             named.start if start is None else start,
@@ -215,14 +175,14 @@ class EnvParams:
             raise ValueError(f"discount={c.discount} must be in [0, 1)")
         if int(max_steps) < 1:
             raise ValueError(f"max_steps={max_steps} must be >= 1")
-        nx = _to_cells(c.width, c.cell, "width") + 1
-        ny = _to_cells(c.height, c.cell, "height") + 1
+        nx = tasks.lattice_index(c.width, c.cell, "width") + 1
+        ny = tasks.lattice_index(c.height, c.cell, "height") + 1
 
         def to_cell(point: Sequence[float], what: str) -> list[int]:
             if len(point) != 2:
                 raise ValueError(f"{what}={tuple(point)} must be an (x, y) pair")
-            cx = _to_cells(point[0], c.cell, f"{what}.x")
-            cy = _to_cells(point[1], c.cell, f"{what}.y")
+            cx = tasks.lattice_index(point[0], c.cell, f"{what}.x")
+            cy = tasks.lattice_index(point[1], c.cell, f"{what}.y")
             if not (0 <= cx < nx and 0 <= cy < ny):
                 raise ValueError(f"{what}={tuple(point)} is off the {c.width}x{c.height} map")
             return [cx, cy]
@@ -231,6 +191,7 @@ class EnvParams:
             raise ValueError(f"start={start} must hold two robots' (x, y)")
         if len(c.obstacles) < 1:
             raise ValueError("obstacles must hold at least one (x, y)")
+        reach2 = tasks.object_reach2(c, nx, ny)
         return cls(
             nx=nx,
             ny=ny,
@@ -245,9 +206,9 @@ class EnvParams:
                 [to_cell(o, f"obstacles[{i}]") for i, o in enumerate(c.obstacles)], jnp.int32
             ),
             start=jnp.array([to_cell(s, f"start[{i}]") for i, s in enumerate(start)], jnp.int32),
-            reach_q=_squared_threshold(c.reach_radius, c.cell, scale=2),
-            sep_q=_squared_threshold(c.max_separation, c.cell),
-            obstacle_q=_squared_threshold(c.obstacle_radius, c.cell),
+            reach_q=tasks.squared_threshold(c.reach_radius, c.cell, scale=2),
+            sep_q=tasks.squared_threshold(c.max_separation, c.cell),
+            obstacle_q=tasks.squared_threshold(c.obstacle_radius, c.cell),
             reach_radius=float(c.reach_radius),
             success_reward=float(c.success_reward),
             shaping_scale=float(c.shaping_scale),
@@ -257,6 +218,10 @@ class EnvParams:
             slip=float(c.slip),
             discount=float(c.discount),
             max_steps=int(max_steps),
+            fail=bool(c.fail),
+            failure_penalty=float(c.failure_penalty),
+            object_num=reach2.numerator,
+            object_den=reach2.denominator,
         )
 
 
@@ -350,6 +315,49 @@ def on_obstacle(cells: jax.Array, params: EnvParams) -> jax.Array:
     return jnp.any(jnp.sum(delta * delta, axis=-1) <= params.obstacle_q)
 
 
+def object_over_obstacle(cells: jax.Array, params: EnvParams) -> jax.Array:
+    """`[]` bool: the carried object, the segment between the robots thickened by the
+    object radius, overlaps some obstacle's disc (exact, on integers).
+
+    The squared distance of obstacle ``o`` to the segment ``c1 + t (c2 - c1)``,
+    ``t in [0, 1]``, is ``|w|^2 - (w.d)^2 / |d|^2`` (``w = o - c1``, ``d = c2 - c1``)
+    where the foot of the perpendicular lies on it, else the nearer end's; each is
+    compared with ``num / den`` after multiplying through by ``den * |d|^2``.
+    """
+    c1, c2 = cells[0], cells[1]
+    d = c2 - c1  # (2,)
+    w = params.obstacles - c1  # (K, 2)
+    dd = jnp.sum(d * d)
+    wd = w @ d  # (K,)
+    w2 = jnp.sum(w * w, axis=-1)
+    v = params.obstacles - c2
+    v2 = jnp.sum(v * v, axis=-1)
+    num, den = params.object_num, params.object_den
+    near_end = jnp.where(wd <= 0, w2, v2) * den <= num
+    inside = (wd > 0) & (wd < dd) & ((w2 * dd - wd * wd) * den <= num * dd)
+    return jnp.any(near_end | inside)
+
+
+def is_failure(cells: jax.Array, params: EnvParams) -> jax.Array:
+    """`[]` bool: with ``params.fail``, the object drops at ``cells``: beyond the
+    separation limit, a robot on an obstacle, or the object over one (else False)."""
+    if not params.fail:
+        return jnp.zeros((), jnp.bool_)
+    return (
+        beyond_separation(cells, params)
+        | on_obstacle(cells, params)
+        | object_over_obstacle(cells, params)
+    )
+
+
+def is_terminal(cells: jax.Array, params: EnvParams) -> jax.Array:
+    """`[]` bool: an episode ends at ``cells`` (a success, or a failure when the carry can
+    fail); the solver gives these states the value 0."""
+    if not params.fail:
+        return is_success(cells, params)
+    return is_success(cells, params) | is_failure(cells, params)
+
+
 def _obstacle_penalty(next_cells: jax.Array, params: EnvParams) -> jax.Array:
     return jnp.where(on_obstacle(next_cells, params), -params.obstacle_penalty, 0.0)
 
@@ -365,7 +373,8 @@ def reward_terms(cells: jax.Array, next_cells: jax.Array, params: EnvParams) -> 
     """The reward's parts for a move ``cells -> next_cells`` (all `[]` float32).
 
     On success the reward is exactly ``success_reward`` and nothing else, so the other
-    terms are reported as computed but ``reward`` ignores them.
+    terms are reported as computed but ``reward`` ignores them; on a failure (with
+    ``params.fail``; it wins over a success) the reward is exactly ``-failure_penalty``.
     """
     terms = {
         "shaping": _shaping(cells, next_cells, params),
@@ -377,6 +386,13 @@ def reward_terms(cells: jax.Array, next_cells: jax.Array, params: EnvParams) -> 
     shaped = terms["shaping"] + terms["separation"] + terms["obstacle"] + terms["out_of_map"]
     terms["success"] = success
     terms["reward"] = jnp.where(success, params.success_reward, shaped).astype(jnp.float32)
+    if params.fail:
+        failure = is_failure(next_cells, params)
+        terms["failure"] = failure
+        terms["success"] = success & ~failure
+        terms["reward"] = jnp.where(failure, -params.failure_penalty, terms["reward"]).astype(
+            jnp.float32
+        )
     return terms
 
 
@@ -392,13 +408,16 @@ def transition(
       action: `[]` int executed action index.
 
     Returns:
-      next_cells `[2, 2]` int32, reward `[]` float32, terminated `[]` bool.
+      next_cells `[2, 2]` int32, reward `[]` float32, terminated `[]` bool (a success,
+      or with ``params.fail`` a failure: tell them apart with ``is_failure``).
     """
     chex.assert_shape(cells, (2, 2))
     moves = jnp.asarray(MOVES)[action_moves(action, params.action_set)]  # (2, 2)
     lo, hi = _clip_box(params)
     next_cells = jnp.clip(cells + moves, lo, hi)
     terms = reward_terms(cells, next_cells, params)
+    if params.fail:
+        return next_cells, terms["reward"], terms["success"] | terms["failure"]
     return next_cells, terms["reward"], terms["success"]
 
 
@@ -407,13 +426,17 @@ def transition(
 
 def valid_start(cells: jax.Array, params: EnvParams) -> jax.Array:
     """`[]` bool: whether ``cells`` count as a start when a policy is measured from every
-    state: no obstacle or separation penalty there, and not already a success.
+    state: no robot on an obstacle, within the separation limit, not already a success,
+    and (when the carry can fail) the object not over an obstacle.
 
     Args:
       cells: `[2, 2]` int32 lattice cells (vmap it over a batch).
     """
-    terms = reward_terms(cells, cells, params)
-    return (terms["obstacle"] == 0) & (terms["separation"] == 0) & ~terms["success"]
+    valid = ~on_obstacle(cells, params) & ~beyond_separation(cells, params)
+    valid = valid & ~is_success(cells, params)
+    if params.fail:  # nor a failure: the object over an obstacle
+        return valid & ~object_over_obstacle(cells, params)
+    return valid
 
 
 def steps_to_reach(params: EnvParams) -> int:
@@ -490,17 +513,35 @@ def observation_size(params: EnvParams) -> int:
 # ------------------------------------------------------------------------- interface
 
 
+def cells_of_index(index: jax.Array, params: EnvParams) -> jax.Array:
+    """`[..., 2, 2]` int32 cells of flat lattice indices `[...]` (``lattice_shape`` order,
+    the inverse of ``optimal.state_index``)."""
+    index = jnp.asarray(index, jnp.int32)
+    coords = []
+    for n in (params.ny, params.nx, params.ny, params.nx):  # last axis first
+        coords.append(index % n)
+        index = index // n
+    cx1, cy1, cx2, cy2 = coords[::-1]
+    return jnp.stack([jnp.stack([cx1, cy1], -1), jnp.stack([cx2, cy2], -1)], -2)
+
+
 def reset(key: chex.PRNGKey, params: EnvParams) -> tuple[jax.Array, EnvState]:
-    """Start an episode at the task's fixed start cells.
+    """Start an episode: at the fixed start cells, or drawn from the start distribution.
 
     Args:
-      key: unused (the start is fixed); kept for the gymnax signature.
+      key: draws the start uniformly from ``params.start_table``'s first
+        ``n_start_table`` entries; unused (nothing is drawn) for a fixed start.
 
     Returns:
-      obs `[10]` float32 and the initial ``EnvState``.
+      obs `[2 (3 + K)]` float32 and the initial ``EnvState``.
     """
-    del key
-    state = EnvState(cells=jnp.asarray(params.start, jnp.int32), time=jnp.zeros((), jnp.int32))
+    if params.start_table is None:
+        del key
+        cells = jnp.asarray(params.start, jnp.int32)
+    else:
+        i = jax.random.randint(key, (), 0, params.n_start_table)
+        cells = cells_of_index(params.start_table[i], params)
+    state = EnvState(cells=cells, time=jnp.zeros((), jnp.int32))
     return observation(state.cells, params), state
 
 
@@ -526,8 +567,9 @@ def step(
 
     Returns:
       obs `[10]` float32, next state, reward `[]` float32, terminated `[]` bool,
-      truncated `[]` bool (step limit reached without success), info with
-      ``discount`` `[]` (0 on termination, else ``params.discount``).
+      truncated `[]` bool (step limit reached without termination), info with
+      ``discount`` `[]` (0 on termination, else ``params.discount``) and, when the carry
+      can fail, ``failure`` `[]` bool (the termination was a drop).
     """
     executed = _executed_action(key, action, params)
     next_cells, reward, terminated = transition(state.cells, executed, params)
@@ -538,6 +580,8 @@ def step(
         "discount": jnp.where(terminated, 0.0, params.discount).astype(jnp.float32),
         "executed_action": executed,
     }
+    if params.fail:
+        info["failure"] = is_failure(next_cells, params)
     return observation(next_cells, params), next_state, reward, terminated, truncated, info
 
 
@@ -550,10 +594,12 @@ def step_autoreset(
     truncated; the step's own outcome stays in ``info["final_obs"]`` `[10]` and
     ``info["final_state"]``, which a replay buffer needs.
     """
-    # ``reset`` draws nothing (the start is fixed), so the step's key serves both; a
-    # random reset would need a split here.
-    obs, next_state, reward, terminated, truncated, info = step(key, state, action, params)
-    reset_obs, reset_state = reset(key, params)
+    # A fixed start draws nothing, so the step's key serves both; a drawn start splits it.
+    step_key = reset_key = key
+    if params.start_table is not None:
+        step_key, reset_key = jax.random.split(key)
+    obs, next_state, reward, terminated, truncated, info = step(step_key, state, action, params)
+    reset_obs, reset_state = reset(reset_key, params)
     done = terminated | truncated
     info = {**info, "final_obs": obs, "final_state": next_state}
     obs = jnp.where(done, reset_obs, obs)
@@ -562,5 +608,6 @@ def step_autoreset(
 
 
 def make_task(name: str, **overrides: Any) -> EnvParams:
-    """The paper's named task ("easy" or "hard") with optional ``EnvParams.create`` overrides."""
+    """The named task (``TASKS``) with optional ``EnvParams.create`` overrides; the start
+    is the task's fixed one (``optimal.with_starts`` adds its start distribution)."""
     return EnvParams.create(task=name, **overrides)

@@ -62,6 +62,8 @@ class FitResult:
     lane_steps: int  # run-steps computed, masked and idle lanes of busy tiles included
     tile_widths: list[int]  # [chunk] width of the tiles each chunk stepped
     params: Any  # final network parameters, leaves [run, ...]
+    # train.CONSTRAINTS: name -> [run, episode], per-episode counts beside ``metrics``
+    constraints: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
 
 
 # ----------------------------------------------------------------- slots and tiles
@@ -472,6 +474,7 @@ def _gather(
     runs = slots.on_host(
         {
             "metrics": states.metrics,
+            "constraints": states.constraints,
             "failed_episode": states.failed_episode,
             "env_steps": states.env_steps,
             "updates": states.total_updates,
@@ -495,6 +498,7 @@ def _gather(
         lane_steps=int(to_host(states.lane_steps).astype(np.int64).sum()),
         tile_widths=loop.tile_widths,
         params=runs["params"],
+        constraints=train.constraints_dict(runs["constraints"]),
     )
 
 

@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from carryjax import env
+from carryjax import env, tasks
 
 
 class Solution(NamedTuple):
@@ -81,13 +81,22 @@ def lookup(table: jax.Array, cells: jax.Array, params: env.EnvParams) -> jax.Arr
 
 
 def _tabulate(params: env.EnvParams) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
-    """Every (state, action) outcome: next index, reward, terminated `[S, A]`; terminal `[S]`."""
-    cells = all_cells(params)
+    """Every (state, action) outcome: next index, reward, terminated `[S, A]`; terminal `[S]`.
+
+    Tabulated one block of ``ny * nx * ny`` states (one ``cx1``) at a time, so that the
+    intermediates of ``env.transition`` (e.g. every robot against every obstacle) never
+    exist for all states at once: 29 x 29 cells are 707,281 states x 25 actions.
+    """
     actions = jnp.arange(params.n_actions)
     outcome = jax.vmap(jax.vmap(env.transition, (None, 0, None)), (0, None, None))
-    next_cells, reward, terminated = outcome(cells, actions, params)  # (S, A, ...)
-    terminal = jax.vmap(env.is_success, (0, None))(cells, params)
-    return state_index(next_cells, params), reward, terminated, terminal
+
+    def block(cells: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
+        next_cells, reward, terminated = outcome(cells, actions, params)  # (B, A, ...)
+        terminal = jax.vmap(env.is_terminal, (0, None))(cells, params)
+        return state_index(next_cells, params), reward, terminated, terminal
+
+    blocks = all_cells(params).reshape(params.nx, -1, 2, 2)
+    return jax.tree.map(lambda x: x.reshape(-1, *x.shape[2:]), jax.lax.map(block, blocks))
 
 
 def _clamped(params: env.EnvParams) -> env.EnvParams:
@@ -149,10 +158,10 @@ _SOLUTIONS: dict[tuple, Solution] = {}
 
 def _geometry_key(params: env.EnvParams, tol: float, max_iters: int) -> tuple:
     """What ``solve`` depends on: the clamped params' static fields but ``scale_obs``,
-    and the bytes of every traced leaf but ``start`` and ``max_steps``."""
+    and the bytes of every traced leaf but the start (and its table) and ``max_steps``."""
     key: list = [float(tol), int(max_iters)]
     for f in dataclasses.fields(params):
-        if f.name in ("scale_obs", "start", "max_steps"):
+        if f.name in ("scale_obs", "start", "max_steps", "start_table", "n_start_table"):
             continue
         value = getattr(params, f.name)
         if f.metadata.get("pytree_node", True):
@@ -165,9 +174,10 @@ def _geometry_key(params: env.EnvParams, tol: float, max_iters: int) -> tuple:
 def solution(params: env.EnvParams, tol: float = 1e-3, max_iters: int = 5_000) -> Solution:
     """``solve(params, tol, max_iters)``, cached per geometry (host; not under ``jit``).
 
-    Parameters that differ only in ``scale_obs``, ``start``, ``max_steps`` or ``bounds``
-    (solved on the clamped lattice) share one ``Solution``: none of them changes V*, so
-    many runs and stages share a solve.
+    Parameters that differ only in ``scale_obs``, ``start`` (or its distribution),
+    ``max_steps`` or ``bounds`` (solved on the clamped lattice) share one ``Solution``:
+    none of them changes V*, so many runs and stages share a solve, and every named task
+    (``env.TASKS``) is solved once per process.
     """
     params = _clamped(params)
     key = _geometry_key(params, tol, max_iters)
@@ -190,7 +200,8 @@ def rollout(
     """Follow ``policy`` deterministically (no slip) from ``start`` for ``horizon`` steps.
 
     Pure and traceable: jit or vmap it (over starts) in the caller. The path stops at the
-    first success; later steps repeat its cells, record action -1 and reward 0. The
+    first termination (a success, or a failure when the carry can fail: then ``steps``
+    stays -1); later steps repeat its cells, record action -1 and reward 0. The
     return is ``sum_t gamma^t r_t`` over the steps taken, in float32 with each product
     and each sum rounded (no fused multiply-add).
 
@@ -211,13 +222,14 @@ def rollout(
         cells, done, t, ret, disc, steps = carry
         action = policy(cells)
         next_cells, reward, terminated = env.transition(cells, action, params)
+        success = terminated & ~env.is_failure(next_cells, params) if params.fail else terminated
         live = ~done
         new_cells = jnp.where(live, next_cells, cells)
         # The select between product and sum keeps XLA from fusing them into one
         # rounding (an FMA): each term is rounded to float32, then added.
         ret = ret + jnp.where(live, disc * reward, 0.0)
         reward = jnp.where(live, reward, 0.0)
-        steps = jnp.where(live & terminated, t + 1, steps)
+        steps = jnp.where(live & success, t + 1, steps)
         carry = (new_cells, done | terminated, t + 1, ret, disc * params.discount, steps)
         return carry, (new_cells, jnp.where(live, action, -1), reward)
 
@@ -253,3 +265,127 @@ def greedy_rollout(
         return jnp.argmax(flat_q[state_index(cells, params)]).astype(jnp.int32)
 
     return rollout(policy, params.start if start is None else start, params, horizon)
+
+
+def reaches(
+    policy: Callable[[jax.Array], jax.Array],
+    start: jax.Array,
+    params: env.EnvParams,
+    horizon: int,
+) -> jax.Array:
+    """`[]` bool: ``rollout(policy, start, params, horizon).success``, carrying only the
+    cells (no path is kept), so that it vmaps over every start of a 29 x 29 lattice."""
+    cells0 = jnp.asarray(start, jnp.int32)
+
+    def body(carry, _):
+        cells, done, success = carry
+        next_cells, _, terminated = env.transition(cells, policy(cells), params)
+        hit = terminated & ~env.is_failure(next_cells, params) if params.fail else terminated
+        live = ~done
+        carry = (jnp.where(live, next_cells, cells), done | terminated, success | (live & hit))
+        return carry, None
+
+    done0 = env.is_success(cells0, params)
+    (_, _, success), _ = jax.lax.scan(body, (cells0, done0, done0), None, length=horizon)
+    return success
+
+
+# ------------------------------------------------------------- starts and constraints
+
+CONSTRAINTS = (
+    "separation_steps",  # steps that end with the robots beyond the separation limit
+    "obstacle_steps",  # steps that end with a robot on an obstacle (obstacle contacts)
+    "object_steps",  # steps that end with the carried object over an obstacle
+    "drops",  # 1 when the episode ended in a failure (the carry can fail), else 0
+)
+
+
+def constraint_flags(cells: jax.Array, params: env.EnvParams) -> jax.Array:
+    """`[len(CONSTRAINTS)]` bool of the cells `[2, 2]` after a step, in ``CONSTRAINTS``
+    order (``drops``: the step is a failure)."""
+    return jnp.stack(
+        [
+            env.beyond_separation(cells, params),
+            env.on_obstacle(cells, params),
+            env.object_over_obstacle(cells, params),
+            env.is_failure(cells, params),
+        ]
+    )
+
+
+def path_constraints(path: Rollout, params: env.EnvParams) -> jax.Array:
+    """`[len(CONSTRAINTS)]` int32 counts over the steps ``path`` took (``CONSTRAINTS``)."""
+    flags = jax.vmap(constraint_flags, (0, None))(path.cells[1:], params)  # (T, 4)
+    taken = (path.actions >= 0)[:, None]
+    return jnp.sum(flags & taken, axis=0, dtype=jnp.int32)
+
+
+@jax.jit
+def path_lengths(solution: Solution, params: env.EnvParams) -> jax.Array:
+    """`[nx, ny, nx, ny]` int32 steps of the greedy optimal path (``argmax Q*``, no slip)
+    from every state to a success: 0 at a success, -1 where it fails or never succeeds.
+
+    The same steps as ``greedy_rollout(solution.q, params, start).steps`` for every start
+    (without a horizon), by iterating ``L(s) = 1 + L(s')`` along the greedy moves.
+    """
+    params = _clamped(params)
+    flat_q = solution.q.reshape(-1, solution.q.shape[-1])
+
+    def block(cells: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
+        actions = jnp.argmax(flat_q[state_index(cells, params)], axis=-1).astype(jnp.int32)
+        next_cells, _, terminated = jax.vmap(env.transition, (0, 0, None))(cells, actions, params)
+        failed = jax.vmap(env.is_failure, (0, None))(next_cells, params)
+        here = jax.vmap(env.is_success, (0, None))(cells, params)
+        return state_index(next_cells, params), terminated, terminated & ~failed, here
+
+    blocks = all_cells(params).reshape(params.nx, -1, 2, 2)
+    nxt, ended, success, here = jax.tree.map(lambda x: x.reshape(-1), jax.lax.map(block, blocks))
+    never = jnp.int32(nxt.shape[0] + 1)
+    first = jnp.where(success, 1, never)
+
+    def body(carry):
+        lengths, _ = carry
+        new = jnp.where(ended, first, jnp.minimum(lengths[nxt] + 1, never))
+        new = jnp.where(here, 0, new)
+        return new, jnp.any(new != lengths)
+
+    lengths, _ = jax.lax.while_loop(
+        lambda c: c[1], body, (jnp.where(here, 0, never), jnp.bool_(True))
+    )
+    return jnp.where(lengths >= never, -1, lengths).reshape(params.lattice_shape)
+
+
+def with_starts(
+    params: env.EnvParams, starts: str = "uniform", band: tuple[int, int] = (0, 0)
+) -> env.EnvParams:
+    """``params`` with a start distribution for ``env.reset`` (host; solves for "band").
+
+    Args:
+      starts: "fixed" (``params`` as given), "uniform" (every ``env.valid_start`` of the
+        clamped lattice) or "band" (those whose ``path_lengths`` lie in ``band``).
+      band: inclusive (lo, hi) optimal path lengths, steps.
+
+    Returns:
+      ``params`` with ``start_table`` `[S]` int32 (the starts' flat indices, padded to
+      the lattice's ``S`` states so that every distribution of a lattice has one shape)
+      and ``n_start_table`` `[]` int32.
+
+    Raises:
+      ValueError: ``starts`` is unknown, or no state qualifies.
+    """
+    if starts not in tasks.STARTS:
+        raise ValueError(f"starts={starts!r} is unknown; choose one of {tasks.STARTS}")
+    if starts == "fixed":
+        return params
+    clamped = _clamped(params)
+    cells = all_cells(clamped)
+    valid = np.asarray(jax.vmap(env.valid_start, (0, None))(cells, clamped))
+    if starts == "band":
+        lengths = np.asarray(path_lengths(solution(params), params)).reshape(-1)
+        valid &= (lengths >= band[0]) & (lengths <= band[1])
+    index = np.flatnonzero(valid).astype(np.int32)
+    if index.size == 0:
+        raise ValueError(f"starts={starts!r}, band={band}: no valid start qualifies")
+    table = np.zeros(cells.shape[0], np.int32)
+    table[: index.size] = index
+    return params.replace(start_table=jnp.asarray(table), n_start_table=jnp.int32(index.size))

@@ -89,6 +89,8 @@ def write_results(
     arrays: dict[str, np.ndarray] = {"seeds": np.asarray(seeds)}
     for k, v in result.metrics.items():
         arrays[f"metrics_{k}"] = v[rows, :n_episodes]
+    for k, v in result.constraints.items():
+        arrays[f"constraints_{k}"] = v[rows, :n_episodes]
     for k, v in result.evals.items():
         arrays[f"eval_{k}"] = v[rows]
     for k, v in result.final.items():

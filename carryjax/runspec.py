@@ -43,6 +43,10 @@ class RunSpec:
     eps_end: jax.Array  # () float32
     eps_fraction: jax.Array  # () float32
     learning_starts: jax.Array  # () int32 transitions before the first update
+    # start distributions (None: every stage's start is fixed): per stage, the first
+    # n_start_table[stage] entries of start_table[stage] (flat lattice indices)
+    start_table: jax.Array | None = None  # (N_STAGES, S) int32
+    n_start_table: jax.Array | None = None  # (N_STAGES,) int32
 
 
 @dataclasses.dataclass(frozen=True)
@@ -60,22 +64,31 @@ class Static:
     capacity: int
     n_envs: int
     eval_horizon: int
+    fail: bool = False  # the carry can fail (env.EnvParams.fail)
+    drawn_starts: bool = False  # some stage draws its start (RunSpec.start_table)
+
+
+def _drawn_starts(cfg: config.TrainConfig) -> bool:
+    return any(s.task and env.TASKS[s.task].starts != "fixed" for s in cfg.stages)
 
 
 def static_of(cfg: config.TrainConfig) -> Static:
     params = config.env_params(cfg.env, cfg.stages[0])
+    env_cfg = config.stage_env_config(cfg.env, cfg.stages[0])
     return Static(
         nx=params.nx,
         ny=params.ny,
-        n_obstacles=len(cfg.env.obstacles),
-        bounds=cfg.env.bounds,
-        action_set=cfg.env.action_set,
-        scale_obs=cfg.env.scale_obs,
+        n_obstacles=len(env_cfg.obstacles),
+        bounds=env_cfg.bounds,
+        action_set=env_cfg.action_set,
+        scale_obs=env_cfg.scale_obs,
         hidden=tuple(cfg.dqn.hidden),
         batch_size=cfg.dqn.batch_size,
         capacity=cfg.dqn.capacity,
         n_envs=cfg.n_envs,
         eval_horizon=cfg.eval_horizon,
+        fail=params.fail,
+        drawn_starts=_drawn_starts(cfg),
     )
 
 
@@ -109,7 +122,28 @@ def make_spec(cfg: config.TrainConfig) -> RunSpec:
         eps_end=jnp.float32(cfg.dqn.eps_end),
         eps_fraction=jnp.float32(cfg.dqn.eps_fraction),
         learning_starts=jnp.int32(cfg.dqn.learning_starts),
+        **(_start_tables(cfg, params, pad) if _drawn_starts(cfg) else {}),
     )
+
+
+def _start_tables(cfg: config.TrainConfig, params: list, pad: int) -> dict[str, jax.Array]:
+    """Each stage's start distribution (``optimal.with_starts``); a fixed start is a
+    table of one entry, and a padding stage repeats the last stage's."""
+    tables, counts = [], []
+    for s, p in zip(cfg.stages, params, strict=True):
+        task = env.TASKS[s.task] if s.task else None
+        if task is None or task.starts == "fixed":
+            table = np.zeros(int(np.prod(p.lattice_shape)), np.int32)
+            table[0] = int(optimal.state_index(jnp.asarray(p.start), p))
+            tables.append(table), counts.append(1)
+        else:
+            drawn = optimal.with_starts(p, task.starts, task.band)
+            tables.append(np.asarray(drawn.start_table)), counts.append(int(drawn.n_start_table))
+    tables, counts = tables + tables[-1:] * pad, counts + counts[-1:] * pad
+    return {
+        "start_table": jnp.asarray(np.stack(tables), jnp.int32),
+        "n_start_table": jnp.asarray(counts, jnp.int32),
+    }
 
 
 def stack(trees: Sequence[Any]) -> Any:

@@ -67,6 +67,9 @@ METRICS = (
     "stage",
     "env_steps",  # environment steps of the run when the episode ended
 )
+# Per episode, beside METRICS in an array of their own (TrainState.constraints): the
+# counts of optimal.CONSTRAINTS, from the cells after each step.
+CONSTRAINTS = optimal.CONSTRAINTS
 
 
 @struct.dataclass
@@ -88,6 +91,8 @@ class TrainState:
     failed_episode: jax.Array  # () int32 first episode with a non-finite loss/params, or -1
     active: jax.Array  # () bool still learning
     metrics: jax.Array  # (max_episodes, len(METRICS)) float32, NaN until written
+    constraints_in_flight: jax.Array  # (n_envs, len(CONSTRAINTS)) int32 counts so far
+    constraints: jax.Array  # (max_episodes, len(CONSTRAINTS)) float32, NaN until written
 
 
 class Trainer(NamedTuple):
@@ -123,7 +128,7 @@ class Acted(NamedTuple):
     actions: jax.Array  # (n_envs,) int32
     env_state: env.EnvState  # after the step; reset where an episode ended
     reward: jax.Array  # (n_envs,) float32
-    terminated: jax.Array  # (n_envs,) bool success
+    terminated: jax.Array  # (n_envs,) bool success, or a failure when the carry can fail
     truncated: jax.Array  # (n_envs,) bool cut at max_steps
     final_cells: jax.Array  # (n_envs, 2, 2) cells after the step, before any reset
 
@@ -154,6 +159,8 @@ class Recorded(NamedTuple):
     env_steps: jax.Array  # () int32
     n_recorded: jax.Array  # () int32 episodes recorded in this step
     stage_episodes: jax.Array  # () int32
+    constraints_in_flight: jax.Array  # (n_envs, len(CONSTRAINTS)) int32, fresh where ended
+    constraints: jax.Array  # (max_episodes, len(CONSTRAINTS)) float32
 
 
 def make_train(cfg: config.TrainConfig, max_episodes: int | None = None) -> Trainer:
@@ -190,7 +197,12 @@ def make_train(cfg: config.TrainConfig, max_episodes: int | None = None) -> Trai
 def stage_env(spec: RunSpec, stage: jax.Array) -> env.EnvParams:
     """The environment of ``stage`` (clipped to the last stage): its start and step limit."""
     stage = jnp.minimum(stage, N_STAGES - 1)
-    return spec.env.replace(start=spec.start[stage], max_steps=spec.max_steps[stage])
+    params = spec.env.replace(start=spec.start[stage], max_steps=spec.max_steps[stage])
+    if spec.start_table is None:
+        return params
+    return params.replace(
+        start_table=spec.start_table[stage], n_start_table=spec.n_start_table[stage]
+    )
 
 
 def optimizer(spec: RunSpec) -> optax.GradientTransformation:
@@ -205,21 +217,31 @@ def fresh_episodes(n_envs: int) -> Episodes:
     return Episodes(zf, zf, jnp.ones(n_envs, jnp.float32), zi, zf, zf, zi)
 
 
-def start_envs(spec: RunSpec, stage: jax.Array, n_envs: int) -> env.EnvState:
-    cells = jnp.broadcast_to(spec.start[jnp.minimum(stage, N_STAGES - 1)], (n_envs, 2, 2))
-    return env.EnvState(cells=cells, time=jnp.zeros(n_envs, jnp.int32))
+def start_envs(
+    spec: RunSpec, stage: jax.Array, n_envs: int, key: jax.Array | None = None
+) -> env.EnvState:
+    """Every env at ``stage``'s start; drawn from its distribution with ``key`` (which a
+    fixed start leaves unused)."""
+    if spec.start_table is None:
+        cells = jnp.broadcast_to(spec.start[jnp.minimum(stage, N_STAGES - 1)], (n_envs, 2, 2))
+        return env.EnvState(cells=cells, time=jnp.zeros(n_envs, jnp.int32))
+    keys = jax.random.split(key, n_envs)
+    return jax.vmap(env.reset, (0, None))(keys, stage_env(spec, stage))[1]
 
 
 def init(program: Program, key: chex.PRNGKey, spec: RunSpec) -> TrainState:
     """A run's first state: fresh weights from ``key``, every env at stage 0's start."""
     net_key, run_key = jax.random.split(key)
+    start_key = None
+    if spec.start_table is not None:  # a drawn start; a fixed one draws nothing
+        run_key, start_key = jax.random.split(run_key)
     params = program.network.init(net_key, jnp.zeros((program.obs_dim,), jnp.float32))
     return TrainState(
         params=params,
         target_params=params,
         opt_state=optimizer(spec).init(params),
         buffer=program.buffer.init(),
-        env_state=start_envs(spec, jnp.int32(0), program.n_envs),
+        env_state=start_envs(spec, jnp.int32(0), program.n_envs, start_key),
         episodes_in_flight=fresh_episodes(program.n_envs),
         key=run_key,
         stage=jnp.int32(0),
@@ -232,6 +254,8 @@ def init(program: Program, key: chex.PRNGKey, spec: RunSpec) -> TrainState:
         failed_episode=jnp.int32(-1),
         active=spec.episodes[0] > 0,
         metrics=jnp.full((program.max_episodes, len(METRICS)), jnp.nan, jnp.float32),
+        constraints_in_flight=jnp.zeros((program.n_envs, len(CONSTRAINTS)), jnp.int32),
+        constraints=jnp.full((program.max_episodes, len(CONSTRAINTS)), jnp.nan, jnp.float32),
     )
 
 
@@ -319,7 +343,12 @@ def store(
     transitions = buffer.to_transition(
         acted.cells, acted.actions, acted.reward, acted.final_cells, acted.terminated
     )
-    buf = program.buffer.add(state.buffer, transitions)
+    success = None
+    if spec.env.fail:  # a failure terminates too, but is no success for revised sampling
+        success = acted.terminated & ~jax.vmap(env.is_failure, (0, None))(
+            acted.final_cells, spec.env
+        )
+    buf = program.buffer.add(state.buffer, transitions, success)
     batch = program.buffer.sample(buf, sample_key, spec.revised)
     do_update = state.active & (buf.size >= spec.learning_starts)
     return Stored(buf, batch, do_update)
@@ -400,6 +429,11 @@ def record_episodes(
         sum_over=ep.sum_over + jnp.where(on_map, max_q - v, 0.0),
         n_over=ep.n_over + on_map.astype(jnp.int32),
     )
+    flags = jax.vmap(optimal.constraint_flags, (0, None))(acted.final_cells, env_params)
+    counts = state.constraints_in_flight + flags.astype(jnp.int32)  # (n_envs, 4)
+    success = acted.terminated
+    if env_params.fail:
+        success = acted.terminated & ~flags[:, CONSTRAINTS.index("drops")]
     done = acted.terminated | acted.truncated
     rank = jnp.cumsum(done) - 1
     record = state.active & done & (state.stage_episodes + rank < budget)
@@ -410,7 +444,7 @@ def record_episodes(
             ep.disc_ret,
             ep.ret,
             ep.length.astype(jnp.float32),
-            acted.terminated.astype(jnp.float32),
+            success.astype(jnp.float32),
             ep.sum_max_q / ep.length,
             ep.sum_over / jnp.maximum(ep.n_over, 1) + jnp.where(ep.n_over > 0, 0.0, jnp.nan),
             jnp.full(n_envs, stage, jnp.float32),
@@ -419,9 +453,13 @@ def record_episodes(
         axis=-1,
     )
     metrics = state.metrics.at[slot].set(rows, mode="drop")
+    constraints = state.constraints.at[slot].set(counts.astype(jnp.float32), mode="drop")
     ep = _where_tree(done, fresh_episodes(n_envs), ep)
+    counts = jnp.where(done[:, None], 0, counts)
     n_recorded = jnp.sum(record).astype(jnp.int32)
-    return Recorded(ep, metrics, env_steps, n_recorded, state.stage_episodes + n_recorded)
+    return Recorded(
+        ep, metrics, env_steps, n_recorded, state.stage_episodes + n_recorded, counts, constraints
+    )
 
 
 def advance_stage(
@@ -450,12 +488,15 @@ def advance_stage(
     still = still & jnp.where(switch, next_budget > 0, True)
     on_switch = partial(_where_tree, switch)
     params, n_envs = learned.params, program.n_envs
+    start_key = None
+    if spec.start_table is not None:  # a drawn start; a fixed one draws nothing
+        key, start_key = jax.random.split(key)
     return TrainState(
         params=params,
         target_params=on_switch(params, learned.target_params),
         opt_state=on_switch(optimizer(spec).init(params), learned.opt_state),
         buffer=_clear_if(switch, stored.buffer),
-        env_state=on_switch(start_envs(spec, next_stage, n_envs), acted.env_state),
+        env_state=on_switch(start_envs(spec, next_stage, n_envs, start_key), acted.env_state),
         episodes_in_flight=on_switch(fresh_episodes(n_envs), recorded.episodes_in_flight),
         key=key,
         stage=next_stage,
@@ -468,6 +509,8 @@ def advance_stage(
         failed_episode=learned.failed_episode,
         active=still,
         metrics=recorded.metrics,
+        constraints_in_flight=jnp.where(switch, 0, recorded.constraints_in_flight),
+        constraints=recorded.constraints,
     )
 
 
@@ -529,6 +572,11 @@ def train(program: Program, key: chex.PRNGKey, spec: RunSpec) -> TrainState:
 def metrics_dict(metrics: np.ndarray) -> dict[str, np.ndarray]:
     """``TrainState.metrics`` `[..., episode, len(METRICS)]` as name -> `[..., episode]`."""
     return {name: metrics[..., i] for i, name in enumerate(METRICS)}
+
+
+def constraints_dict(constraints: np.ndarray) -> dict[str, np.ndarray]:
+    """``TrainState.constraints`` `[..., episode, len(CONSTRAINTS)]` as name -> `[..., episode]`."""
+    return {name: constraints[..., i] for i, name in enumerate(CONSTRAINTS)}
 
 
 _TILE_AXIS = "tile"  # the vmap over the runs of a tile (shard_map's mesh axis is "runs")

@@ -1,0 +1,258 @@
+"""The named carry tasks, in map units: the paper's two and a family of harder ones.
+
+Every task is an ``EnvConfig`` (the defaults are SPEC.md's) with a task's overrides, a
+start, a step limit and a start distribution. ``carryjax.env`` builds the lattice
+parameters from them (``env.EnvParams.create(task=name)``; ``env.TASKS`` and
+``env.EnvConfig`` are these) and ``optimal.with_starts`` adds a drawn start's table.
+The module holds data and exact map-unit arithmetic only, below ``env``.
+
+    python -m carryjax.tasks            # every task: size, V*(start), optimal path, map
+    python -m carryjax.tasks wall large # some of them
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import resource
+import time
+from collections.abc import Sequence
+from fractions import Fraction
+from typing import Any, NamedTuple
+
+import numpy as np
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    """The task's geometry, rewards and modes in map units: every default is SPEC.md's.
+
+    ``EnvParams.from_config`` turns it, with a start and a step limit, into the lattice
+    parameters the pure functions take.
+    """
+
+    width: float = 7.0
+    height: float = 7.0
+    cell: float = 0.5  # lattice spacing = velocity x dt
+    target: tuple[float, float] = (6.0, 6.0)
+    obstacles: tuple[tuple[float, float], ...] = ((4.0, 5.0), (3.0, 3.0))
+    reach_radius: float = 0.5
+    max_separation: float = 2.0
+    obstacle_radius: float = 0.5
+    success_reward: float = 1000.0
+    shaping_scale: float = 100.0
+    separation_scale: float = 2.0
+    obstacle_penalty: float = 1.0
+    out_of_map_penalty: float = 50.0
+    slip: float = 0.0  # probability the executed action is uniform
+    discount: float = 0.98
+    bounds: str = "clamp"  # static: "clamp" | "penalty"
+    action_set: str = "joint"  # static: "joint" (25) | "reduced" (10)
+    scale_obs: bool = True  # static: positions divided by the map size
+    fail: bool = False  # static: a drop ends the episode as a failure (ours)
+    failure_penalty: float = 100.0  # a failure step's reward is -failure_penalty (ours)
+    object_radius: float = 0.0  # the carried segment's half-thickness (ours)
+
+
+STARTS = ("fixed", "uniform", "band")
+
+
+class Task(NamedTuple):
+    """A named task: its ``EnvConfig`` overrides, start, step limit and start distribution.
+
+    ``starts`` is "fixed" (always ``start``), "uniform" (every valid start, as
+    ``env.valid_start``) or "band" (the valid starts whose exact optimal path length
+    lies in ``band``, inclusive); ``start`` is then the one greedy evaluation uses.
+    """
+
+    start: tuple[tuple[float, float], tuple[float, float]]  # robot positions, map units
+    max_steps: int
+    env: tuple[tuple[str, Any], ...] = ()  # EnvConfig overrides, (field, value) pairs
+    starts: str = "fixed"  # "fixed" | "uniform" | "band"
+    band: tuple[int, int] = (0, 0)  # optimal path lengths of a "band" start, steps
+    about: str = ""
+
+    def config(self, base: EnvConfig | None = None) -> EnvConfig:
+        """``base`` (default ``EnvConfig()``) with this task's overrides."""
+        return dataclasses.replace(base or EnvConfig(), **dict(self.env))
+
+
+def _wall(y: float, xs: Sequence[int], gap: Sequence[int]) -> tuple:
+    """Obstacles along ``y`` at ``xs`` but ``gap``, one map unit apart: with radius 0.5
+    their discs cover every cell of the row between them, and moves are along the axes,
+    so the wall is crossed only through its gap without touching it."""
+    return tuple((float(x), float(y)) for x in xs if x not in gap)
+
+
+_PAPER_HARD = ((2.0, 4.0), (2.0, 5.0))
+_FAIL = (("fail", True), ("object_radius", 0.25))
+_SPARSE = (("shaping_scale", 0.0), ("separation_scale", 0.0), ("obstacle_penalty", 0.0))
+_LARGE = (("width", 14.0), ("height", 14.0), ("target", (12.0, 12.0)))
+_LARGE_OBSTACLES = (("obstacles", ((8.0, 10.0), (6.0, 6.0), (10.0, 4.0), (4.0, 10.0))),)
+
+TASKS: dict[str, Task] = {
+    "easy": Task(((2.0, 5.0), (3.0, 6.0)), 2_000, about="paper (Sec. IV-D)"),
+    "hard": Task(_PAPER_HARD, 10_000, about="paper (Sec. IV-D)"),
+    "far": Task(((0.0, 0.5), (0.5, 0.0)), 2_000, about="paper map, start in the far corner"),
+    "slip": Task(_PAPER_HARD, 2_000, (("slip", 0.2),), about="hard, 20% of actions random"),
+    "sparse": Task(_PAPER_HARD, 2_000, _SPARSE, about="hard, the success reward only"),
+    "random": Task(_PAPER_HARD, 2_000, starts="uniform", about="paper map, uniform starts"),
+    "fragile": Task(_PAPER_HARD, 2_000, _FAIL, about="hard, the carry can fail"),
+    "wall": Task(
+        ((2.0, 1.0), (2.5, 1.0)),
+        2_000,
+        (*_FAIL, ("obstacles", _wall(3.5, range(8), gap=(4, 5)))),
+        about="a wall with a gap; the carry can fail",
+    ),
+    "large": Task(
+        ((2.0, 2.0), (2.5, 2.0)), 4_000, _LARGE + _LARGE_OBSTACLES, about="29 x 29 cells, far start"
+    ),
+    "large_band": Task(
+        ((2.0, 2.0), (2.5, 2.0)),
+        4_000,
+        _LARGE + _LARGE_OBSTACLES,
+        starts="band",
+        band=(20, 30),
+        about="29 x 29, starts 20 to 30 optimal steps away",
+    ),
+    "large_wall": Task(
+        ((1.0, 1.0), (1.5, 1.0)),
+        4_000,
+        (*_LARGE, *_FAIL, ("obstacles", _wall(7.0, range(15), gap=(10, 11)))),
+        about="29 x 29, a wall with a gap; the carry can fail",
+    ),
+}
+
+
+# ----------------------------------------------------------- exact map-unit arithmetic
+
+
+def lattice_index(value: float, cell: float, what: str) -> int:
+    """Exact conversion of a map coordinate to a lattice index, or a clear error."""
+    ratio = Fraction(repr(float(value))) / Fraction(repr(float(cell)))
+    if ratio.denominator != 1:
+        raise ValueError(f"{what}={value} is not on the lattice of spacing cell={cell}")
+    return int(ratio)
+
+
+def squared_threshold(radius: float, cell: float, scale: int = 1) -> int:
+    """Largest integer ``q`` with ``q <= (scale * radius / cell) ** 2``, exactly.
+
+    ``dist2 <= q`` for an integer ``dist2`` is then the same test as
+    ``sqrt(dist2) <= scale * radius / cell`` on the reals, with no float comparison.
+    """
+    ratio = Fraction(repr(float(radius))) * scale / Fraction(repr(float(cell)))
+    return math.floor(ratio * ratio)
+
+
+def object_reach2(config: EnvConfig, nx: int, ny: int) -> Fraction:
+    """``((obstacle_radius + object_radius) / cell) ** 2``, exactly, for the object test.
+
+    Raises:
+      ValueError: ``object_radius`` is negative, or the fraction's denominator is so
+        large that the exact test (``env.object_over_obstacle``) would overflow int32
+        on an ``nx`` x ``ny`` lattice (even the penalty world box).
+    """
+    if not config.object_radius >= 0:
+        raise ValueError(f"object_radius={config.object_radius} must be >= 0")
+    radius = Fraction(repr(float(config.obstacle_radius))) + Fraction(
+        repr(float(config.object_radius))
+    )
+    reach2 = (radius / Fraction(repr(float(config.cell)))) ** 2
+    if reach2.denominator * 81 * (nx * nx + ny * ny) ** 2 >= 2**31:
+        raise ValueError(
+            f"object_radius={config.object_radius}: ((obstacle_radius + object_radius) / "
+            f"cell)^2 = {reach2} has too large a denominator for the exact test"
+        )
+    return reach2
+
+
+# ----------------------------------------------------------------------------- listing
+
+
+def ascii_map(params: Any, cells: Any = None) -> str:
+    """The lattice as text, y up: ``#`` a cell a robot may not touch (an obstacle's
+    disc), ``T`` the target cell, ``1`` and ``2`` the robots at ``cells`` (default the
+    start), ``.`` free. Host only (numpy)."""
+
+    cells = np.asarray(params.start if cells is None else cells)
+    obstacles, target = np.asarray(params.obstacles), np.asarray(params.target)
+    xs, ys = np.meshgrid(np.arange(params.nx), np.arange(params.ny), indexing="ij")
+    near = ((xs[..., None] - obstacles[:, 0]) ** 2 + (ys[..., None] - obstacles[:, 1]) ** 2) <= int(
+        params.obstacle_q
+    )
+    grid = np.where(near.any(-1), "#", ".").astype("<U1")
+    grid[tuple(target)] = "T"
+    for i, (cx, cy) in enumerate(cells):
+        grid[cx, cy] = str(i + 1)
+    return "\n".join("".join(grid[:, y]) for y in range(params.ny - 1, -1, -1))
+
+
+def describe(name: str) -> dict[str, Any]:
+    """A task's lattice size, exact V* at its start (and over its start distribution),
+    optimal path length, solver time and the process's peak memory after the solve."""
+    # Deferred: env and optimal import this module (it holds the registry they read).
+    from carryjax import env, optimal
+
+    params = env.EnvParams.create(task=name)
+    t0 = time.perf_counter()
+    solution = optimal.solution(params)
+    solution.v.block_until_ready()
+    seconds = time.perf_counter() - t0
+    path = optimal.greedy_rollout(solution.q, params)
+    out = {
+        "name": name,
+        "about": TASKS[name].about,
+        "lattice": f"{params.nx} x {params.ny}",
+        "states": params.nx**2 * params.ny**2,
+        "actions": params.n_actions,
+        "obstacles": int(params.obstacles.shape[0]),
+        "fail": params.fail,
+        "max_steps": int(params.max_steps),
+        "v_start": float(optimal.value_at_start(solution, params)),
+        "optimal_steps": int(path.steps),
+        "solve_seconds": seconds,
+        "iterations": int(solution.iterations),
+        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+        "object_over_obstacle_steps": int(optimal.path_constraints(path, params)[2]),
+        "map": ascii_map(params),
+    }
+    task = TASKS[name]
+    if task.starts != "fixed":
+        drawn = optimal.with_starts(params, task.starts, task.band)
+        table = drawn.start_table[: int(drawn.n_start_table)]
+        lengths = optimal.path_lengths(solution, params).reshape(-1)[table]
+        out["starts"] = f"{task.starts}, {int(drawn.n_start_table)} starts"
+        out["v_start_mean"] = float(solution.v.reshape(-1)[table].mean())
+        out["optimal_steps_range"] = (int(lengths.min()), int(lengths.max()))
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m carryjax.tasks", description=__doc__)
+    parser.add_argument("names", nargs="*", help=f"tasks to list (default all): {list(TASKS)}")
+    parser.add_argument("--no-map", action="store_true", help="leave out the ASCII maps")
+    args = parser.parse_args(argv)
+    for name in args.names or list(TASKS):
+        if name not in TASKS:
+            parser.error(f"task {name!r} is unknown; choose from {sorted(TASKS)}")
+        d = describe(name)
+        line = (
+            f"{d['name']:<11} {d['lattice']} cells, {d['obstacles']} obstacles, "
+            f"fail={d['fail']}, max_steps={d['max_steps']}: V*(start) {d['v_start']:.2f}, "
+            f"optimal path {d['optimal_steps']} steps (object over an obstacle "
+            f"{d['object_over_obstacle_steps']}); solve {d['solve_seconds']:.1f} s, "
+            f"{d['iterations']} sweeps, peak RSS {d['peak_rss_mb']:.0f} MB"
+        )
+        print(line + f"\n    {d['about']}")
+        if "starts" in d:
+            lo, hi = d["optimal_steps_range"]
+            print(f"    starts: {d['starts']}, mean V* {d['v_start_mean']:.2f}, paths {lo}-{hi}")
+        if not args.no_map:
+            print(d["map"] + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
