@@ -117,6 +117,26 @@ def stage_env_config(env_cfg: EnvConfig, stage: StageConfig) -> EnvConfig:
     return env.TASKS[stage.task].config(env_cfg) if stage.task else env_cfg
 
 
+# Fields added after the paper grid was first stored, with their defaults: ``identity``
+# leaves them out at these values, so a run's identity (its directory name) is unchanged.
+ADDED_FIELDS = {
+    "env": {"fail": False, "failure_penalty": 100.0, "object_radius": 0.0},
+    "easy": {"task": ""},
+    "hard": {"task": ""},
+}
+
+
+def identity(cfg: TrainConfig) -> dict[str, Any]:
+    """``dataclasses.asdict(cfg)`` without the ``ADDED_FIELDS`` that hold their defaults:
+    what names a run (``sweep``'s arm directories hash it)."""
+    out = dataclasses.asdict(cfg)
+    for section, defaults in ADDED_FIELDS.items():
+        for name, default in defaults.items():
+            if out[section][name] == default:
+                del out[section][name]
+    return out
+
+
 # ------------------------------------------------------------------------ overrides
 
 

@@ -3,6 +3,7 @@
     evaluator = make_evaluate(config, trainer.network)   # or a ``runspec.Static``
     evals = evaluator.evaluate(params, spec)              # name -> [N_STAGES]
     rate = evaluator.evaluate_all_starts(params, spec)    # [] success rate
+    counts = greedy_constraints(network, horizon, params, spec)  # [N_STAGES, 4]
 
 Both functions are pure in ``(params, spec)`` for one run: vmap them over runs (``fit``
 does, between chunks). A greedy rollout is deterministic (no slip) and lasts at most
@@ -82,7 +83,8 @@ def evaluate_all_starts(
     map, no robot on an obstacle, within the separation limit, not already a success.
     In clamp mode the greedy policy is tabulated once over the lattice (one batched
     forward pass) and rolled out by lookup; in penalty mode, where a rollout may leave
-    the map, the network is queried at every step."""
+    the map, the network is queried at every step. Only the cells are carried
+    (``optimal.reaches``), so every start of a 29 x 29 lattice fits in memory."""
     env_params = spec.env
     cells = optimal.all_cells(env_params)  # (S, 2, 2)
     valid = jax.vmap(env.valid_start, (0, None))(cells, env_params)
@@ -92,5 +94,20 @@ def evaluate_all_starts(
         policy = lambda c: table[optimal.state_index(c, env_params)]
     else:
         policy = lambda c: greedy_action(network, params, c, env_params)
-    success = jax.vmap(lambda c: optimal.rollout(policy, c, env_params, horizon).success)(cells)
+    success = jax.vmap(lambda c: optimal.reaches(policy, c, env_params, horizon))(cells)
     return jnp.sum(success & valid) / jnp.sum(valid)
+
+
+def greedy_constraints(
+    network: QNetwork, horizon: int, params: Any, spec: runspec.RunSpec
+) -> jax.Array:
+    """`[N_STAGES, len(optimal.CONSTRAINTS)]` int32 constraint counts along the greedy
+    path from each stage's start (``optimal.path_constraints``; no slip)."""
+
+    def one(stage):
+        env_params = train.stage_env(spec, stage)
+        policy = lambda c: greedy_action(network, params, c, env_params)
+        path = optimal.rollout(policy, env_params.start, env_params, horizon)
+        return optimal.path_constraints(path, env_params)
+
+    return jax.vmap(one)(jnp.arange(runspec.N_STAGES))

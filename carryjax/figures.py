@@ -276,8 +276,19 @@ def _greedy_fraction_runs(arm: results.ArmData, points: int = 200) -> tuple[np.n
     return grid, np.stack(runs)
 
 
+def _map_env(train_config: config.TrainConfig) -> config.EnvConfig:
+    """The environment the paths ran in: the last stage's (its named task's, if any)."""
+    return config.stage_env_config(train_config.env, train_config.stages[-1])
+
+
+def _marker_scale(train_config: config.TrainConfig) -> float:
+    """Markers and bars shrink with the map: 1 on the paper's 7 x 7."""
+    e = _map_env(train_config)
+    return min(1.0, 7.0 / max(e.width, e.height))
+
+
 def _draw_map(ax, train_config: config.TrainConfig) -> None:
-    e = train_config.env
+    e = _map_env(train_config)
     ax.add_patch(Rectangle((0, 0), e.width, e.height, fill=False, ec="k", lw=1.2))
     ax.set_xticks(np.arange(0, e.width + 1e-9, e.cell), minor=True)
     ax.set_yticks(np.arange(0, e.height + 1e-9, e.cell), minor=True)
@@ -292,7 +303,7 @@ def _draw_map(ax, train_config: config.TrainConfig) -> None:
                label=f"target (reach r = {e.reach_radius})")
     )  # fmt: skip
     ax.plot([tx], [ty], marker="*", color="darkgoldenrod", ms=12, ls="none")
-    pad = 0.4
+    pad = 0.4 / _marker_scale(train_config)
     ax.set_xlim(-pad, e.width + pad)
     ax.set_ylim(-pad, e.height + pad)
     ax.set_aspect("equal")
@@ -306,7 +317,8 @@ ROBOT_COLORS = ("tab:blue", "tab:orange")
 def _draw_path(
     ax, path: paths.Path2D, train_config: config.TrainConfig, snapshots: int = 6
 ) -> None:
-    xy = path.cells.astype(np.float64) * train_config.env.cell  # (T + 1, 2, 2)
+    e, scale = _map_env(train_config), _marker_scale(train_config)
+    xy = path.cells.astype(np.float64) * e.cell  # (T + 1, 2, 2)
     for r, color in enumerate(ROBOT_COLORS):
         ax.plot(xy[:, r, 0], xy[:, r, 1], color=color, lw=1.4, alpha=0.9,
                 label=f"robot {r + 1} path")  # fmt: skip
@@ -314,12 +326,12 @@ def _draw_path(
     for k, t in enumerate(times):
         alpha = 0.35 + 0.65 * (k + 1) / len(times)
         sep = np.linalg.norm(xy[t, 0] - xy[t, 1])
-        bar = "tab:red" if sep > train_config.env.max_separation else "k"
-        ax.plot(xy[t, :, 0], xy[t, :, 1], color=bar, lw=3.5, alpha=alpha, solid_capstyle="round",
-                label="carried object" if k == 0 else None)  # fmt: skip
+        bar = "tab:red" if sep > e.max_separation else "k"
+        ax.plot(xy[t, :, 0], xy[t, :, 1], color=bar, lw=3.5 * scale, alpha=alpha,
+                solid_capstyle="round", label="carried object" if k == 0 else None)  # fmt: skip
         for r, (color, marker) in enumerate(zip(ROBOT_COLORS, "os", strict=True)):
-            ax.plot(xy[t, r, 0], xy[t, r, 1], marker=marker, color=color, ms=7, alpha=alpha,
-                    mec="k", ls="none")  # fmt: skip
+            ax.plot(xy[t, r, 0], xy[t, r, 1], marker=marker, color=color, ms=7 * scale,
+                    alpha=alpha, mec="k", ls="none")  # fmt: skip
     ax.annotate("start", xy[0].mean(axis=0), textcoords="offset points", xytext=(-28, -14),
                 fontsize=8)  # fmt: skip
 
@@ -359,7 +371,8 @@ def paths_gif(path_set: paths.PathSet, out: Path, fps: int = 3) -> None:
     """paths_after.gif: the first trained seed's pair moving along its greedy path."""
     seed, path = path_set.after[0]
     train_config = path_set.arm.config
-    xy = path.cells.astype(np.float64) * train_config.env.cell
+    e = _map_env(train_config)
+    xy = path.cells.astype(np.float64) * e.cell
     fig, ax = plt.subplots(figsize=(5, 5.2))
     _draw_map(ax, train_config)
     fig.tight_layout()  # once: a layout engine would rerun on every frame
@@ -377,7 +390,7 @@ def paths_gif(path_set: paths.PathSet, out: Path, fps: int = 3) -> None:
             robots[r].set_data([xy[t, r, 0]], [xy[t, r, 1]])
         sep = np.linalg.norm(xy[t, 0] - xy[t, 1])
         bar.set_data(xy[t, :, 0], xy[t, :, 1])
-        bar.set_color("tab:red" if sep > train_config.env.max_separation else "k")
+        bar.set_color("tab:red" if sep > e.max_separation else "k")
         end = ""
         if t == len(xy) - 1:
             end = " (target)" if path.steps >= 0 else " (loops)" if path.loops else ""

@@ -379,7 +379,7 @@ def with_starts(
         return params
     clamped = _clamped(params)
     cells = all_cells(clamped)
-    valid = np.asarray(jax.vmap(env.valid_start, (0, None))(cells, clamped))
+    valid = np.array(jax.vmap(env.valid_start, (0, None))(cells, clamped))
     if starts == "band":
         lengths = np.asarray(path_lengths(solution(params), params)).reshape(-1)
         valid &= (lengths >= band[0]) & (lengths <= band[1])
@@ -389,3 +389,11 @@ def with_starts(
     table = np.zeros(cells.shape[0], np.int32)
     table[: index.size] = index
     return params.replace(start_table=jnp.asarray(table), n_start_table=jnp.int32(index.size))
+
+
+def task_params(name: str, **overrides) -> env.EnvParams:
+    """A named task (``env.TASKS``) whole: ``env.make_task(name, **overrides)`` with the
+    task's start distribution (``with_starts``; a "band" solves the task, cached)."""
+    params = env.make_task(name, **overrides)
+    task = env.TASKS[name]
+    return with_starts(params, task.starts, task.band)

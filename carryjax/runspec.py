@@ -110,7 +110,7 @@ def make_spec(cfg: config.TrainConfig) -> RunSpec:
     return RunSpec(
         env=params[0],
         start=jnp.asarray(np.stack(start), jnp.int32),
-        max_steps=jnp.asarray([s.max_steps for s in stages] + [1] * pad, jnp.int32),
+        max_steps=jnp.asarray([int(p.max_steps) for p in params] + [1] * pad, jnp.int32),
         episodes=jnp.asarray([s.episodes for s in stages] + [0] * pad, jnp.int32),
         target_period=jnp.asarray([s.target_period for s in stages] + [1] * pad, jnp.int32),
         v_start=jnp.asarray(v_start + [np.nan] * pad, jnp.float32),

@@ -76,7 +76,7 @@ class Sweep:
 
 def _arm_key(cfg: config.TrainConfig) -> str:
     """Readable and unique: the four ablated factors, plus a hash of everything."""
-    digest = hashlib.sha256(repr(dataclasses.asdict(cfg)).encode()).hexdigest()[:6]
+    digest = hashlib.sha256(repr(config.identity(cfg)).encode()).hexdigest()[:6]
     e = cfg.env
     return f"{cfg.schedule}-{e.bounds}-{cfg.dqn.sampling}-{e.action_set}-{digest}"
 

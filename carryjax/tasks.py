@@ -125,6 +125,11 @@ TASKS: dict[str, Task] = {
 }
 
 
+def env_id(name: str) -> str:
+    """The adapters' id of a task: "large_wall" is ``CarryJax-LargeWall-v0``."""
+    return "CarryJax-" + "".join(part.capitalize() for part in name.split("_")) + "-v0"
+
+
 # ----------------------------------------------------------- exact map-unit arithmetic
 
 

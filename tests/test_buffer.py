@@ -314,3 +314,15 @@ def test_to_transition__casts_to_compact_dtypes_and_keeps_batch_dims():
     np.testing.assert_array_equal(t.cells, cells)  # the extreme penalty-mode cells survive
     with pytest.raises(AssertionError):
         buffer.to_transition(cells[..., :1], jnp.zeros((2, 3)), 0.0, cells, jnp.zeros((2, 3)))
+
+
+def test_add__success_mask_keeps_failures_out_of_the_success_ring():
+    buf = buffer.make_buffer(capacity=8, batch_size=2)
+    terminated = np.array([True, True, False, True])  # rows 0 and 3 succeed, 1 fails
+    success = jnp.array([True, False, False, True])
+    state = jax.jit(buf.add)(buf.init(), make_batch([10, 11, 12, 13], terminated), success)
+    assert int(state.success_size) == 2
+    np.testing.assert_array_equal(state.success.reward[:2], [10.0, 13.0])
+    np.testing.assert_array_equal(state.data.terminated[:4], terminated)  # all terminal
+    default = jax.jit(buf.add)(buf.init(), make_batch([10, 11, 12, 13], terminated))
+    assert int(default.success_size) == 3  # without a mask: every termination

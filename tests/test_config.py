@@ -3,9 +3,9 @@ line that names the full dotted key the user wrote (``dqn.lrr``, not ``lrr``).""
 
 from __future__ import annotations
 
-import dataclasses
 import re
 
+import numpy as np
 import pytest
 
 from carryjax import config, env
@@ -204,12 +204,12 @@ def test_env_config__is_the_environments():
 
 def test_stages__take_start_and_max_steps_from_env_tasks():
     for stage, name in ((config.EASY, "easy"), (config.HARD, "hard")):
-        assert (stage.start, stage.max_steps) == tuple(env.TASKS[name])
+        assert (stage.start, stage.max_steps) == tuple(env.TASKS[name])[:2]
 
 
-def test_train_config__asdict_is_unchanged():
+def test_train_config__identity_is_unchanged():
     # Arm directory names hash this dict: a change renames every stored run.
-    assert dataclasses.asdict(config.TrainConfig()) == {
+    assert config.identity(config.TrainConfig()) == {
         "env": {
             "width": 7.0,
             "height": 7.0,
@@ -286,3 +286,25 @@ def test_validate__start_errors_name_config_keys():
     with pytest.raises(config.ConfigError) as info:
         config.apply_overrides(config.TrainConfig(), ["easy.start=((5.5,6.0),(6.0,6.0))"])
     assert str(info.value) == "easy.start: already within env.reach_radius of env.target"
+
+
+def test_stage_task__fixes_start_step_limit_and_env():
+    cfg = config.apply_overrides(config.TrainConfig(), ["schedule=hard", "hard.task=wall"])
+    params = config.env_params(cfg.env, cfg.hard)
+    assert params.fail and params.obstacles.shape == (6, 2)
+    assert int(params.max_steps) == env.TASKS["wall"].max_steps
+    np.testing.assert_array_equal(params.start, [[4, 2], [5, 2]])
+    assert config.identity(cfg)["hard"]["task"] == "wall"  # a task arm has a name of its own
+
+
+@pytest.mark.parametrize(
+    "overrides, phrase",
+    [
+        (["hard.task=walls"], "hard.task: 'walls' is unknown"),
+        (["schedule=curriculum", "hard.task=large"], "hard.task: the stages of a run must share"),
+    ],
+)
+def test_stage_task__bad_task_raises_one_line(overrides, phrase):
+    with pytest.raises(config.ConfigError, match=phrase) as err:
+        config.apply_overrides(config.TrainConfig(), overrides)
+    assert "\n" not in str(err.value)

@@ -16,7 +16,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from carryjax import env
+from carryjax import env, optimal
 
 # Moves, SPEC order, written out again here so the tests do not trust env.MOVES.
 UP, DOWN, LEFT, RIGHT, STOP = range(5)
@@ -926,3 +926,71 @@ def test_check_start__rejects_a_degenerate_start_naming_the_field(overrides, mes
 def test_beyond_separation__strictly_more_than_two_map_units(cells, expected):
     params = env.EnvParams.create("easy")
     assert bool(env.beyond_separation(jnp.array(cells, jnp.int32), params)) is expected
+
+
+# ------------------------------------------------- the task family: starts and failure
+
+
+def test_reset__drawn_starts_are_valid_and_differ_across_keys():
+    params = optimal.task_params("random")
+    keys = jax.random.split(jax.random.key(3), 64)
+    _, states = jax.vmap(reset, (0, None))(keys, params)
+    chex.assert_shape(states.cells, (64, 2, 2))
+    assert bool(jnp.all(jax.vmap(env.valid_start, (0, None))(states.cells, params)))
+    assert len({tuple(c.reshape(-1)) for c in np.asarray(states.cells)}) > 32
+    _, again = jax.vmap(reset, (0, None))(keys, params)
+    np.testing.assert_array_equal(again.cells, states.cells)  # one key, one start
+    _, fixed = jax.vmap(reset, (0, None))(keys, env.make_task("random"))
+    assert (np.asarray(fixed.cells) == np.asarray(params.start)).all()  # fixed: no draw
+
+
+def test_step_autoreset__drawn_start_after_an_episode_ends():
+    params = optimal.task_params("random").replace(max_steps=1)
+    _, state = reset(KEY, params)
+    keys = jax.random.split(jax.random.key(5), 16)
+    _, after, _, _, truncated, info = jax.vmap(step_autoreset, (0, None, None, None))(
+        keys, state, jnp.int32(24), params
+    )
+    assert bool(jnp.all(truncated))
+    assert len({tuple(c.reshape(-1)) for c in np.asarray(after.cells)}) > 8
+
+
+def test_step__a_drop_ends_the_episode_as_a_failure():
+    params = env.make_task("fragile")  # hard start (2, 4), (2, 5): robots 2 cells apart
+    _, state = reset(KEY, params)
+    # Robot 1 DOWN, robot 2 UP: 4 cells = 2.0 apart, at the limit; once more: beyond.
+    action = jnp.int32(5 * DOWN + UP)
+    _, state, reward, terminated, truncated, info = step(KEY, state, action, params)
+    assert not bool(terminated) and not bool(info["failure"])
+    _, state, reward, terminated, truncated, info = step(KEY, state, action, params)
+    assert bool(terminated) and bool(info["failure"]) and not bool(truncated)
+    assert float(reward) == -100.0 and float(info["discount"]) == 0.0
+    assert not bool(env.is_success(state.cells, params))
+
+
+def test_object_over_obstacle__segment_between_robots_exactly():
+    params = env.make_task("hard", obstacles=((3.0, 3.0),))  # obstacle cell (6, 6)
+    over = lambda cells, p=params: bool(env.object_over_obstacle(jnp.array(cells), p))
+    assert over([[6, 4], [6, 8]])  # straddles it, robots 1 map unit from its centre
+    assert not bool(env.on_obstacle(jnp.array([[6, 4], [6, 8]]), params))
+    assert over([[5, 5], [7, 7]])  # the diagonal through the centre
+    assert over([[4, 7], [8, 7]])  # 0.5 map units above the centre: on the radius
+    assert not over([[4, 8], [8, 8]])  # 1.0 above
+    thick = params.replace(**_object_q(0.5, params))
+    assert bool(env.object_over_obstacle(jnp.array([[4, 8], [8, 8]]), thick))
+
+
+def _object_q(object_radius: float, params) -> dict:
+    p = env.EnvParams.create(task="hard", obstacles=((3.0, 3.0),), object_radius=object_radius)
+    return {"object_num": p.object_num, "object_den": p.object_den}
+
+
+def test_tasks__every_named_task_builds_and_paper_tasks_unchanged():
+    for name in env.TASKS:
+        params = env.make_task(name)
+        env.check_start(params)
+        assert (params.nx, params.ny) in {(15, 15), (29, 29)}
+    assert env.TASKS["easy"].env == () and env.TASKS["hard"].env == ()
+    assert env.TASKS["easy"].start == ((2.0, 5.0), (3.0, 6.0))
+    assert env.TASKS["hard"].start == ((2.0, 4.0), (2.0, 5.0))
+    assert env.make_task("easy").fail is False and env.make_task("easy").start_table is None

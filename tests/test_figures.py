@@ -6,10 +6,11 @@ from pathlib import Path
 
 import matplotlib.colors
 import matplotlib.pyplot as plt
+import numpy as np
 import pytest
 import smoke
 
-from carryjax import figures, io, results
+from carryjax import config, figures, io, paths, results
 
 ROOT = Path(__file__).resolve().parent.parent
 FIGURES = (
@@ -111,3 +112,17 @@ def test_arm_colours__are_matplotlibs_tab10_in_order():
     assert len(results.PALETTE) == len(tab10)
     for name, rgb in zip(results.PALETTE, tab10, strict=True):
         assert matplotlib.colors.to_rgba(name) == matplotlib.colors.to_rgba(rgb)
+
+
+def test_path_drawing__walls_drawn_and_large_maps_scaled():
+    cfg = config.apply_overrides(config.TrainConfig(), ["hard.task=large_wall"])
+    path = paths.Path2D(np.array([[[2, 2], [3, 2]], [[2, 3], [3, 3]]]), -1, False, 0.0)
+    fig, ax = plt.subplots()
+    figures._draw_map(ax, cfg)
+    figures._draw_path(ax, path, cfg)
+    circles = [p for p in ax.patches if isinstance(p, matplotlib.patches.Circle)]
+    assert len(circles) == 13 + 1  # the wall's obstacles and the target
+    assert ax.get_xlim()[1] > 14.0 and ax.get_ylim()[1] > 14.0
+    robots = [line.get_markersize() for line in ax.lines if line.get_marker() in ("o", "s")]
+    assert robots and set(robots) == {3.5}  # 7 map units / 14
+    plt.close(fig)

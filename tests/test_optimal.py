@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import functools
 import math
+from fractions import Fraction
 
 import chex
 import jax
@@ -412,3 +413,136 @@ def test_rollout__return_rounds_each_product_and_sum_to_float32():
         ret = np.float32(ret + np.float32(disc * r))
         disc = np.float32(disc * gamma)
     assert np.float32(roll.discounted_return).tobytes() == ret.tobytes()
+
+
+# ------------------------------------------------- the task family: walls, failure, starts
+
+WALLED = env.EnvParams.create(
+    width=3.0,
+    height=2.0,  # 7 x 5 cells: non-square
+    target=(2.5, 1.5),
+    obstacles=((1.0, 0.0), (1.0, 0.5), (1.5, 2.0)),
+    max_separation=1.0,
+    fail=True,
+    failure_penalty=30.0,
+    object_radius=0.25,
+    start=((0.0, 1.5), (0.0, 2.0)),
+)
+
+
+def _numpy_value_iteration(p: env.EnvParams, tol: float = 1e-9) -> tuple[np.ndarray, np.ndarray]:
+    """V* and the terminal mask of the failing carry by plain value iteration in float64,
+    every test written out again here in map units (exact fractions for the geometry)."""
+    nx, ny, cell = p.nx, p.ny, Fraction(1, 2)
+    target = [Fraction(int(c)) * cell for c in np.asarray(p.target)]
+    obstacles = [[Fraction(int(c)) * cell for c in o] for o in np.asarray(p.obstacles)]
+    rho, sep_max, r_obs = Fraction(1, 2), Fraction(1), Fraction(1, 2)
+    reach = r_obs + Fraction(1, 4)  # obstacle radius + object radius
+
+    def seg_dist2(a, b, o):
+        d = [b[0] - a[0], b[1] - a[1]]
+        dd = d[0] ** 2 + d[1] ** 2
+        t = 0 if dd == 0 else max(0, min(1, ((o[0] - a[0]) * d[0] + (o[1] - a[1]) * d[1]) / dd))
+        q = [a[0] + t * d[0] - o[0], a[1] + t * d[1] - o[1]]
+        return q[0] ** 2 + q[1] ** 2
+
+    def analyse(c):
+        a, b = [[Fraction(v) * cell for v in robot] for robot in c]
+        mid = [(a[0] + b[0]) / 2, (a[1] + b[1]) / 2]
+        d2 = (mid[0] - target[0]) ** 2 + (mid[1] - target[1]) ** 2
+        sep2 = (a[0] - b[0]) ** 2 + (a[1] - b[1]) ** 2
+        touch = any(
+            (r[0] - o[0]) ** 2 + (r[1] - o[1]) ** 2 <= r_obs**2 for r in (a, b) for o in obstacles
+        )
+        over = any(seg_dist2(a, b, o) <= reach**2 for o in obstacles)
+        failed = sep2 > sep_max**2 or touch or over
+        return d2 <= rho**2, failed, math.sqrt(d2), math.sqrt(sep2), touch
+
+    shape = (nx, ny, nx, ny)
+    states = list(np.ndindex(*shape))
+    info = {s: analyse(((s[0], s[1]), (s[2], s[3]))) for s in states}
+    deltas = [(0, 1), (0, -1), (-1, 0), (1, 0), (0, 0)]
+    table = {}
+    for s in states:
+        for a1 in range(5):
+            for a2 in range(5):
+                n = (
+                    min(max(s[0] + deltas[a1][0], 0), nx - 1),
+                    min(max(s[1] + deltas[a1][1], 0), ny - 1),
+                    min(max(s[2] + deltas[a2][0], 0), nx - 1),
+                    min(max(s[3] + deltas[a2][1], 0), ny - 1),
+                )
+                success, failed, d1, sep1, touch = info[n]
+                d0 = info[s][2]
+                if failed:
+                    r = -30.0
+                elif success:
+                    r = 1000.0
+                else:
+                    r = 100.0 * (1 / max(d1, 0.5) - 1 / max(d0, 0.5))
+                    r += -2.0 * sep1 if sep1 > 1.0 else 0.0
+                    r += -1.0 if touch else 0.0
+                table[s, 5 * a1 + a2] = (n, r, success or failed)
+    terminal = np.array([info[s][0] or info[s][1] for s in states]).reshape(shape)
+    v = np.zeros(shape)
+    while True:
+        q = np.empty(shape + (25,))
+        for (s, a), (n, r, end) in table.items():
+            q[s + (a,)] = r + (0.0 if end else 0.98 * v[n])
+        new = np.where(terminal, 0.0, q.max(-1))
+        if np.max(np.abs(new - v)) < tol:
+            return new, terminal
+        v = new
+
+
+@pytest.mark.slow
+def test_solve__walls_and_failure_match_independent_numpy_value_iteration():
+    # A 7 x 5 lattice (non-square), a wall of two obstacles, the carry can fail.
+    expected, terminal = _numpy_value_iteration(WALLED)
+    sol = optimal.solve(WALLED, tol=1e-4)
+    chex.assert_shape(sol.v, (7, 5, 7, 5))
+    got_terminal = jax.vmap(env.is_terminal, (0, None))(optimal.all_cells(WALLED), WALLED)
+    np.testing.assert_array_equal(np.asarray(got_terminal).reshape(terminal.shape), terminal)
+    assert terminal.sum() > 0 and (~terminal).sum() > 0
+    # float32 values near 1000 against float64: the residual bound plus rounding
+    np.testing.assert_allclose(np.asarray(sol.v), expected, atol=0.05)
+
+
+@pytest.mark.slow
+def test_rollout__a_failure_is_no_success():
+    # Robot 1 stops, robot 2 moves RIGHT from (1, 4) onto cell (2, 4), one cell from the
+    # obstacle at (1.5, 2.0) = cell (3, 4): a touch, so the carry fails on step 1.
+    params = WALLED
+    path = optimal.rollout(lambda c: jnp.int32(5 * 4 + 3), jnp.array([[0, 4], [1, 4]]), params, 5)
+    assert int(path.steps) == -1 and not bool(path.success)
+    assert int(optimal.path_constraints(path, params)[optimal.CONSTRAINTS.index("drops")]) == 1
+    assert float(path.rewards[0]) == -30.0 and int(path.actions[1]) == -1
+
+
+def test_path_lengths__equal_greedy_rollout_steps():
+    params = env.make_task("hard")
+    sol = optimal.solution(params)
+    lengths = np.asarray(optimal.path_lengths(sol, params))
+    for start in ([[4, 8], [4, 10]], [[0, 0], [1, 0]], [[10, 2], [10, 4]]):
+        got = lengths[tuple(np.asarray(start).reshape(-1))]
+        assert got == int(optimal.greedy_rollout(sol.q, params, jnp.asarray(start)).steps)
+    assert lengths[4, 8, 4, 10] == 11  # SPEC: the hard start's optimum
+
+
+def test_with_starts__band_holds_only_valid_starts_in_band():
+    params = env.make_task("hard")
+    drawn = optimal.with_starts(params, "band", (5, 6))
+    n = int(drawn.n_start_table)
+    chex.assert_shape(drawn.start_table, (15**4,))
+    cells = env.cells_of_index(drawn.start_table[:n], params)
+    assert n > 0 and bool(jnp.all(jax.vmap(env.valid_start, (0, None))(cells, params)))
+    lengths = optimal.path_lengths(optimal.solution(params), params).reshape(-1)
+    assert set(np.asarray(lengths[drawn.start_table[:n]]).tolist()) <= {5, 6}
+    with pytest.raises(ValueError, match="starts='ring'"):
+        optimal.with_starts(params, "ring")
+
+
+def test_solution__one_cached_solve_per_task():
+    a = optimal.solution(optimal.task_params("random"))
+    assert optimal.solution(env.make_task("hard")) is a  # same geometry, other starts
+    assert optimal.solution(env.make_task("fragile")) is not a

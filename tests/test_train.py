@@ -178,3 +178,47 @@ def test_init__state_shapes():
     chex.assert_shape(state.episodes_in_flight.ret, (n_envs,))
     assert state.buffer.data.cells.shape == (STEPPED.dqn.capacity, 2, 2)
     assert state.stage.shape == () and state.stage.dtype == jnp.int32
+
+
+# ------------------------------------------------------------ a carry that can fail
+
+FRAGILE = small(
+    "hard", "hard.task=fragile", "hard.episodes=30", "dqn.learning_starts=10", "chunk_steps=200"
+)
+
+
+@pytest.fixture(scope="module")
+def fragile_state():
+    trainer = train.make_train(FRAGILE)
+    spec = runspec.make_spec(FRAGILE)
+    state = jax.jit(trainer.init)(jax.random.PRNGKey(1), spec)
+    states, specs = runspec.stack([state]), runspec.stack([spec])
+    states = jax.jit(trainer.run_chunk)(states, specs, jnp.int32(300))
+    return jax.device_get(jax.tree.map(lambda x: x[0], states)), spec
+
+
+@pytest.mark.slow
+def test_drop__ends_the_episode_and_is_terminal_in_the_buffer(fragile_state):
+    state, spec = fragile_state
+    size = int(state.buffer.size)
+    data = jax.tree.map(lambda x: np.asarray(x[:size]), state.buffer.data)
+    dropped = data.reward == -100.0  # the failure penalty, and nothing else gives it
+    assert dropped.sum() > 0 and data.terminated[dropped].all()
+    failed = jax.vmap(env.is_failure, (0, None))(data.next_cells.astype(np.int32), spec.env)
+    np.testing.assert_array_equal(np.asarray(failed), dropped)
+    ring = np.asarray(state.buffer.success.reward[: int(state.buffer.success_size)])
+    assert (ring == 1000.0).all()  # revised sampling draws successes only
+
+
+@pytest.mark.slow
+def test_drop__recorded_beside_the_returns(fragile_state):
+    state, _ = fragile_state
+    n = int(state.episodes)
+    metrics = train.metrics_dict(np.asarray(state.metrics)[None])
+    counts = train.constraints_dict(np.asarray(state.constraints)[None])
+    assert n > 0 and set(counts) == set(train.CONSTRAINTS)
+    drops, success = counts["drops"][0, :n], metrics["success"][0, :n]
+    assert drops.sum() > 0 and not (drops.astype(bool) & success.astype(bool)).any()
+    truncated = metrics["length"][0, :n] == 200
+    np.testing.assert_array_equal(drops + success + truncated, 1.0)  # one way to end each
+    assert np.isnan(np.asarray(state.constraints)[n:]).all()

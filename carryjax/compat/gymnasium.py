@@ -1,6 +1,7 @@
 """carryjax's environment as a Gymnasium ``Env`` (needs ``gymnasium``, an optional extra).
 
-Importing this module registers ``CarryJax-Easy-v0`` and ``CarryJax-Hard-v0``:
+Importing this module registers an id for every named task (``carryjax.env.TASKS``):
+``CarryJax-Easy-v0``, ``CarryJax-Hard-v0``, ``CarryJax-LargeWall-v0``, ...:
 
     import gymnasium
     import carryjax.compat.gymnasium  # noqa: F401  (registers the ids)
@@ -24,10 +25,10 @@ import jax.numpy as jnp
 import numpy as np
 from gymnasium import spaces
 
-from carryjax import env
+from carryjax import env, optimal, tasks
 from carryjax.compat import observation_bounds
 
-TASK_IDS = {"easy": "CarryJax-Easy-v0", "hard": "CarryJax-Hard-v0"}
+TASK_IDS = {task: tasks.env_id(task) for task in env.TASKS}
 
 
 @jax.jit
@@ -40,23 +41,26 @@ def _step(
     key: jax.Array, state: env.EnvState, action: jax.Array, params: env.EnvParams
 ) -> tuple[jax.Array, env.EnvState, jax.Array]:
     """One env step. The next key comes back, so the host never splits keys, and the
-    outcome comes back packed in one `[obs_dim + 4]` float32 array (obs, reward,
-    terminated, truncated, executed action; each exact in float32): one transfer."""
+    outcome comes back packed in one `[obs_dim + 5]` float32 array (obs, reward,
+    terminated, truncated, executed action, failure; each exact in float32): one transfer."""
     key, step_key = jax.random.split(key)
     obs, state, reward, terminated, truncated, info = env.step(step_key, state, action, params)
-    tail = jnp.stack([reward, terminated, truncated, info["executed_action"]]).astype(jnp.float32)
+    failure = info.get("failure", jnp.zeros((), jnp.bool_))
+    tail = [reward, terminated, truncated, info["executed_action"], failure]
+    tail = jnp.stack(tail).astype(jnp.float32)
     return key, state, jnp.concatenate([obs, tail])
 
 
 class CarryJaxEnv(gymnasium.Env):
     """The two-robot carry task with Gymnasium's interface.
 
-    Observations are `[10]` float32 (SPEC.md order), actions ints in ``[0, n_actions)``,
-    rewards floats; ``info`` holds the ``executed_action`` (differs from the chosen one
-    under slip noise).
+    Observations are `[2 (3 + K)]` float32 (SPEC.md order; 10 on the paper's map),
+    actions ints in ``[0, n_actions)``, rewards floats; ``info`` holds the
+    ``executed_action`` (differs from the chosen one under slip noise) and, when the
+    carry can fail, ``failure`` (the termination was a drop).
 
     Args:
-      task: "easy" or "hard", the paper's start and step limit.
+      task: a name in ``carryjax.env.TASKS``, with its start distribution.
       params: a full ``carryjax.env.EnvParams`` instead of ``task`` and ``overrides``.
       **overrides: any ``carryjax.env.EnvParams.create`` argument.
     """
@@ -66,7 +70,7 @@ class CarryJaxEnv(gymnasium.Env):
     def __init__(
         self, task: str = "hard", params: env.EnvParams | None = None, **overrides: Any
     ) -> None:
-        params = env.make_task(task, **overrides) if params is None else params
+        params = optimal.task_params(task, **overrides) if params is None else params
         # Device arrays once, passed traced as carryjax's trainer passes them (so the
         # floats agree with it to the last bit; constants would be folded differently),
         # and not converted again on every call.
@@ -81,12 +85,16 @@ class CarryJaxEnv(gymnasium.Env):
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict]:
-        """Start an episode at the task's fixed start; ``seed`` seeds the slip noise."""
+        """Start an episode at the task's start (drawn, for a task with a start
+        distribution); ``seed`` seeds the slip noise and the draws."""
         super().reset(seed=seed)
         if seed is not None or self._key is None:
             seed = int(self.np_random.integers(2**31)) if seed is None else seed
             self._key = jax.random.PRNGKey(seed)
-        obs, self._state = _reset(self._key, self.params)
+        reset_key = self._key  # a fixed start draws nothing from it
+        if self.params.start_table is not None:
+            self._key, reset_key = jax.random.split(self._key)
+        obs, self._state = _reset(reset_key, self.params)
         return np.asarray(obs), {}
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict]:
@@ -95,8 +103,13 @@ class CarryJaxEnv(gymnasium.Env):
         action = np.asarray(action, np.int32)
         self._key, self._state, packed = _step(self._key, self._state, action, self.params)
         packed = np.asarray(packed)
-        obs, (reward, terminated, truncated, executed) = packed[: self._obs_dim], packed[-4:]
+        obs, (reward, terminated, truncated, executed, failure) = (
+            packed[: self._obs_dim],
+            packed[-5:],
+        )
         info = {"executed_action": int(executed)}
+        if self.params.fail:
+            info["failure"] = bool(failure)
         return obs, float(reward), bool(terminated), bool(truncated), info
 
 

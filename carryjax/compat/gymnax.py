@@ -29,7 +29,7 @@ import jax.numpy as jnp
 from flax import struct
 from gymnax.environments import environment, spaces
 
-from carryjax import env
+from carryjax import env, optimal, tasks
 from carryjax.compat import observation_bounds
 
 
@@ -49,10 +49,12 @@ class CarryEnv(environment.Environment):
     """The two-robot carry task (``carryjax.env``) behind gymnax 1.0's interface.
 
     The state is ``carryjax.env.EnvState`` (``cells`` `[2, 2]` int32, ``time`` `[]`
-    int32); observations are `[10]` float32, actions `[]` int in ``[0, num_actions)``.
+    int32); observations are `[2 (3 + K)]` float32 (K obstacles; 10 on the paper's
+    map), actions `[]` int in ``[0, num_actions)``.
 
     Args:
-      task: "easy" or "hard", the paper's start and step limit.
+      task: a name in ``carryjax.env.TASKS`` (the paper's "easy" and "hard", and the
+        family of harder ones), with its start distribution (``optimal.task_params``).
       **overrides: any ``carryjax.env.EnvParams.create`` argument (``action_set``,
         ``bounds``, ``slip``, ``max_steps``, ...); they fix ``default_params``.
     """
@@ -60,7 +62,7 @@ class CarryEnv(environment.Environment):
     def __init__(self, task: str = "hard", **overrides: Any) -> None:
         super().__init__()
         self.task = task
-        self._default = EnvParams(env=env.make_task(task, **overrides))
+        self._default = EnvParams(env=optimal.task_params(task, **overrides))
 
     @property
     def default_params(self) -> EnvParams:
@@ -82,14 +84,16 @@ class CarryEnv(environment.Environment):
         obs, state, reward, terminated, truncated, info = env.step_autoreset(
             key, state, action, params.env
         )
-        info = {
+        out = {
             "discount": info["discount"],
             "executed_action": info["executed_action"],
             "terminated": terminated,
             "truncated": truncated,
             "final_observation": info["final_obs"],
         }
-        return obs, state, reward, terminated, truncated, info
+        if "failure" in info:  # the carry can fail: a termination may be a drop
+            out["failure"] = info["failure"]
+        return obs, state, reward, terminated, truncated, out
 
     def step_env(
         self, key: chex.PRNGKey, state: env.EnvState, action: jax.Array, params: EnvParams
@@ -105,8 +109,9 @@ class CarryEnv(environment.Environment):
         return env.observation(state.cells, params.env)
 
     def is_terminated(self, state: env.EnvState, params: EnvParams) -> jax.Array:
-        """`[]` bool success: the episode ends and the TD target does not bootstrap."""
-        return env.is_success(state.cells, params.env)
+        """`[]` bool success (or failure, when the carry can fail): the episode ends and
+        the TD target does not bootstrap."""
+        return env.is_terminal(state.cells, params.env)
 
     def is_truncated(self, state: env.EnvState, params: EnvParams) -> jax.Array:
         """`[]` bool: the step limit is reached and the step did not succeed (as
@@ -115,7 +120,7 @@ class CarryEnv(environment.Environment):
 
     @property
     def name(self) -> str:
-        return f"CarryJax-{self.task.capitalize()}-v0"
+        return tasks.env_id(self.task)
 
     @property
     def num_actions(self) -> int:
