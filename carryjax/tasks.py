@@ -14,11 +14,13 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import math
 import resource
 import time
 from collections.abc import Sequence
 from fractions import Fraction
+from pathlib import Path
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -234,11 +236,50 @@ def describe(name: str) -> dict[str, Any]:
     return out
 
 
+def summarize(directory: str) -> list[str]:
+    """Markdown rows of a sweep's runs that name a task (``sweeps/tasks.toml``): the
+    final greedy return over V*(start) and greedy successes over seeds, the greedy
+    success rate from every valid start, the budget, and the last 50 training episodes'
+    success and constraint counts (mean per episode)."""
+    rows = [
+        "| task | greedy / V* (median, min-max) | greedy success | all starts | episodes "
+        "| env steps / seed | train success (last 50) | beyond sep. | obstacle | object over "
+        "| drops |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    found = {}
+    for run in sorted(Path(directory).glob("*/run.json")):
+        stage = json.loads(run.read_text())["config"]["hard"]
+        found[stage["task"]] = (run.parent / "results.npz", stage["episodes"])
+    for name in [t for t in TASKS if t in found]:
+        path, episodes = found[name]
+        r = np.load(path)
+        frac, success = r["final_greedy_fraction"][:, 0], r["final_greedy_success"][:, 0]
+        tail = slice(episodes - 50, episodes)
+        last = {k: np.nanmean(r[f"constraints_{k}"][:, tail]) for k in _CONSTRAINT_NAMES}
+        rows.append(
+            f"| {name} | {np.median(frac):.2f} ({frac.min():.2f} to {frac.max():.2f}) "
+            f"| {int(success.sum())}/{len(success)} | {r['all_starts_success'].mean():.2f} "
+            f"| {episodes} | {r['env_steps'].mean():,.0f} "
+            f"| {np.nanmean(r['metrics_success'][:, tail]):.2f} | "
+            + " | ".join(f"{last[k]:.2f}" for k in _CONSTRAINT_NAMES)
+            + " |"
+        )
+    return rows
+
+
+_CONSTRAINT_NAMES = ("separation_steps", "obstacle_steps", "object_steps", "drops")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m carryjax.tasks", description=__doc__)
     parser.add_argument("names", nargs="*", help=f"tasks to list (default all): {list(TASKS)}")
     parser.add_argument("--no-map", action="store_true", help="leave out the ASCII maps")
+    parser.add_argument("--summarize", metavar="DIR", help="a task sweep's results instead")
     args = parser.parse_args(argv)
+    if args.summarize:
+        print("\n".join(summarize(args.summarize)))
+        return 0
     for name in args.names or list(TASKS):
         if name not in TASKS:
             parser.error(f"task {name!r} is unknown; choose from {sorted(TASKS)}")
