@@ -343,6 +343,7 @@ def is_failure(cells: jax.Array, params: EnvParams) -> jax.Array:
     separation limit, a robot on an obstacle, or the object over one (else False)."""
     if not params.fail:
         return jnp.zeros((), jnp.bool_)
+    # A robot on an obstacle puts the object's end over it too; named for the reader.
     return (
         beyond_separation(cells, params)
         | on_obstacle(cells, params)

@@ -993,4 +993,13 @@ def test_tasks__every_named_task_builds_and_paper_tasks_unchanged():
     assert env.TASKS["easy"].env == () and env.TASKS["hard"].env == ()
     assert env.TASKS["easy"].start == ((2.0, 5.0), (3.0, 6.0))
     assert env.TASKS["hard"].start == ((2.0, 4.0), (2.0, 5.0))
+    assert (env.TASKS["easy"].max_steps, env.TASKS["hard"].max_steps) == (2_000, 10_000)
     assert env.make_task("easy").fail is False and env.make_task("easy").start_table is None
+
+
+def test_cells_of_index__inverts_the_lattice_order_on_a_non_square_map():
+    shape = NON_SQUARE.lattice_shape  # (11, 15, 11, 15)
+    index = jnp.arange(int(np.prod(shape)))
+    cells = env.cells_of_index(index, NON_SQUARE)
+    expected = np.stack(np.unravel_index(np.asarray(index), shape), -1).reshape(-1, 2, 2)
+    np.testing.assert_array_equal(cells, expected)
