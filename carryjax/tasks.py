@@ -196,9 +196,10 @@ def ascii_map(params: Any, cells: Any = None) -> str:
     return "\n".join("".join(grid[:, y]) for y in range(params.ny - 1, -1, -1))
 
 
-def describe(name: str) -> dict[str, Any]:
+def describe(name: str, timing: bool = False) -> dict[str, Any]:
     """A task's lattice size, exact V* at its start (and over its start distribution),
-    optimal path length, solver time and the process's peak memory after the solve."""
+    optimal path length, solver time (compiling included; with ``timing`` also a second,
+    compiled solve alone) and the process's peak memory after the solve."""
     # Deferred: env and optimal import this module (it holds the registry they read).
     from carryjax import env, optimal
 
@@ -207,6 +208,11 @@ def describe(name: str) -> dict[str, Any]:
     solution = optimal.solution(params)
     solution.v.block_until_ready()
     seconds = time.perf_counter() - t0
+    warm = None
+    if timing:
+        t0 = time.perf_counter()
+        optimal.solve(params).v.block_until_ready()
+        warm = time.perf_counter() - t0
     path = optimal.greedy_rollout(solution.q, params)
     out = {
         "name": name,
@@ -220,6 +226,7 @@ def describe(name: str) -> dict[str, Any]:
         "v_start": float(optimal.value_at_start(solution, params)),
         "optimal_steps": int(path.steps),
         "solve_seconds": seconds,
+        "solve_warm_seconds": warm,
         "iterations": int(solution.iterations),
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
         "object_over_obstacle_steps": int(optimal.path_constraints(path, params)[2]),
@@ -275,6 +282,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m carryjax.tasks", description=__doc__)
     parser.add_argument("names", nargs="*", help=f"tasks to list (default all): {list(TASKS)}")
     parser.add_argument("--no-map", action="store_true", help="leave out the ASCII maps")
+    parser.add_argument("--timing", action="store_true", help="time a second, compiled solve")
     parser.add_argument("--summarize", metavar="DIR", help="a task sweep's results instead")
     args = parser.parse_args(argv)
     if args.summarize:
@@ -283,12 +291,14 @@ def main(argv: list[str] | None = None) -> int:
     for name in args.names or list(TASKS):
         if name not in TASKS:
             parser.error(f"task {name!r} is unknown; choose from {sorted(TASKS)}")
-        d = describe(name)
+        d = describe(name, timing=args.timing)
         line = (
             f"{d['name']:<11} {d['lattice']} cells, {d['obstacles']} obstacles, "
             f"fail={d['fail']}, max_steps={d['max_steps']}: V*(start) {d['v_start']:.2f}, "
             f"optimal path {d['optimal_steps']} steps (object over an obstacle "
-            f"{d['object_over_obstacle_steps']}); solve {d['solve_seconds']:.1f} s, "
+            f"{d['object_over_obstacle_steps']}); solve {d['solve_seconds']:.1f} s"
+            + (f" ({d['solve_warm_seconds']:.1f} s compiled)" if args.timing else "")
+            + ", "
             f"{d['iterations']} sweeps, peak RSS {d['peak_rss_mb']:.0f} MB"
         )
         print(line + f"\n    {d['about']}")

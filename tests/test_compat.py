@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from carryjax import env
+from carryjax import env, tasks
 
 # ----------------------------------------------------------------- gymnax adapter
 
@@ -99,3 +99,45 @@ def test_gymnasium_adapter__episode_matches_carryjax_env():
         assert info["executed_action"] == int(ref_info["executed_action"])
         assert adapter.observation_space.contains(obs)
     assert truncated  # the task's own step limit, no Gymnasium TimeLimit wrapper
+
+
+# ------------------------------------------------------------------ the task family
+
+
+@pytest.mark.slow
+def test_gymnax_adapter__every_task_with_failures_and_drawn_starts():
+    pytest.importorskip("gymnax")
+    from carryjax.compat.gymnax import CarryEnv
+
+    wall = CarryEnv("large_wall")
+    assert wall.name == "CarryJax-LargeWall-v0"
+    assert wall.observation_space(wall.default_params).shape == (2 * (3 + 13),)
+    key = jax.random.PRNGKey(2)
+    _, state = wall.reset(key, wall.default_params)
+    # Robot 1 DOWN, robot 2 UP, three times: beyond the separation limit, a drop.
+    for _ in range(3):
+        _, state, reward, terminated, truncated, info = wall.step(
+            key, state, jnp.int32(5 * 1 + 0), wall.default_params
+        )
+        if bool(terminated):
+            break
+    assert bool(terminated) and bool(info["failure"]) and float(reward) == -100.0
+    drawn = CarryEnv("random")
+    keys = jax.random.split(key, 8)
+    _, states = jax.vmap(drawn.reset, (0, None))(keys, drawn.default_params)
+    assert len({tuple(c.reshape(-1)) for c in np.asarray(states.cells)}) > 1
+
+
+def test_gymnasium_adapter__registers_every_task_and_reports_drops():
+    gymnasium = pytest.importorskip("gymnasium")
+    for name in env.TASKS:
+        assert tasks.env_id(name) in gymnasium.registry
+    adapter = gymnasium.make("CarryJax-Fragile-v0").unwrapped
+    adapter.reset(seed=0)
+    _, reward, terminated, truncated, info = adapter.step(5 * 1 + 0)
+    assert not terminated and not info["failure"]
+    _, reward, terminated, truncated, info = adapter.step(5 * 1 + 0)
+    assert terminated and info["failure"] and reward == -100.0 and not truncated
+    drawn = gymnasium.make("CarryJax-Random-v0").unwrapped
+    starts = {tuple(drawn.reset(seed=s)[0][:4]) for s in range(6)}
+    assert len(starts) > 1
