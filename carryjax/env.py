@@ -15,18 +15,12 @@ midpoint ``c1 + c2`` against the doubled target ``2 * target``.
     obs, state, reward, terminated, truncated, info = env.step(key, state, action, params)
 
 ``EnvParams`` is passed, never stored, so a curriculum is just another ``EnvParams``.
-The task's defaults live once, in ``EnvConfig`` (map units); the named tasks (the
-paper's two, and a family of harder ones: each its ``EnvConfig`` overrides, start, step
-limit and start distribution) in ``TASKS``; ``check_start`` and ``valid_start`` say
-whether a start makes sense, for a config's validation and for measuring a policy from
-every state.
-
-A carry that can fail (``EnvConfig.fail``, off for the paper's tasks): the object drops
-and the episode terminates as a failure, with reward ``-failure_penalty``, when the
-robots end a step beyond the separation limit, a robot on an obstacle, or the object
-(the segment between the robots, thickened by ``object_radius``) over an obstacle.
-A start distribution (``EnvParams.start_table``) makes ``reset`` draw the start; with
-none, the start is fixed and ``reset`` draws nothing.
+The defaults live once, in ``EnvConfig`` (map units), the named tasks in ``TASKS`` (both
+from ``carryjax.tasks``); ``check_start`` and ``valid_start`` say whether a start makes
+sense. A carry that can fail (``fail``, off for the paper's tasks) ends in a drop, reward
+``-failure_penalty``, when the robots part, one touches an obstacle, or the object (the
+segment between them, ``object_radius`` thick) passes over one. With a start table
+``reset`` draws the start; a fixed start draws nothing.
 """
 
 from __future__ import annotations
@@ -95,15 +89,12 @@ class EnvParams:
     slip: jax.Array | float  # () probability the executed action is uniform
     discount: jax.Array | float
     max_steps: jax.Array | int
-    # a carry that can fail; the object test |o - segment|^2 <= num / den (cells^2)
-    fail: bool = struct.field(pytree_node=False, default=False)
+    fail: bool = struct.field(pytree_node=False, default=False)  # static: a carry that can fail
     failure_penalty: jax.Array | float = 100.0
     object_num: jax.Array | int = 1  # ((obstacle_radius + object_radius) / cell)^2 = num / den
     object_den: jax.Array | int = 1
-    # a start distribution: None, the fixed ``start``; else draws from the first
-    # ``n_start_table`` entries of ``start_table`` `(M,)` int32 flat lattice indices
-    start_table: jax.Array | None = None
-    n_start_table: jax.Array | int | None = None
+    start_table: jax.Array | None = None  # (M,) int32 flat lattice indices; None: fixed start
+    n_start_table: jax.Array | int | None = None  # () reset draws from the first n entries
 
     @property
     def n_actions(self) -> int:
@@ -316,13 +307,12 @@ def on_obstacle(cells: jax.Array, params: EnvParams) -> jax.Array:
 
 
 def object_over_obstacle(cells: jax.Array, params: EnvParams) -> jax.Array:
-    """`[]` bool: the carried object, the segment between the robots thickened by the
-    object radius, overlaps some obstacle's disc (exact, on integers).
-
-    The squared distance of obstacle ``o`` to the segment ``c1 + t (c2 - c1)``,
-    ``t in [0, 1]``, is ``|w|^2 - (w.d)^2 / |d|^2`` (``w = o - c1``, ``d = c2 - c1``)
-    where the foot of the perpendicular lies on it, else the nearer end's; each is
-    compared with ``num / den`` after multiplying through by ``den * |d|^2``.
+    """`[]` bool: the carried object (the segment between the robots, ``object_radius``
+    thick) overlaps some obstacle's disc, exactly on integers. The squared distance of
+    obstacle ``o`` to the segment ``c1 + t (c2 - c1)``, ``t in [0, 1]``, is
+    ``|w|^2 - (w.d)^2 / |d|^2`` (``w = o - c1``, ``d = c2 - c1``) where the foot of the
+    perpendicular lies on it, else the nearer end's; each is compared with ``num / den``
+    after multiplying through by ``den * |d|^2``.
     """
     c1, c2 = cells[0], cells[1]
     d = c2 - c1  # (2,)
@@ -518,20 +508,16 @@ def cells_of_index(index: jax.Array, params: EnvParams) -> jax.Array:
     """`[..., 2, 2]` int32 cells of flat lattice indices `[...]` (``lattice_shape`` order,
     the inverse of ``optimal.state_index``)."""
     index = jnp.asarray(index, jnp.int32)
-    coords = []
-    for n in (params.ny, params.nx, params.ny, params.nx):  # last axis first
-        coords.append(index % n)
-        index = index // n
-    cx1, cy1, cx2, cy2 = coords[::-1]
-    return jnp.stack([jnp.stack([cx1, cy1], -1), jnp.stack([cx2, cy2], -1)], -2)
+    coords = jnp.unravel_index(index, params.lattice_shape)  # cx1, cy1, cx2, cy2
+    return jnp.stack(coords, -1).reshape(*index.shape, 2, 2).astype(jnp.int32)
 
 
 def reset(key: chex.PRNGKey, params: EnvParams) -> tuple[jax.Array, EnvState]:
     """Start an episode: at the fixed start cells, or drawn from the start distribution.
 
     Args:
-      key: draws the start uniformly from ``params.start_table``'s first
-        ``n_start_table`` entries; unused (nothing is drawn) for a fixed start.
+      key: draws the start uniformly from ``start_table[:n_start_table]``; unused
+        (nothing is drawn) for a fixed start.
 
     Returns:
       obs `[2 (3 + K)]` float32 and the initial ``EnvState``.

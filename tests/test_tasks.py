@@ -1,11 +1,12 @@
 """Tests for ``carryjax.tasks``: the registry's data, the exact map-unit arithmetic and
-the listing command."""
+the listing command (``python -m carryjax.tasks``)."""
 
 from __future__ import annotations
 
 import pytest
 
 from carryjax import env, tasks
+from carryjax.tasks import __main__ as listing
 
 
 def test_registry__is_envs_and_holds_the_paper_tasks_unchanged():
@@ -42,9 +43,9 @@ def test_env_id__names_every_task():
 
 @pytest.mark.slow
 def test_main__lists_size_value_path_and_map(capsys):
-    assert tasks.main(["easy", "random"]) == 0
+    assert listing.main(["easy", "random"]) == 0
     out = capsys.readouterr().out
     assert "easy        15 x 15 cells" in out and "optimal path 8 steps" in out  # SPEC
     assert "starts: uniform" in out and "T" in out
     with pytest.raises(SystemExit):
-        tasks.main(["nowhere"])
+        listing.main(["nowhere"])
