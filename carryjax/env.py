@@ -37,7 +37,7 @@ import numpy as np
 from flax import struct
 
 from carryjax import rng, tasks
-from carryjax.tasks import TASKS, EnvConfig  # their home is tasks: env.TASKS, env.EnvConfig
+from carryjax.tasks import TASKS, EnvConfig, Task  # noqa: F401 (env.Task, re-exported)
 
 # Moves in cell units, paper order: UP, DOWN, LEFT, RIGHT, STOP.
 # numpy, not jnp: importing carryjax must not start a JAX backend before XLA_FLAGS is set.

@@ -850,8 +850,9 @@ def test_env_config__defaults_match_spec():
 
 
 def test_tasks__starts_and_step_limits_match_spec():
-    assert env.TASKS["easy"] == env.Task(start=((2.0, 5.0), (3.0, 6.0)), max_steps=2_000)
-    assert env.TASKS["hard"] == env.Task(start=((2.0, 4.0), (2.0, 5.0)), max_steps=10_000)
+    paper = {"about": "paper (Sec. IV-D)"}
+    assert env.TASKS["easy"] == env.Task(start=((2.0, 5.0), (3.0, 6.0)), max_steps=2_000, **paper)
+    assert env.TASKS["hard"] == env.Task(start=((2.0, 4.0), (2.0, 5.0)), max_steps=10_000, **paper)
 
 
 def test_create__is_from_config_of_the_fields_and_the_task():
@@ -862,7 +863,7 @@ def test_create__is_from_config_of_the_fields_and_the_task():
     )
     assert repr(made) == repr(built)
     assert repr(env.EnvParams.create()) == repr(
-        env.EnvParams.from_config(env.EnvConfig(), *env.TASKS["easy"])
+        env.EnvParams.from_config(env.EnvConfig(), *env.TASKS["easy"][:2])
     )
 
 
