@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import smoke
 
-from carryjax import figures, io, results
+from carryjax import config, figures, io, paths, results
 
 ROOT = Path(__file__).resolve().parent.parent
 FIGURES = (
@@ -143,3 +143,17 @@ def test_error_sign__fig7b_title_follows_the_sign_of_max_q_minus_v_star():
     assert figures._error_sign(None, [below, below]).startswith("underestimation")
     assert figures._error_sign(None, [above]).startswith("overestimation")
     assert figures._error_sign(None, [below, above]) == "over- and underestimation"
+
+
+def test_path_drawing__walls_drawn_and_large_maps_scaled():
+    cfg = config.apply_overrides(config.TrainConfig(), ["hard.task=large_wall"])
+    path = paths.Path2D(np.array([[[2, 2], [3, 2]], [[2, 3], [3, 3]]]), -1, False, 0.0)
+    fig, ax = plt.subplots()
+    figures._draw_map(ax, cfg)
+    figures._draw_path(ax, path, cfg)
+    circles = [p for p in ax.patches if isinstance(p, matplotlib.patches.Circle)]
+    assert len(circles) == 13 + 1  # the wall's obstacles and the target
+    assert ax.get_xlim()[1] > 14.0 and ax.get_ylim()[1] > 14.0
+    robots = [line.get_markersize() for line in ax.lines if line.get_marker() in ("o", "s")]
+    assert robots and set(robots) == {3.5}  # 7 map units / 14
+    plt.close(fig)
