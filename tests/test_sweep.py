@@ -171,8 +171,10 @@ def test_run_sweep__arms_of_one_shape_compile_once(grid):
     assert len(grid.chunk_compiles) == 2, grid.chunk_compiles
     assert len(grid.fit_calls) == 2
     shared = [parsed.arms[arms["sampling", label]].config for label in ("random", "revised")]
-    assert grid.fit_calls[0] == shared  # one seed per arm
-    assert grid.fit_calls[1] == [parsed.arms[arms["actions", "reduced"]].config]
+    # The groups call fit from their own threads, in either order.
+    calls = sorted(grid.fit_calls, key=len, reverse=True)
+    assert calls[0] == shared  # one seed per arm
+    assert calls[1] == [parsed.arms[arms["actions", "reduced"]].config]
     assert [g["arms"] for g in grid.summary["groups"]] == [
         [arms["sampling", "random"], arms["sampling", "revised"]],
         [arms["actions", "reduced"]],
