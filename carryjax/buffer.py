@@ -3,12 +3,13 @@
 A uniform ring of the last ``capacity`` transitions, plus a second ring holding copies
 of every success transition, which serves the paper's revised sampling (Sec. III-B):
 a minibatch of ``batch_size - 1`` uniform transitions and one drawn uniformly from all
-stored successes (plain uniform until the first success; SPEC.md, DQN table).
+stored successes (plain uniform until the first success; SPEC.md, DQN table), or, as a
+dose, ``batch_size - k`` uniform and ``k`` successes.
 
     buffer = make_buffer(capacity=100_000, batch_size=50, min_size=1_000)
     state = buffer.init()
     state = buffer.add(state, to_transition(cells, action, reward, next_cells, terminated))
-    batch = buffer.sample(state, key, revised)  # revised: traced () bool
+    batch = buffer.sample(state, key, k)  # k: traced () int success rows (bool: 0/1)
 
 Transitions are stored compactly (int8 cells and actions): lattice cells lie in
 ``[-14, 28]`` even in "penalty" bounds mode and there are at most 25 actions. Every
@@ -26,7 +27,7 @@ import chex
 import jax
 import jax.numpy as jnp
 
-from carryjax import rng
+from carryjax import per, rng
 
 
 class Transition(NamedTuple):
@@ -48,6 +49,7 @@ class BufferState(NamedTuple):
     success: Transition  # leaves with leading axis (success_capacity,): success copies
     success_size: jax.Array  # () int32 filled success slots, <= success_capacity
     success_pos: jax.Array  # () int32 next success slot to write (ring)
+    priority: per.PERState | None = None  # prioritised replay's sum tree, else None
 
 
 class Buffer(NamedTuple):
@@ -135,6 +137,7 @@ def clear(state: BufferState) -> BufferState:
         pos=jnp.zeros_like(state.pos),
         success_size=jnp.zeros_like(state.success_size),
         success_pos=jnp.zeros_like(state.success_pos),
+        priority=None if state.priority is None else per.clear(state.priority),
     )
 
 
@@ -158,6 +161,7 @@ def make_buffer(
     batch_size: int,
     min_size: int = 1,
     success_capacity: int | None = None,
+    prioritised: bool = False,
 ) -> Buffer:
     """Builds a uniform replay buffer with a success ring for revised sampling.
 
@@ -167,6 +171,8 @@ def make_buffer(
       min_size: ``can_sample`` is True once this many transitions are stored,
         ``1 <= min_size <= capacity``.
       success_capacity: slots in the success ring (default: ``capacity``).
+      prioritised: keep a sum tree of priorities (``carryjax.per``) beside the ring,
+        new rows at the largest priority, for ``sample_prioritised``.
 
     Returns:
       A ``Buffer(init, add, sample, can_sample)`` of pure, jittable functions.
@@ -196,6 +202,7 @@ def make_buffer(
             success=_zeros(success_capacity),
             success_size=zero,
             success_pos=zero,
+            priority=per.init(capacity) if prioritised else None,
         )
 
     def add(state: BufferState, batch: Transition, success: jax.Array | None = None) -> BufferState:
@@ -265,36 +272,46 @@ def make_buffer(
             success=success,
             success_size=jnp.minimum(state.success_size + n_success, success_capacity),
             success_pos=(state.success_pos + n_success) % success_capacity,
+            priority=None if state.priority is None else per.add(state.priority, slots),
         )
 
-    def sample(state: BufferState, key: chex.PRNGKey, revised: jax.Array | bool) -> Transition:
+    def sample(
+        state: BufferState, key: chex.PRNGKey, revised: jax.Array | bool | int
+    ) -> Transition:
         """Draws a minibatch uniformly with replacement; O(batch_size) work.
 
         Args:
           state: the buffer (no run axis; vmap for runs).
           key: a PRNG key.
-          revised: `[]` bool, may be traced. When True and a success is stored, the last
-            row is drawn uniformly from the success ring (paper Sec. III-B).
+          revised: `[]` bool or int, may be traced: the number ``k`` of success rows
+            (True is 1, False 0; revised sampling, paper Sec. III-B, is ``k = 1``). When
+            a success is stored, the last ``min(k, batch_size)`` rows are drawn
+            uniformly from the success ring.
 
         Returns:
           A ``Transition`` with leaves `[batch_size, ...]`. An empty buffer (``size ==
           0``) yields all-zero rows; gate training with ``can_sample``.
         """
         chex.assert_shape(revised, ())
+        k = jnp.asarray(revised).astype(jnp.int32)
         # One draw for every index, two words each (see ``carryjax.rng``). An
-        # empty range gives index 0; empty buffers are zeroed below.
+        # empty range gives index 0; empty buffers are zeroed below. Success row j
+        # draws from word j + 1: the last row from the extra word (so k = 1 draws as
+        # revised sampling always has), the others from the words of the uniform rows
+        # they replace.
         words = rng.bits(key, (2, batch_size + 1))
         idx = rng.randint(words[0, :batch_size], words[1, :batch_size], state.size)
-        success_idx = rng.randint(words[0, batch_size], words[1, batch_size], state.success_size)
-        use_success = jnp.logical_and(revised, state.success_size > 0)
+        success_idx = rng.randint(words[0, 1:], words[1, 1:], state.success_size)
+        row = jnp.arange(batch_size, dtype=jnp.int32)
+        use_success = (row >= batch_size - k) & (state.success_size > 0)  # [batch_size]
         has_data = state.size > 0
 
         def gather(store: jax.Array, success_store: jax.Array) -> jax.Array:
             rows = store[idx]
-            # A select on one row, not lax.cond on the batch: under vmap a cond turns
+            # A select per row, not lax.cond on the batch: under vmap a cond turns
             # into computing both branches over the whole batch anyway.
-            last = jnp.where(use_success, success_store[success_idx], rows[-1])
-            rows = rows.at[-1].set(last)
+            mask = use_success.reshape((batch_size,) + (1,) * (rows.ndim - 1))
+            rows = jnp.where(mask, success_store[success_idx], rows)
             return jnp.where(has_data, rows, jnp.zeros_like(rows))
 
         return jax.tree.map(gather, state.data, state.success)
@@ -304,3 +321,28 @@ def make_buffer(
         return state.size >= min_size
 
     return Buffer(init=init, add=add, sample=sample, can_sample=can_sample)
+
+
+def sample_prioritised(
+    state: BufferState, key: chex.PRNGKey, batch_size: int
+) -> tuple[Transition, jax.Array, jax.Array]:
+    """A minibatch drawn in proportion to the priorities (``per.sample``); O(batch_size
+    log capacity) work. ``state`` is of a ``make_buffer(..., prioritised=True)``.
+
+    Returns:
+      ``(batch, idx, prob)``: leaves `[batch_size, ...]` (all zero from an empty
+      buffer), `[batch_size]` int32 slots and float32 draw probabilities.
+    """
+    idx, prob = per.sample(state.priority, key, state.size, batch_size)
+    has_data = state.size > 0
+    batch = jax.tree.map(
+        lambda store: jnp.where(has_data, store[idx], jnp.zeros_like(store[idx])), state.data
+    )
+    return batch, idx, prob
+
+
+def update_priorities(
+    state: BufferState, idx: jax.Array, td: jax.Array, spec: per.PERSpec, do: jax.Array
+) -> BufferState:
+    """``per.update`` of the buffer's priorities at the learned-from slots ``idx``."""
+    return state._replace(priority=per.update(state.priority, idx, td, spec, do))

@@ -69,14 +69,22 @@ class DQNConfig:
     eps_start: float = 1.0
     eps_end: float = 0.1
     eps_fraction: float = 0.1  # of a stage's episodes, annealed linearly
-    sampling: str = "random"  # "random" | "revised" (traced: both share a program)
+    sampling: str = "random"  # "random" | "revised" (traced: both share a program) | "prioritised"
     # static: "central" (one Q-network over env.action_set's actions, the paper's),
     # "iql" or "vdn" (a head of 5 moves per robot, both robots moving at once)
     learner: str = "central"
+    # revised sampling's dose: success rows per minibatch, traced (-1: 1 for "revised",
+    # 0 for "random"); needs sampling="revised" when > 0
+    success_k: int = -1
+    # sampling="prioritised" (static: its own program): proportional PER (carryjax.per)
+    per_alpha: float = 0.6  # priority exponent
+    per_beta: float = 0.4  # importance-weight exponent at a stage's start, annealed to 1
+    per_eps: float = 1e-6  # added to |TD error|
 
 
 SCHEDULES = ("easy", "hard", "curriculum")
 LEARNERS = ("central", "iql", "vdn")
+SAMPLINGS = ("random", "revised", "prioritised")
 
 
 @dataclass(frozen=True)
@@ -125,7 +133,13 @@ def stage_env_config(env_cfg: EnvConfig, stage: StageConfig) -> EnvConfig:
 # leaves them out at these values, so a run's identity (its directory name) is unchanged.
 ADDED_FIELDS = {
     "env": {"fail": False, "failure_penalty": 100.0, "object_radius": 0.0},
-    "dqn": {"learner": "central"},
+    "dqn": {
+        "learner": "central",
+        "success_k": -1,
+        "per_alpha": 0.6,
+        "per_beta": 0.4,
+        "per_eps": 1e-6,
+    },
     "easy": {"task": ""},
     "hard": {"task": ""},
 }
@@ -292,7 +306,25 @@ def _check(config: TrainConfig) -> None:
     need(all(h >= 1 for h in d.hidden) and len(d.hidden) >= 1, "dqn.hidden", "widths must be >= 1")
     need(0 <= d.eps_end <= d.eps_start <= 1, "dqn.eps_start", "need 0 <= eps_end <= eps_start <= 1")
     need(0 < d.eps_fraction <= 1, "dqn.eps_fraction", "must be in (0, 1]")
-    need(d.sampling in ("random", "revised"), "dqn.sampling", "must be 'random' or 'revised'")
+    need(d.sampling in SAMPLINGS, "dqn.sampling", f"must be one of {SAMPLINGS}")
+    need(
+        -1 <= d.success_k <= d.batch_size,
+        "dqn.success_k",
+        f"must be in [0, dqn.batch_size={d.batch_size}] (or -1), got {d.success_k}",
+    )
+    need(
+        d.success_k <= 0 or d.sampling == "revised",
+        "dqn.success_k",
+        f"{d.success_k} success rows need dqn.sampling='revised', got {d.sampling!r}",
+    )
+    need(0 <= d.per_alpha, "dqn.per_alpha", f"must be >= 0, got {d.per_alpha}")
+    need(0 <= d.per_beta <= 1, "dqn.per_beta", f"must be in [0, 1], got {d.per_beta}")
+    need(0 < d.per_eps, "dqn.per_eps", f"must be > 0, got {d.per_eps}")
+    need(
+        d.sampling != "prioritised" or d.learner == "central",
+        "dqn.sampling",
+        "'prioritised' is built for the central learner only",
+    )
     need(d.learner in LEARNERS, "dqn.learner", f"must be one of {LEARNERS}, got {d.learner!r}")
     need(
         d.learner == "central" or e.action_set == "joint",

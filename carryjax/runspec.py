@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from carryjax import config, env, optimal
+from carryjax import config, env, optimal, per
 
 N_STAGES = 2
 
@@ -47,6 +47,9 @@ class RunSpec:
     # n_start_table[stage] entries of start_table[stage] (flat lattice indices)
     start_table: jax.Array | None = None  # (N_STAGES, S) int32
     n_start_table: jax.Array | None = None  # (N_STAGES,) int32
+    success_k: jax.Array | None = None  # () int32 success rows per minibatch (make_spec sets it)
+    # prioritised replay (carryjax.per), None unless dqn.sampling="prioritised"
+    per: Any = None  # per.PERSpec of () float32 alpha, beta, eps
 
 
 @dataclasses.dataclass(frozen=True)
@@ -67,6 +70,7 @@ class Static:
     learner: str = "central"  # "central" | "iql" | "vdn" (config.DQNConfig.learner)
     fail: bool = False  # the carry can fail (env.EnvParams.fail)
     drawn_starts: bool = False  # some stage draws its start (RunSpec.start_table)
+    prioritised: bool = False  # prioritised replay (dqn.sampling="prioritised")
 
 
 def _drawn_starts(cfg: config.TrainConfig) -> bool:
@@ -91,7 +95,15 @@ def static_of(cfg: config.TrainConfig) -> Static:
         learner=cfg.dqn.learner,
         fail=params.fail,
         drawn_starts=_drawn_starts(cfg),
+        prioritised=cfg.dqn.sampling == "prioritised",
     )
+
+
+def success_k(dqn: config.DQNConfig) -> int:
+    """Success rows per minibatch: ``dqn.success_k``, else 1 for revised sampling, 0 else."""
+    if dqn.success_k >= 0:
+        return dqn.success_k
+    return int(dqn.sampling == "revised")
 
 
 def make_spec(cfg: config.TrainConfig) -> RunSpec:
@@ -125,6 +137,8 @@ def make_spec(cfg: config.TrainConfig) -> RunSpec:
         eps_fraction=jnp.float32(cfg.dqn.eps_fraction),
         learning_starts=jnp.int32(cfg.dqn.learning_starts),
         **(_start_tables(cfg, params, pad) if _drawn_starts(cfg) else {}),
+        success_k=jnp.int32(success_k(cfg.dqn)),
+        per=per.spec_of(cfg.dqn) if cfg.dqn.sampling == "prioritised" else None,
     )
 
 

@@ -37,7 +37,7 @@ import numpy as np
 import optax
 from flax import struct
 
-from carryjax import buffer, config, dqn, env, networks, optimal, rng
+from carryjax import buffer, config, dqn, env, networks, optimal, per, rng
 from carryjax.networks import QNetwork, opaque_relu
 from carryjax.runspec import N_STAGES, RunSpec, static_of
 
@@ -119,6 +119,8 @@ class Program(NamedTuple):
     max_episodes: int  # length of the per-episode metric arrays
     obs_dim: int
     learner: str = "central"  # "central", or "iql" / "vdn" (a head of 5 moves per robot)
+    prioritised: bool = False  # prioritised replay (carryjax.per)
+    batch_size: int = 0  # minibatch rows (prioritised replay draws them itself)
 
 
 class Acted(NamedTuple):
@@ -140,6 +142,8 @@ class Stored(NamedTuple):
     buffer: buffer.BufferState
     batch: buffer.Transition  # leaves [batch_size, ...]
     do_update: jax.Array  # () bool active, with at least learning_starts transitions
+    per_idx: jax.Array | None = None  # (batch_size,) int32 slots drawn (prioritised)
+    per_weights: jax.Array | None = None  # (batch_size,) float32 importance weights
 
 
 class Learned(NamedTuple):
@@ -150,6 +154,7 @@ class Learned(NamedTuple):
     opt_state: Any
     updates: jax.Array  # () int32 gradient updates in this stage
     failed_episode: jax.Array  # () int32
+    buffer: buffer.BufferState | None = None  # with new priorities (prioritised), else None
 
 
 class Recorded(NamedTuple):
@@ -183,11 +188,15 @@ def make_train(cfg: config.TrainConfig, max_episodes: int | None = None) -> Trai
         network=network,
         # The TD target's forward pass: the same network and bits, compiled faster.
         target_network=network.clone(activation=opaque_relu),
-        buffer=buffer.make_buffer(static.capacity, static.batch_size),
+        buffer=buffer.make_buffer(
+            static.capacity, static.batch_size, prioritised=static.prioritised
+        ),
         n_envs=static.n_envs,
         max_episodes=int(max_episodes or cfg.total_episodes),
         obs_dim=2 * (3 + static.n_obstacles),
         learner=static.learner,
+        prioritised=static.prioritised,
+        batch_size=static.batch_size,
     )
     return Trainer(
         init=partial(init, program),
@@ -271,8 +280,10 @@ def td_loss(
     target_params: Any,
     batch: buffer.Transition,
     env_params: env.EnvParams,
-) -> jax.Array:
-    """`[]` mean squared TD error of a minibatch (``batch`` leaves `[batch_size, ...]`)."""
+    weights: jax.Array | None = None,
+) -> Any:
+    """`[]` mean squared TD error of a minibatch (``batch`` leaves `[batch_size, ...]`);
+    with ``weights`` (`[batch_size]`), ``(mean of weights * td^2, td)``."""
     observe = jax.vmap(env.observation, (0, None))
     obs_tm1 = observe(batch.cells.astype(jnp.int32), env_params)
     qa_tm1 = network.apply(params, obs_tm1, batch.action.astype(jnp.int32))
@@ -280,7 +291,10 @@ def td_loss(
         target_params, observe(batch.next_cells.astype(jnp.int32), env_params)
     )
     discount_t = jnp.where(batch.terminated, 0.0, env_params.discount)
-    return dqn.squared_td_loss_of_taken(qa_tm1, batch.reward, discount_t, q_t)
+    if weights is None:
+        return dqn.squared_td_loss_of_taken(qa_tm1, batch.reward, discount_t, q_t)
+    td = jax.vmap(dqn._td_of_taken)(qa_tm1, batch.reward, discount_t, q_t)
+    return jnp.mean(weights * td**2), td
 
 
 def factored_td_loss(
@@ -387,8 +401,13 @@ def store(
             acted.final_cells, spec.env
         )
     buf = program.buffer.add(state.buffer, transitions, success)
-    batch = program.buffer.sample(buf, sample_key, spec.revised)
     do_update = state.active & (buf.size >= spec.learning_starts)
+    if program.prioritised:  # proportional draws, importance weights at the annealed beta
+        batch, idx, prob = buffer.sample_prioritised(buf, sample_key, program.batch_size)
+        stage = jnp.minimum(state.stage, N_STAGES - 1)
+        beta = per.beta_at(spec.per.beta, state.stage_episodes, spec.episodes[stage])
+        return Stored(buf, batch, do_update, idx, per.weights(prob, buf.size, beta))
+    batch = program.buffer.sample(buf, sample_key, spec.success_k)
     return Stored(buf, batch, do_update)
 
 
@@ -413,25 +432,35 @@ def learn(
         loss_fn = partial(
             factored_td_loss, program.learner, program.network, program.target_network
         )
+    grad_fn = jax.value_and_grad(loss_fn)
+    if program.prioritised:  # the weighted loss, and each row's TD error for its priority
+        grad_fn = jax.value_and_grad(partial(loss_fn, weights=stored.per_weights), has_aux=True)
 
     def update(params, target_params, opt_state, batch):
-        loss, grads = jax.value_and_grad(loss_fn)(params, target_params, batch, env_params)
+        loss, grads = grad_fn(params, target_params, batch, env_params)
         param_updates, new_opt_state = optimizer(spec).update(grads, opt_state, params)
         new_params = optax.apply_updates(params, param_updates)
         # Selected here, a run of the tile that does not learn yet keeps its weights
         # in the same fused loops that update the others.
         return (
-            loss,
+            loss,  # with prioritised replay: (loss, td)
             _where_tree(do_update, new_params, params),
             _where_tree(do_update, new_opt_state, opt_state),
         )
 
     def skip(params, target_params, opt_state, batch):
-        return jnp.zeros((), jnp.float32), params, opt_state
+        zero = jnp.zeros((), jnp.float32)
+        if program.prioritised:
+            return (zero, jnp.zeros(batch.reward.shape, jnp.float32)), params, opt_state
+        return zero, params, opt_state
 
     loss, params, opt_state = jax.lax.cond(
         any_learns, update, skip, state.params, state.target_params, state.opt_state, stored.batch
     )
+    buf = None
+    if program.prioritised:
+        loss, td = loss
+        buf = buffer.update_priorities(stored.buffer, stored.per_idx, td, spec.per, do_update)
     # Non-finite weights make the next loss non-finite, so the loss alone is checked.
     finite = jnp.isfinite(loss)
     updates = state.updates + do_update.astype(jnp.int32)
@@ -442,7 +471,7 @@ def learn(
     )
     failed_now = do_update & ~finite & (state.failed_episode < 0)
     failed_episode = jnp.where(failed_now, state.episodes, state.failed_episode)
-    return Learned(params, target_params, opt_state, updates, failed_episode)
+    return Learned(params, target_params, opt_state, updates, failed_episode, buf)
 
 
 def record_episodes(
@@ -537,7 +566,7 @@ def advance_stage(
         params=params,
         target_params=on_switch(params, learned.target_params),
         opt_state=on_switch(optimizer(spec).init(params), learned.opt_state),
-        buffer=_clear_if(switch, stored.buffer),
+        buffer=_clear_if(switch, stored.buffer if learned.buffer is None else learned.buffer),
         env_state=on_switch(start_envs(spec, next_stage, n_envs, start_key), acted.env_state),
         episodes_in_flight=on_switch(fresh_episodes(n_envs), recorded.episodes_in_flight),
         key=key,
@@ -635,6 +664,10 @@ def _clear_if(switch: jax.Array, buf: buffer.BufferState) -> buffer.BufferState:
     (a select over the data would copy the whole buffer every step)."""
     cleared = buffer.clear(buf)
     counters = ("size", "pos", "success_size", "success_pos")
-    return buf._replace(
+    buf = buf._replace(
         **{f: jnp.where(switch, getattr(cleared, f), getattr(buf, f)) for f in counters}
     )
+    if buf.priority is None:
+        return buf
+    top = jnp.where(switch, cleared.priority.max_priority, buf.priority.max_priority)
+    return buf._replace(priority=buf.priority._replace(max_priority=top))

@@ -326,3 +326,41 @@ def test_add__success_mask_keeps_failures_out_of_the_success_ring():
     np.testing.assert_array_equal(state.data.terminated[:4], terminated)  # all terminal
     default = jax.jit(buf.add)(buf.init(), make_batch([10, 11, 12, 13], terminated))
     assert int(default.success_size) == 3  # without a mask: every termination
+
+
+def test_sample__k_success_rows_counted_in_every_batch_one_program():
+    ids = np.arange(1, 101)
+    successes = [20, 50, 99]
+    state = fill(ids, np.isin(ids, successes))
+    sample = jax.jit(jax.vmap(chex.assert_max_traces(SAMPLER.sample, n=1), (None, 0, None)))
+    keys = jax.random.split(jax.random.key(3), N_KEYS)
+    counts = {}
+    for k in (0, 1, 5, 50):  # k traced: one program for every dose
+        batch = sample(state, keys, jnp.int32(k))
+        chex.assert_shape(batch.terminated, (N_KEYS, 50))
+        terminated = np.asarray(batch.terminated)
+        # Counted: at least k successes in every minibatch, the last k rows all successes.
+        assert (terminated.sum(axis=1) >= k).all()
+        assert terminated[:, 50 - k :].all()
+        counts[k] = terminated.sum(axis=1).mean()
+        check_rows(batch)
+        if k:  # drawn from the whole success ring
+            assert set(np.asarray(batch.reward[:, 50 - k :]).ravel()) == set(map(float, successes))
+    # The first 50 - k rows stay uniform: 3 successes in 100 rows, 3% of them.
+    for k, mean in counts.items():
+        assert abs(mean - (k + 0.03 * (50 - k))) < 0.5, (k, mean)
+
+
+def test_sample__k_of_0_and_1_draw_exactly_as_random_and_revised():
+    ids = np.arange(1, 101)
+    state = fill(ids, np.isin(ids, [20, 50, 99]))
+    for k, revised in ((0, False), (1, True)):
+        as_k = _sample_many(state, jax.random.split(jax.random.key(1), N_KEYS), jnp.int32(k))
+        chex.assert_trees_all_equal(as_k, sample_many(state, revised=revised, seed=1))
+
+
+def test_sample__k_rows_before_first_success_are_plain_uniform():
+    added = np.arange(1, 8)
+    batch = _sample_many(fill(added), jax.random.split(jax.random.key(0), N_KEYS), jnp.int32(5))
+    assert not np.asarray(batch.terminated).any()
+    assert set(np.unique(batch.reward)) <= set(added.astype(np.float32))

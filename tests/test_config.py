@@ -81,6 +81,19 @@ BAD_OVERRIDES = [
     pytest.param(
         ["dqn.learner=vdn", "env.action_set=reduced"], "dqn.learner", "joint", id="vdn-reduced"
     ),
+    pytest.param(["dqn.success_k=2"], "dqn.success_k", "revised", id="k-with-random"),
+    pytest.param(
+        ["dqn.sampling=revised", "dqn.success_k=51"], "dqn.success_k", "[0,", id="k-over-batch"
+    ),
+    pytest.param(["dqn.sampling=prioritized"], "dqn.sampling", "one of", id="unknown-sampling"),
+    pytest.param(["dqn.per_beta=1.5"], "dqn.per_beta", "[0, 1]", id="per-beta"),
+    pytest.param(["dqn.per_eps=0"], "dqn.per_eps", "> 0", id="per-eps"),
+    pytest.param(
+        ["dqn.sampling=prioritised", "dqn.learner=vdn", "env.action_set=joint"],
+        "dqn.sampling",
+        "central",
+        id="per-factorised",
+    ),
 ]
 
 
@@ -312,3 +325,11 @@ def test_stage_task__bad_task_raises_one_line(overrides, phrase):
     with pytest.raises(config.ConfigError, match=phrase) as err:
         config.apply_overrides(config.TrainConfig(), overrides)
     assert "\n" not in str(err.value)
+
+
+def test_identity__new_sampling_fields_at_defaults_leave_a_runs_name_unchanged():
+    cfg = config.apply_overrides(config.TrainConfig(), ["dqn.sampling=revised"])
+    assert "success_k" not in config.identity(cfg)["dqn"]
+    assert "per_alpha" not in config.identity(cfg)["dqn"]
+    dosed = config.apply_overrides(cfg, ["dqn.success_k=3"])
+    assert config.identity(dosed)["dqn"]["success_k"] == 3
