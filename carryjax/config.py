@@ -80,6 +80,9 @@ class DQNConfig:
     per_alpha: float = 0.6  # priority exponent
     per_beta: float = 0.4  # importance-weight exponent at a stage's start, annealed to 1
     per_eps: float = 1e-6  # added to |TD error|
+    # static: False resets epsilon at each stage (the paper's); True carries it over
+    # (dqn.carried_epsilon: the first stage's schedule over the run's episodes)
+    eps_carry: bool = False
 
 
 SCHEDULES = ("easy", "hard", "curriculum")
@@ -139,6 +142,7 @@ ADDED_FIELDS = {
         "per_alpha": 0.6,
         "per_beta": 0.4,
         "per_eps": 1e-6,
+        "eps_carry": False,
     },
     "easy": {"task": ""},
     "hard": {"task": ""},

@@ -147,13 +147,14 @@ def sample(
     u = u * (mass / batch_size)
     # float error at a slice's edge may step past the filled leaves: clamp into them
     idx = jnp.clip(find(state.tree, u), 0, jnp.maximum(size - 1, 0))
-    prob = leaves(state.tree)[idx] / jnp.maximum(mass, 1e-30)
+    prob = state.tree[idx + state.tree.shape[0] // 2] / jnp.maximum(mass, 1e-30)
     return idx, prob
 
 
 def weights(prob: jax.Array, size: jax.Array, beta: jax.Array) -> jax.Array:
     """`[B]` importance weights ``(size * P(i))^-beta``, divided by their batch maximum."""
-    w = (size.astype(jnp.float32) * jnp.maximum(prob, 1e-30)) ** (-beta)
+    n = jnp.maximum(size, 1).astype(jnp.float32)  # finite from an empty buffer too
+    w = (n * jnp.maximum(prob, 1e-30)) ** (-beta)
     return w / jnp.max(w)
 
 
@@ -175,7 +176,8 @@ def update(
     """Priorities ``|td| + eps`` at the learned-from slots ``idx`` (`[B]`), where ``do``."""
     priority = jnp.abs(td) + spec.eps
     # the old leaves where not ``do``: a select on B values, not on the whole tree
-    values = jnp.where(do, priority**spec.alpha, leaves(state.tree)[idx])
+    old = state.tree[idx + state.tree.shape[0] // 2]
+    values = jnp.where(do, priority**spec.alpha, old)
     highest = jnp.where(do, jnp.max(values), 0.0)
     return PERState(
         tree=set_leaves(state.tree, idx, values),

@@ -71,6 +71,7 @@ class Static:
     fail: bool = False  # the carry can fail (env.EnvParams.fail)
     drawn_starts: bool = False  # some stage draws its start (RunSpec.start_table)
     prioritised: bool = False  # prioritised replay (dqn.sampling="prioritised")
+    eps_carry: bool = False  # epsilon carried over between stages (dqn.eps_carry)
 
 
 def _drawn_starts(cfg: config.TrainConfig) -> bool:
@@ -96,6 +97,7 @@ def static_of(cfg: config.TrainConfig) -> Static:
         fail=params.fail,
         drawn_starts=_drawn_starts(cfg),
         prioritised=cfg.dqn.sampling == "prioritised",
+        eps_carry=cfg.dqn.eps_carry,
     )
 
 

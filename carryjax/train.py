@@ -121,6 +121,7 @@ class Program(NamedTuple):
     learner: str = "central"  # "central", or "iql" / "vdn" (a head of 5 moves per robot)
     prioritised: bool = False  # prioritised replay (carryjax.per)
     batch_size: int = 0  # minibatch rows (prioritised replay draws them itself)
+    eps_carry: bool = False  # epsilon carried over between stages (dqn.carried_epsilon)
 
 
 class Acted(NamedTuple):
@@ -197,6 +198,7 @@ def make_train(cfg: config.TrainConfig, max_episodes: int | None = None) -> Trai
         learner=static.learner,
         prioritised=static.prioritised,
         batch_size=static.batch_size,
+        eps_carry=static.eps_carry,
     )
     return Trainer(
         init=partial(init, program),
@@ -374,6 +376,10 @@ def act(
     obs = jax.vmap(env.observation, (0, None))(cells, env_params)
     q = program.network.apply(state.params, obs)  # (n_envs, A)
     eps = dqn.epsilon(state.stage_episodes, budget, spec.eps_start, spec.eps_end, spec.eps_fraction)
+    if program.eps_carry:
+        eps = dqn.carried_epsilon(
+            state.episodes, spec.episodes[0], spec.eps_start, spec.eps_end, spec.eps_fraction
+        )
     if program.learner == "central":
         actions = jax.vmap(dqn.epsilon_greedy, (0, 0, None))(act_keys, q, eps)
     else:  # each robot epsilon-greedy on its head, both moving at once

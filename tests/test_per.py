@@ -155,3 +155,28 @@ def test_train__prioritised_run_learns_and_keeps_a_consistent_tree():
     final = jax.jit(trainer.train)(jax.random.PRNGKey(0), spec)
     assert int(final.episodes) == 8 and int(final.failed_episode) == -1
     assert np.isfinite(np.asarray(final.metrics)[:8]).all()
+
+
+# ------------------------------------------------ epsilon carried over between stages
+
+
+@pytest.mark.parametrize(("carry", "greedy"), [(False, False), (True, True)])
+def test_act__carried_epsilon_starts_the_second_stage_where_the_first_left_it(carry, greedy):
+    cfg = config.apply_overrides(
+        PER_RUN, ["dqn.sampling=random", "dqn.eps_end=0", f"dqn.eps_carry={carry}"]
+    )
+    assert runspec.static_of(cfg).eps_carry is carry
+    trainer = train.make_train(cfg)
+    program, spec = trainer.step.args[0], runspec.make_spec(cfg)
+    state = trainer.init(jax.random.PRNGKey(0), spec)
+    # the first episode of stage two, after the 4 of stage one (10% of 4: eps_end)
+    state = state.replace(stage=jnp.int32(1), stage_episodes=jnp.int32(0), episodes=jnp.int32(4))
+    keys = jax.random.split(jax.random.PRNGKey(1), 2 * 64)
+    act = jax.jit(train.act, static_argnums=0)
+    wide = program._replace(n_envs=64)
+    state = state.replace(
+        env_state=jax.tree.map(lambda x: jnp.repeat(x[:1], 64, 0), state.env_state)
+    )
+    acted = act(wide, state, spec, train.stage_env(spec, 1), spec.episodes[1], keys[:64], keys[64:])
+    is_greedy = np.asarray(acted.actions) == np.asarray(acted.q).argmax(-1)
+    assert is_greedy.all() if greedy else is_greedy.mean() < 0.5
