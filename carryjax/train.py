@@ -37,7 +37,7 @@ import numpy as np
 import optax
 from flax import struct
 
-from carryjax import buffer, config, dqn, env, networks, optimal, per, rng
+from carryjax import buffer, config, dqn, env, losses, networks, optimal, per, rng
 from carryjax.networks import QNetwork, opaque_relu
 from carryjax.runspec import N_STAGES, RunSpec, static_of
 
@@ -275,50 +275,6 @@ def init(program: Program, key: chex.PRNGKey, spec: RunSpec) -> TrainState:
     )
 
 
-def td_loss(
-    network: QNetwork,
-    target_network: QNetwork,
-    params: Any,
-    target_params: Any,
-    batch: buffer.Transition,
-    env_params: env.EnvParams,
-    weights: jax.Array | None = None,
-) -> Any:
-    """`[]` mean squared TD error of a minibatch (``batch`` leaves `[batch_size, ...]`);
-    with ``weights`` (`[batch_size]`), ``(mean of weights * td^2, td)``."""
-    observe = jax.vmap(env.observation, (0, None))
-    obs_tm1 = observe(batch.cells.astype(jnp.int32), env_params)
-    qa_tm1 = network.apply(params, obs_tm1, batch.action.astype(jnp.int32))
-    q_t = target_network.apply(
-        target_params, observe(batch.next_cells.astype(jnp.int32), env_params)
-    )
-    discount_t = jnp.where(batch.terminated, 0.0, env_params.discount)
-    if weights is None:
-        return dqn.squared_td_loss_of_taken(qa_tm1, batch.reward, discount_t, q_t)
-    td = jax.vmap(dqn._td_of_taken)(qa_tm1, batch.reward, discount_t, q_t)
-    return jnp.mean(weights * td**2), td
-
-
-def factored_td_loss(
-    learner: str,
-    network: QNetwork,
-    target_network: QNetwork,
-    params: Any,
-    target_params: Any,
-    batch: buffer.Transition,
-    env_params: env.EnvParams,
-) -> jax.Array:
-    """`[]` the IQL or VDN loss of a minibatch (``dqn.squared_factored_loss``): the
-    stored joint actions split into the robots' moves, the values into their heads."""
-    observe = lambda c: jax.vmap(env.observation, (0, None))(c.astype(jnp.int32), env_params)
-    q_tm1 = networks.split_heads(network.apply(params, observe(batch.cells)), network.heads)
-    q_t = target_network.apply(target_params, observe(batch.next_cells))
-    moves = jax.vmap(env.action_moves, (0, None))(batch.action.astype(jnp.int32), "joint")
-    discount_t = jnp.where(batch.terminated, 0.0, env_params.discount)
-    q_t = networks.split_heads(q_t, network.heads)
-    return dqn.squared_factored_loss(learner, q_tm1, moves, batch.reward, discount_t, q_t)
-
-
 def estimated_value(program: Program, q: jax.Array) -> jax.Array:
     """`[..., A] -> [...]` the learner's estimate of V(s) from the network's values: the
     maximum (central), or ``dqn.factored_max_q`` of the heads (IQL, VDN)."""
@@ -433,10 +389,10 @@ def learn(
     computed at all; a run that does not learn keeps its weights either way.
     """
     do_update = stored.do_update
-    loss_fn = partial(td_loss, program.network, program.target_network)
+    loss_fn = partial(losses.td_loss, program.network, program.target_network)
     if program.learner != "central":
         loss_fn = partial(
-            factored_td_loss, program.learner, program.network, program.target_network
+            losses.factored_td_loss, program.learner, program.network, program.target_network
         )
     grad_fn = jax.value_and_grad(loss_fn)
     if program.prioritised:  # the weighted loss, and each row's TD error for its priority

@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from carryjax import buffer, config, env, runspec, train
+from carryjax import config, env, runspec, train
 
 SMALL = [
     "dqn.capacity=2000",
@@ -207,24 +207,6 @@ def test_act__greedy_factorised_actions_move_both_robots_by_their_heads_best_mov
     assert int(acted.actions[0]) == 5 * int(best[0]) + int(best[1])
     moved = np.clip(np.asarray(acted.cells[0]) + env.MOVES[np.asarray(best)], 0, 14)
     np.testing.assert_array_equal(acted.final_cells[0], moved)
-
-
-@pytest.mark.parametrize("learner", ["iql", "vdn"])
-def test_factored_td_loss__joint_action_splits_into_robot_one_then_robot_two(learner):
-    cfg = config.apply_overrides(EASY, [f"dqn.learner={learner}"])
-    trainer = train.make_train(cfg)
-    spec = runspec.make_spec(cfg)
-    params = trainer.init(jax.random.PRNGKey(0), spec).params
-    cells = jnp.asarray(spec.start[0])[None]
-    batch = buffer.to_transition(
-        cells, jnp.array([5 * 1 + 3]), jnp.array([2.0]), cells, jnp.array([False])
-    )
-    env_params = train.stage_env(spec, jnp.int32(0))
-    loss = lambda p: train.factored_td_loss(
-        learner, trainer.network, trainer.network, p, params, batch, env_params
-    )
-    bias_grad = np.asarray(jax.grad(loss)(params)["params"]["Dense_2"]["bias"])
-    assert set(np.flatnonzero(bias_grad)) == {1, 5 + 3}  # robot 1 moved 1, robot 2 moved 3
 
 
 @pytest.mark.slow
