@@ -57,7 +57,8 @@ quick: $(STAMP)
 
 figures: $(STAMP)
 	$(BIN)/python -m carryjax.figures runs/paper \
-		$(if $(wildcard runs/replication/sweep.json),--replication runs/replication)
+		$(if $(wildcard runs/replication/sweep.json),--replication runs/replication) \
+		$(if $(wildcard runs/agents/sweep.json),--agents runs/agents)
 
 # The peers of the benchmark (rejax, gymnax, gymnasium, Stable-Baselines3, CPU torch) go
 # into the same .venv: they pin nothing that conflicts with requirements.lock.

@@ -22,12 +22,15 @@ in an ablation ``agents``). Per seed it measures, on the final task (hard):
   (evaluated after every chunk) first reaches the joint arm's final greedy return (its
   IQM over seeds); a run that never does is censored at its last environment step.
 
-Each verdict pairs the arms by seed (arms share each seed's initialisation and random
-stream) and bootstraps the mean of the per-seed differences (10,000 resamples of the
-seeds, a 95% percentile interval): a directional claim is *supported* when the interval
-excludes 0 on its side, *contradicted* when it excludes 0 on the other, else
-*inconclusive*; an equivalence claim is supported when the interval lies within its
-margin. matplotlib is imported here, by the analysis layer's top (nothing imports it).
+A sweep may hold the same four arms on a harder task of the family (ablation
+``agents_far``: the ``far`` task); each task present gets its own table, and its claims
+join one family. The verdicts are the project's (``carryjax.claims``): the paired
+bootstrap of IQM(A) - IQM(B) over seeds (``stats.paired_difference``), each claim's
+margin declared here before the data, the rule ``claims.verdict`` (reproduced / no
+meaningful effect / opposite / inconclusive) and Holm's correction across this family
+(``claims.evaluate_claims(..., family=...)``), apart from the paper's claims.
+matplotlib is imported here, by the analysis layer's top (nothing imports it but
+``carryjax.figures``, whose ``--agents`` puts the section into REPORT.md).
 """
 
 from __future__ import annotations
@@ -48,14 +51,28 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from flax import traverse_util  # noqa: E402
 
-from carryjax import config, dqn, env, io, networks, optimal, results, stats, train  # noqa: E402
+from carryjax import (  # noqa: E402
+    claims,
+    config,
+    dqn,
+    env,
+    io,
+    networks,
+    optimal,
+    results,
+    stats,
+    train,
+)
 
+# The agents ablations a sweep may hold: name -> (the task's name, how the section calls it).
+ABLATIONS = {
+    "agents": ("hard", "the paper's hard task with curriculum"),
+    "agents_far": ("far", "the family's far task (one stage)"),
+}
 ABLATION = "agents"
 ARMS = ("joint", "reduced", "iql", "vdn")
 LABELS = {"joint": "joint 25", "reduced": "reduced 5+5", "iql": "IQL", "vdn": "VDN"}
 COLORS = {"joint": "tab:blue", "reduced": "tab:orange", "iql": "tab:green", "vdn": "tab:red"}
-REPS = 10_000
-EQUIVALENCE_MARGIN = 0.05  # of V*, for "as good as" claims on greedy / V*
 
 
 @dataclasses.dataclass
@@ -74,60 +91,48 @@ class ArmMetrics:
     curve_fraction: np.ndarray  # [S, chunk] hard-start greedy return / joint V*
 
 
-class Claim(NamedTuple):
+class Hypothesis(NamedTuple):
+    """One claim of the section, A against B on an ``ArmMetrics`` field; ``direction`` and
+    ``margin`` as in ``claims.Claim`` (+1: A > B, -1: A < B, 0: A and B differ little)."""
+
+    id: str
     text: str
     a: str
     b: str
-    metric: str  # an ArmMetrics field
-    direction: str  # "less" | "greater" | "equivalent"
+    metric: str
+    direction: int
+    margin: float
+    units: str
+    relative: bool = False
 
 
-CLAIMS = (
-    Claim(
-        "VDN reaches the joint arm's greedy return in fewer environment steps than reduced actions",
-        "vdn",
-        "reduced",
-        "steps_to_joint",
-        "less",
-    ),
-    Claim(
-        "IQL reaches the joint arm's greedy return in fewer environment steps than reduced actions",
-        "iql",
-        "reduced",
-        "steps_to_joint",
-        "less",
-    ),
-    Claim(
-        "VDN reaches the joint arm's greedy return in fewer environment steps than the joint arm",
-        "vdn",
-        "joint",
-        "steps_to_joint",
-        "less",
-    ),
-    Claim(
-        f"VDN's final greedy policy is as good as the joint arm's (within "
-        f"{EQUIVALENCE_MARGIN:.2f} V*)",
-        "vdn",
-        "joint",
-        "greedy_fraction",
-        "equivalent",
-    ),
-    Claim(
-        "VDN's final greedy policy is better than reduced actions' (against the joint V*)",
-        "vdn",
-        "reduced",
-        "greedy_fraction",
-        "greater",
-    ),
-    Claim(
-        "VDN's greedy policy succeeds from more starts than IQL's",
-        "vdn",
-        "iql",
-        "all_starts",
-        "greater",
-    ),
-    Claim("VDN's value estimate is closer to V* than IQL's", "vdn", "iql", "value_error", "less"),
-)
+_STEPS = "fraction of B's"
+HYPOTHESES = (
+    Hypothesis("vdn-reduced-steps", "VDN reaches the joint arm's greedy return in fewer "
+               "environment steps than reduced actions", "vdn", "reduced", "steps_to_joint",
+               -1, 0.2, _STEPS, True),
+    Hypothesis("iql-reduced-steps", "IQL reaches the joint arm's greedy return in fewer "
+               "environment steps than reduced actions", "iql", "reduced", "steps_to_joint",
+               -1, 0.2, _STEPS, True),
+    Hypothesis("vdn-joint-steps", "VDN reaches the joint arm's greedy return in fewer "
+               "environment steps than the joint arm", "vdn", "joint", "steps_to_joint", -1,
+               0.2, _STEPS, True),
+    Hypothesis("vdn-joint-greedy", "VDN's final greedy policy is as good as the joint arm's",
+               "vdn", "joint", "greedy_fraction", 0, 0.02, claims.V),
+    Hypothesis("vdn-reduced-greedy", "VDN's final greedy policy is better than reduced "
+               "actions' (against the joint V*)", "vdn", "reduced", "greedy_fraction", +1,
+               0.02, claims.V),
+    Hypothesis("vdn-iql-starts", "VDN's greedy policy succeeds from more starts than IQL's",
+               "vdn", "iql", "all_starts", +1, 0.05, "share of valid starts"),
+    Hypothesis("vdn-iql-value", "VDN's value estimate is closer to V* than IQL's", "vdn",
+               "iql", "value_error", -1, 0.2, "fraction of B's", True),
+)  # fmt: skip
+MARGINS = {
+    "steps_to_joint": "0.2: a fifth of B's steps (the paper claims' time-to-threshold margin)",
+    "greedy_fraction": "0.02 = 1 - γ: what one step more on the way costs the final reward",
+    "all_starts": "0.05: one valid start in twenty",
+    "value_error": "0.2: a fifth of B's error",
+}
 
 
 # ------------------------------------------------------------------------ metrics
@@ -172,13 +177,17 @@ def q_errors(learner: str, q: np.ndarray, solution: optimal.Solution, valid: np.
 
 
 def arm_metrics(
-    res: results.Results, label: str, v_joint: float, joint_return: float | None
+    res: results.Results,
+    label: str,
+    v_joint: float,
+    joint_return: float | None,
+    ablation: str = ABLATION,
 ) -> ArmMetrics:
-    """``ArmMetrics`` of arm ``label``; ``joint_return`` the joint arm's final greedy
-    return (None while measuring the joint arm itself: its own IQM is used)."""
-    arm = res.arm(ABLATION, label)
+    """``ArmMetrics`` of arm ``label`` of ``ablation``; ``joint_return`` the joint arm's
+    final greedy return (None while measuring the joint arm itself: its own IQM is used)."""
+    arm = res.arm(ablation, label)
     if arm is None or len(arm.seeds) == 0:
-        raise results.MissingResults(f"{res.directory}: no arm {label!r} in ablation {ABLATION}")
+        raise results.MissingResults(f"{res.directory}: no arm {label!r} in ablation {ablation}")
     r = arm.results
     hard = arm.stage_index("hard")
     final_return = r["final_greedy_return"][:, hard].astype(np.float64)
@@ -212,49 +221,70 @@ def arm_metrics(
     )
 
 
-def measure(res: results.Results) -> tuple[dict[str, ArmMetrics], float, float]:
-    """Every arm's metrics, the joint V*(hard start) and the joint arm's greedy return."""
-    joint_arm = res.arm(ABLATION, "joint")
+class Task(NamedTuple):
+    """One agents ablation measured: its arms' metrics, the joint V*(start) and the
+    joint arm's final greedy return (IQM over seeds)."""
+
+    ablation: str
+    metrics: dict[str, ArmMetrics]
+    v_joint: float
+    joint_return: float
+
+
+def measure(res: results.Results, ablation: str = ABLATION) -> Task:
+    """Every arm's metrics of one agents ablation."""
+    joint_arm = res.arm(ablation, "joint")
     if joint_arm is None:
-        raise results.MissingResults(f"{res.directory}: no arm 'joint' in ablation {ABLATION}")
+        raise results.MissingResults(f"{res.directory}: no arm 'joint' in ablation {ablation}")
     v_joint = float(joint_arm.v_start[joint_arm.stage_index("hard")])
-    joint = arm_metrics(res, "joint", v_joint, None)
+    joint = arm_metrics(res, "joint", v_joint, None, ablation)
     joint_return = float(stats.iqm(joint.greedy_fraction)) * v_joint
     metrics = {"joint": joint}
     for label in ARMS[1:]:
-        metrics[label] = arm_metrics(res, label, v_joint, joint_return)
-    return metrics, v_joint, joint_return
+        metrics[label] = arm_metrics(res, label, v_joint, joint_return, ablation)
+    return Task(ablation, metrics, v_joint, joint_return)
+
+
+def measure_all(res: results.Results) -> list[Task]:
+    """``measure`` of every agents ablation the sweep holds (``ABLATIONS`` order)."""
+    names = {a["name"] for a in res.summary.get("ablations", [])}
+    tasks = [measure(res, name) for name in ABLATIONS if name in names]
+    if not tasks:
+        raise results.MissingResults(f"{res.directory}: no ablation {' or '.join(ABLATIONS)}")
+    return tasks
 
 
 # ------------------------------------------------------------------------ verdicts
 
 
-def paired_bootstrap(a: np.ndarray, b: np.ndarray, reps: int = REPS, seed: int = 0):
-    """Mean of the paired differences ``a - b`` `[S]` and its 95% percentile interval,
-    the seeds resampled with replacement."""
-    diff = np.asarray(a, np.float64) - np.asarray(b, np.float64)
-    idx = np.random.default_rng(seed).integers(0, len(diff), (reps, len(diff)))
-    means = diff[idx].mean(axis=1)
-    lo, hi = np.percentile(means, [2.5, 97.5])
-    return float(diff.mean()), float(lo), float(hi)
+def _measure(task: Task, h: Hypothesis) -> claims.Measure:
+    """The claims module's ``Measure`` of one hypothesis on one task's metrics."""
+
+    def side(label: str) -> claims.Side:
+        m = task.metrics[label]
+        censored = ~m.reached if h.metric == "steps_to_joint" else None
+        return claims.Side(LABELS[label], getattr(m, h.metric), m.seeds, censored)
+
+    return lambda res, ctx: (side(h.a), side(h.b))
 
 
-def verdict(direction: str, lo: float, hi: float, margin: float = EQUIVALENCE_MARGIN) -> str:
-    if direction == "equivalent":
-        if -margin < lo and hi < margin:
-            return "supported"
-        return "contradicted" if lo >= margin or hi <= -margin else "inconclusive"
-    sign = -1.0 if direction == "less" else 1.0
-    lo, hi = sorted((sign * lo, sign * hi))
-    return "supported" if lo > 0 else "contradicted" if hi < 0 else "inconclusive"
+def family(tasks: list[Task]) -> tuple[claims.Claim, ...]:
+    """Every hypothesis on every task measured, as ``claims.Claim``s: one family."""
+    out = []
+    for task in tasks:
+        name, _ = ABLATIONS[task.ablation]
+        for h in HYPOTHESES:
+            out.append(claims.Claim(
+                f"{name}: {h.id}", task.ablation, h.text, h.metric, h.direction, h.margin,
+                h.units, h.relative, "fig_agents", _measure(task, h),
+                time_to_threshold=h.metric == "steps_to_joint",
+            ))  # fmt: skip
+    return tuple(out)
 
 
-def paired(metrics: dict[str, ArmMetrics], claim: Claim):
-    """The claim's two arms on their common seeds: (values of a, values of b)."""
-    a, b = metrics[claim.a], metrics[claim.b]
-    common = np.intersect1d(a.seeds, b.seeds)
-    pick = lambda m: getattr(m, claim.metric)[np.searchsorted(m.seeds, common)]
-    return pick(a), pick(b)
+def judge(res: results.Results, tasks: list[Task]) -> list[claims.Row]:
+    """The family's rows under the project's verdict rule, Holm across the family."""
+    return claims.evaluate_claims(res, family=family(tasks))
 
 
 # ------------------------------------------------------------------------ outputs
@@ -267,80 +297,125 @@ _FORMAT: dict[str, Callable[[float], str]] = {
     "q_error": lambda x: f"{x:.1f}",
     "env_steps": lambda x: f"{x / 1e3:,.0f}k",
 }
+_DIRECTION = {+1: "A > B", -1: "A < B", 0: "A ≈ B"}
 
 
-def markdown(res: results.Results, metrics: dict[str, ArmMetrics], v_joint, joint_return) -> str:
-    """The section: what ran, the per-arm table, the paired verdicts, the caveats."""
-    summary = res.summary
-    cpu = summary.get("machine", {}).get("cpu", "unknown CPU")
-    n_seeds = len(summary["seeds"])
+def _interval(row: claims.Row) -> str:
+    d = row.diff
+    if d is None:
+        return "n/a"
+    if row.claim.relative:
+        return f"{100 * d.point:+.1f}% [{100 * d.lo:+.1f}%, {100 * d.hi:+.1f}%]"
+    return f"{d.point:+.3f} [{d.lo:+.3f}, {d.hi:+.3f}]"
+
+
+def _p(p: float) -> str:
+    return "n/a" if not np.isfinite(p) else ("<1e-4" if p < 1e-4 else f"{p:.2g}")
+
+
+def _arm_table(res: results.Results, task: Task) -> list[str]:
+    name, about = ABLATIONS[task.ablation]
+    arm = res.arm(task.ablation, "joint")
+    budget = " then ".join(f"{s.episodes:,} {t}" for t, s in
+                           zip(arm.stage_names, arm.config.stages, strict=True))  # fmt: skip
     lines = [
-        "## The robots as two agents: IQL and VDN beside joint and reduced actions",
+        f"### {about.capitalize()} (`{name}`: ablation `{task.ablation}`, {budget} episodes)",
         "",
-        f"`sweeps/agents.toml`: {len(ARMS)} arms x {n_seeds} seeds on the hard task with "
-        "curriculum (easy, then hard from its weights) at the paper's budgets, "
-        f"{summary['env_steps']:,} environment steps in {summary['wall_seconds']:.0f} s wall "
-        f"({cpu}, 2 cores as two devices, shared with other jobs). IQL and VDN: the paper's "
-        "torso (MLP 16 -> 32) with a head of 5 moves per robot (10 outputs, the reduced "
-        "arm's size), both robots epsilon-greedy on their own head and moving at once "
-        "(joint action `5 a1 + a2`), the team reward, the same replay, target network and "
-        "budgets. Every arm is measured against the exact joint optimum: V*(hard start) = "
-        f"{v_joint:.2f}; the joint arm's final greedy return (IQM over seeds) is "
-        f"{joint_return:.2f}. The reduced arm's own optimum is lower (one robot moves a "
-        "step: 20 steps, not 11), so it cannot reach the joint return.",
+        f"Exact joint V*(start) = {task.v_joint:.2f}; the joint arm's final greedy return "
+        f"(IQM over seeds) is {task.joint_return:.2f}.",
         "",
         "| arm | greedy / V* | all-starts success | value error | Q error | reached joint "
         "return | steps to it | env steps |",
         "|---|---|---|---|---|---|---|---|",
     ]
     for label in ARMS:
-        m = metrics[label]
+        m = task.metrics[label]
         cell = lambda name, m=m: _FORMAT[name](float(stats.iqm(getattr(m, name))))
         lines.append(
             f"| {LABELS[label]} | {cell('greedy_fraction')} | {cell('all_starts')} | "
             f"{cell('value_error')} | {cell('q_error')} | {int(m.reached.sum())}/"
             f"{len(m.seeds)} | {cell('steps_to_joint')} | {cell('env_steps')} |"
         )
-    lines += [
+    return lines + [""]
+
+
+def section(res: results.Results, tasks: list[Task], rows: list[claims.Row]) -> list[str]:
+    """The section's markdown lines: what ran, a table per task, the family's verdicts."""
+    summary = res.summary
+    cpu = summary.get("machine", {}).get("cpu", "unknown CPU")
+    lines = [
+        "## The robots as two agents: IQL and VDN beside joint and reduced actions",
         "",
+        f"`sweeps/agents.toml` (results `{res.directory}`): {len(ARMS)} arms x "
+        f"{len(summary['seeds'])} seeds on {len(tasks)} task{'s' * (len(tasks) > 1)}, "
+        f"{summary['env_steps']:,} environment steps in {summary['wall_seconds']:.0f} s "
+        f"wall ({cpu}, 2 cores as two devices, shared with other jobs). IQL and VDN: the "
+        "paper's torso (MLP 16 -> 32) with a head of 5 moves per robot (10 outputs, the "
+        "reduced arm's size), both robots epsilon-greedy on their own head and moving at "
+        "once (joint action `5 a1 + a2`), the team reward, the same replay, target network "
+        "and budgets. Every arm is measured against the exact joint optimum; the reduced "
+        "arm's own optimum is lower "
+        "(one robot moves a step), so it cannot reach the joint return.",
+        "",
+    ]
+    for task in tasks:
+        lines += _arm_table(res, task)
+    lines += [
         "IQM over seeds. Value error: mean `|V - V*|` over valid states, V the learner's "
         "own estimate (max Q; VDN: the sum of the heads' maxima; IQL: their mean), V* of "
         "the arm's own action set. Q error: mean `|Q - Q*|` over valid states and actions: "
         "central arms against their action set's Q*, VDN's `Q1 + Q2` against the joint Q*, "
         "IQL's each head against `max_aj Q*(s, ai, aj)` (an IQL head values the team on its "
-        "own; `Q1 + Q2` would count it twice). Steps to the joint return: censored at the "
-        "run's last step when never reached.",
+        "own; `Q1 + Q2` would count it twice). Steps to the joint return: environment steps "
+        "until the start's greedy return first reaches the joint arm's final one, censored "
+        "at the run's last step when never reached.",
         "",
-        "| claim | A - B (mean of paired differences) [95% CI] | verdict |",
-        "|---|---|---|",
+        "Verdicts by the report's one rule (`carryjax.claims`: the paired bootstrap of "
+        f"IQM(A) − IQM(B), {claims.CLAIM_REPS:,} resamples, each margin declared before "
+        "the data), Holm's correction across these claims (a family apart from the "
+        "paper's). Censored: runs that never reached the joint return, A · B.",
+        "",
+        "| claim | statement | A | B | A − B [95% CI] | hypothesis | margin (units) | ρ | "
+        "censored | verdict | Holm-adjusted (p) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for claim in CLAIMS:
-        a, b = paired(metrics, claim)
-        mean, lo, hi = paired_bootstrap(a, b)
-        fmt = _FORMAT[claim.metric]
-        if claim.metric in ("greedy_fraction", "all_starts"):
-            fmt = lambda x: f"{x:+.3f}"
+    for row in rows:
+        c = row.claim
+        ca, cb = claims.censored_counts(row)
+        censored = "" if ca is None else f"{ca}/{row.n[0]} · {cb}/{row.n[1]}"
+        margin = f"±{100 * c.margin:.0f}%" if c.relative else f"{c.margin:g}"
+        rho = f"{row.correlation:+.2f}" if np.isfinite(row.correlation) else "—"
         lines.append(
-            f"| {claim.text} | {fmt(mean)} [{fmt(lo)}, {fmt(hi)}] | "
-            f"{verdict(claim.direction, lo, hi)} |"
+            f"| {c.id} | {c.paper} | {row.a.label} | {row.b.label} | {_interval(row)} | "
+            f"{_DIRECTION[c.direction]} | {margin} ({c.units}) | {rho} | {censored} | "
+            f"**{row.verdict}** | **{row.adjusted}** ({_p(row.p_adjusted)}) |"
         )
-    lines += [
-        "",
-        f"Paired by seed over {n_seeds} seeds, {REPS:,} bootstrap resamples. Not yet run: "
-        "the harder task of the task family (its fields have not landed).",
-        "",
-        "![agents](fig_agents.png)",
-        "",
-    ]
-    return "\n".join(lines)
+    counts = ", ".join(f"{sum(r.adjusted == v for r in rows)} {v}" for v in claims.VERDICTS)
+    lines += ["", f"- Holm-adjusted verdicts of the {len(rows)} claims: {counts}.", ""]
+    lines += ["Margins:", ""] + [f"- {m}: {why}" for m, why in MARGINS.items()]
+    return lines + ["", "![agents](fig_agents.png)", ""]
 
 
-def figure(metrics: dict[str, ArmMetrics], path: Path) -> None:
-    """Four panels: the hard-start greedy return over env steps (IQM of the seeds,
-    each interpolated onto one grid), and per seed the final greedy / V*, the all-starts
-    success and the steps to the joint arm's return (open: censored)."""
-    fig, axes = plt.subplots(2, 2, figsize=(11, 8))
-    ax = axes[0, 0]
+def markdown(res: results.Results, tasks: list[Task], rows: list[claims.Row]) -> str:
+    """AGENTS.md: the section on its own page."""
+    return "\n".join(section(res, tasks, rows))
+
+
+def figure(tasks: list[Task], path: Path) -> None:
+    """Per task a row of four panels: the start's greedy return over env steps (IQM of
+    the seeds, each interpolated onto one grid), and per seed the final greedy / V*, the
+    all-starts success and the steps to the joint arm's return (open: censored)."""
+    fig, axes = plt.subplots(len(tasks), 4, figsize=(20, 4.5 * len(tasks)), squeeze=False)
+    for row, task in zip(axes, tasks, strict=True):
+        _task_panels(row, task)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def _task_panels(axes, task: Task) -> None:
+    name, _ = ABLATIONS[task.ablation]
+    metrics, ax = task.metrics, axes[0]
     top = max(float(m.curve_steps.max()) for m in metrics.values())
     grid = np.linspace(0, top, 200)
     for label, m in metrics.items():
@@ -349,27 +424,39 @@ def figure(metrics: dict[str, ArmMetrics], path: Path) -> None:
         )
         ax.plot(grid / 1e3, stats.iqm(curves), color=COLORS[label], label=LABELS[label])
     ax.set(xlabel="environment steps (k)", ylabel="greedy return / joint V*", ylim=(-0.5, 1.05))
-    ax.set_title("(a) hard-start greedy return while training")
+    ax.set_title(f"{name}: (a) greedy return from the start while training")
     ax.legend()
     panels = (
-        (axes[0, 1], "greedy_fraction", "final greedy return / joint V*", "(b) final policy"),
-        (axes[1, 0], "all_starts", "success over all valid starts", "(c) from every start"),
-        (axes[1, 1], "steps_to_joint", "env steps (k)", "(d) steps to the joint arm's return"),
+        ("greedy_fraction", "final greedy return / joint V*", "(b) final policy"),
+        ("all_starts", "success over all valid starts", "(c) from every start"),
+        ("steps_to_joint", "env steps (k)", "(d) steps to the joint arm's return"),
     )
-    for ax, name, ylabel, title in panels:
+    for ax, (metric, ylabel, title) in zip(axes[1:], panels, strict=True):
         for i, (label, m) in enumerate(metrics.items()):
-            values = getattr(m, name) / (1e3 if name == "steps_to_joint" else 1.0)
+            values = getattr(m, metric) / (1e3 if metric == "steps_to_joint" else 1.0)
             x = i + np.linspace(-0.15, 0.15, len(values))
-            filled = m.reached if name == "steps_to_joint" else np.ones(len(values), bool)
+            filled = m.reached if metric == "steps_to_joint" else np.ones(len(values), bool)
             ax.scatter(x[filled], values[filled], color=COLORS[label], s=18)
             ax.scatter(x[~filled], values[~filled], facecolors="none", edgecolors=COLORS[label])
             ax.hlines(stats.iqm(values), i - 0.3, i + 0.3, color="k", lw=1.5)
         ax.set_xticks(range(len(metrics)), [LABELS[k] for k in metrics])
         ax.set(ylabel=ylabel)
-        ax.set_title(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+        ax.set_title(f"{name}: {title}")
+
+
+def write(directory: Path | str, out: Path | str) -> list[str]:
+    """Measure the agents sweep in ``directory``, write ``out/AGENTS.md`` and
+    ``out/fig_agents.png``; returns the section's lines (REPORT.md includes them)."""
+    res = results.load_results(directory)
+    tasks = measure_all(res)
+    rows = judge(res, tasks)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    figure(tasks, out / "fig_agents.png")
+    lines = section(res, tasks, rows)
+    io.atomic_write_bytes(out / "AGENTS.md", "\n".join(lines).encode())
+    print(f"wrote {out / 'AGENTS.md'} and {out / 'fig_agents.png'}", file=sys.stderr)
+    return lines
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -378,15 +465,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=Path("figures"))
     args = parser.parse_args(argv)
     try:
-        res = results.load_results(args.runs)
-        metrics, v_joint, joint_return = measure(res)
+        write(args.runs, args.out)
     except results.MissingResults as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    args.out.mkdir(parents=True, exist_ok=True)
-    figure(metrics, args.out / "fig_agents.png")
-    (args.out / "AGENTS.md").write_text(markdown(res, metrics, v_joint, joint_return))
-    print(f"wrote {args.out / 'AGENTS.md'} and {args.out / 'fig_agents.png'}")
     return 0
 
 

@@ -484,15 +484,17 @@ def evaluate_claims(
     path_set: paths.PathSet | None = None,
     constraints: dict | None = None,
     timing: dict | None = None,
+    family: tuple[Claim, ...] = CLAIMS,
 ) -> list[Row]:
     """Every claim's row, with Holm's adjusted verdict across the family.
 
     Holm's step-down correction is applied to the p-value of each claim's raw verdict
     (one test per claim): a raw verdict keeps its name when its adjusted p-value is below
-    ``ALPHA``, else it reads inconclusive.
+    ``ALPHA``, else it reads inconclusive. ``family``: the paper's claims by default;
+    another family (e.g. ``carryjax.agents_report``'s) is judged by the same rule.
     """
     ctx = Context(path_set, constraints, timing)
-    rows = [_row(claim, claim.measure(res, ctx), ctx) for claim in CLAIMS]
+    rows = [_row(claim, claim.measure(res, ctx), ctx) for claim in family]
     decisive = [r.p if r.verdict != "inconclusive" else np.nan for r in rows]
     tested = [r.p for r in rows]
     adjusted = stats.holm(tested)

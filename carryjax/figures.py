@@ -1,6 +1,7 @@
 """The paper's figures, drawn from a sweep's results, and the benchmark's bar chart.
 
     python -m carryjax.figures runs/paper [--out figures] [--replication runs/replication]
+                               [--agents runs/agents]
     python -m carryjax.figures --bench figures/bench.json [--png figures/bench.png]
 
 The first reads ``runs/<sweep>/`` as written by ``python -m carryjax.sweep`` and writes,
@@ -19,10 +20,10 @@ and ``REPORT.md`` (``carryjax.report``):
 Every curve is the interquartile mean (IQM) over seeds with a pointwise 95% bootstrap
 band (``carryjax.stats``: each x on its own, not a band for the whole curve); per-episode
 curves are first smoothed per seed by a trailing moving average whose window the axis
-label states. A seed whose training went
-non-finite (``failed_episode >= 0``) is left out of every figure and statistic, with a
-printed note and a line in the report. The second draws ``bench.png`` from the report
-``python -m carryjax.bench`` writes. Plotting lives here and nowhere else.
+label states. A seed whose training went non-finite (``failed_episode >= 0``) is left out
+of every figure and statistic, with a printed note and a line in the report. ``--agents``
+adds the agents sweep's section (``carryjax.agents_report``: ``fig_agents.png``,
+``AGENTS.md``) to REPORT.md. The second draws ``bench.png`` (``carryjax.bench.chart``).
 """
 
 from __future__ import annotations
@@ -33,7 +34,6 @@ import tempfile
 from collections.abc import Sequence
 from io import BytesIO
 from pathlib import Path
-from typing import Any
 
 import matplotlib
 import matplotlib.pyplot as plt
@@ -41,7 +41,8 @@ import numpy as np
 from matplotlib import animation
 from matplotlib.patches import Circle, Rectangle
 
-from carryjax import claims, config, io, paths, report, results, stats
+from carryjax import agents_report, claims, config, io, paths, report, results, stats
+from carryjax.bench.chart import bench_chart
 
 matplotlib.use("Agg")  # files only, never a window; pyplot picks its backend lazily
 
@@ -466,14 +467,17 @@ def paths_gif(path_set: paths.PathSet, out: Path, fps: int = 3) -> None:
 
 
 def make_figures(
-    directory: Path | str, out: Path | str = "figures", replication: Path | str | None = None
+    directory: Path | str,
+    out: Path | str = "figures",
+    replication: Path | str | None = None,
+    agents: Path | str | None = None,
 ) -> list[claims.Row]:
     """Draw every figure and write REPORT.md; returns the claims' rows.
 
     With ``replication`` (a second sweep of the same arms on other seeds), REPORT.md sets
-    each claim's verdicts in both grids side by side. The actions arms' step timings are
-    read from ``out/step_timing.json`` or measured once and written there; both grids use
-    them."""
+    each claim's verdicts in both grids side by side; with ``agents`` (a sweep of
+    ``sweeps/agents.toml``) it includes the agents section. The actions arms' step timings
+    are read from ``out/step_timing.json`` or measured once and written there."""
     res = results.load_results(directory)
     second = None if replication is None else results.load_results(replication)
     out = Path(out)
@@ -503,66 +507,10 @@ def make_figures(
             second, paths.compute_paths(second), paths.constraint_counts(second), timing
         )
         grid = report.Grid(second, rows2)
-    report.write_report(
-        res, rows, drawn, out, path_set, replication=grid, constraints=constraints, timing=timing
-    )
+    section = None if agents is None else agents_report.write(agents, out)
+    report.write_report(res, rows, drawn, out, path_set, replication=grid,
+                        constraints=constraints, timing=timing, agents=section)  # fmt: skip
     return rows
-
-
-def bench_chart(bench: dict[str, Any], path: Path) -> None:
-    """``make bench``'s bar chart: env steps/s and updates/s (log scale), from the report
-    ``carryjax.bench`` writes (``bench.json``), as an atomically written PNG."""
-    fig, (ax_env, ax_train) = plt.subplots(1, 2, figsize=(13, 4.8), width_ratios=(1, 1.6))
-    env_rows = bench["env_steps"]
-    bars = ax_env.bar(
-        [f"{r['episodes']:,} ep\n{r['devices']} dev" for r in env_rows],
-        [r["steps_per_s"] for r in env_rows],
-        color="tab:blue",
-    )
-    ax_env.bar_label(bars, labels=[f"{r['steps_per_s']:.2g}" for r in env_rows], fontsize=7)
-    ax_env.set_yscale("log")
-    ax_env.set_ylabel("environment steps / s")
-    ax_env.set_title("carryjax env, random actions")
-    labels, values, colors = [], [], []
-    for r in bench["train"]:
-        labels.append(f"carryjax\n{r['seeds']} seed{'s' * (r['seeds'] > 1)}\n{r['devices']} dev")
-        values.append(r["updates_per_s"])
-        colors.append("tab:blue")
-    peer_colors = {"numpy": "tab:gray", "rejax": "tab:orange", "sb3": "tab:green"}
-    for name, p in bench["peers"].items():
-        if "updates_per_s" in p:
-            n, k = p["processes_n"], p["seeds_per_process"]
-            labels.append(f"{name.split('_')[0]}\n{n} proc x\n{k} seed{'s' * (k > 1)}")
-            values.append(p["updates_per_s"])
-            colors.append(peer_colors.get(name.split("_")[0], "tab:red"))
-    bars = ax_train.bar(labels, values, color=colors)
-    ax_train.bar_label(bars, labels=[f"{v:,.0f}" for v in values], fontsize=7)
-    products = bench.get("flops", {}).get("products_alone")
-    if products:  # the ceiling if all but the update's matrix products cost nothing
-        ax_train.axhline(products["updates_per_s"], color="tab:blue", ls="--", lw=1)
-        ax_train.annotate(
-            f"the update's matrix products alone, {products['devices']} dev: "
-            f"{products['updates_per_s']:,.0f}",
-            (0.99, products["updates_per_s"]),
-            xycoords=("axes fraction", "data"),
-            ha="right",
-            va="bottom",
-            fontsize=7,
-            color="tab:blue",
-        )
-    ax_train.set_yscale("log")
-    ax_train.set_ylabel("DQN updates / s (whole machine)")
-    ax_train.set_title("training, paper settings (MLP 16-32, batch 50, 1 update/step)")
-    ax_train.tick_params(axis="x", labelsize=7)
-    for ax in (ax_env, ax_train):
-        ax.grid(axis="y", which="both", alpha=0.3)
-    m = bench["machine"]
-    fig.suptitle(f"{m['cpu_model']}, {m['cores']} cores", fontsize=9)
-    fig.tight_layout()
-    buffer = BytesIO()
-    fig.savefig(buffer, format="png", dpi=110)
-    plt.close(fig)
-    io.atomic_write_bytes(path, buffer.getvalue())
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -576,6 +524,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--replication", type=Path, help="a second grid (same arms, other seeds) for REPORT.md"
     )
+    parser.add_argument("--agents", type=Path, help="an agents sweep: its section in REPORT.md")
     parser.add_argument("--bench", type=Path, help="draw the bench chart from this bench.json")
     parser.add_argument("--png", type=Path, help="the bench chart's file; default: beside --bench")
     args = parser.parse_args(argv)
@@ -588,7 +537,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.replication is not None and args.results is None:
         parser.error("--replication goes with a results directory")
     try:
-        rows = make_figures(args.results, args.out, args.replication)
+        rows = make_figures(args.results, args.out, args.replication, args.agents)
     except results.MissingResults as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

@@ -16,13 +16,14 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable
+from functools import partial
 from typing import Any, NamedTuple
 
 import jax
 import numpy as np
 from flax import traverse_util
 
-from carryjax import config, env, evaluate, io, optimal, results, runspec, train
+from carryjax import config, env, evaluate, io, networks, optimal, results, runspec, train
 
 PATH_SEEDS = 3  # seeds drawn in the path figures
 
@@ -34,9 +35,14 @@ class Path2D(NamedTuple):
     discounted_return: float  # of the whole rollout (``horizon`` steps at most)
 
 
-def greedy_path(q_table, env_params, horizon: int) -> Path2D:
-    """Greedy path of a Q table `[nx, ny, nx, ny, A]` from ``env_params.start``."""
-    rollout = optimal.greedy_rollout(q_table, env_params, horizon=horizon)
+def greedy_path(q_table, env_params, horizon: int, heads: int = 1) -> Path2D:
+    """Greedy path of a Q table `[nx, ny, nx, ny, A]` from ``env_params.start``; a
+    factorised network's table (``heads`` > 1, IQL and VDN) moves each robot by its own
+    head's best move (``networks.greedy``), not by the argmax over all its outputs."""
+    if heads == 1:
+        rollout = optimal.greedy_rollout(q_table, env_params, horizon=horizon)
+    else:
+        rollout = _table_rollout(networks.greedy(q_table, heads), env_params, horizon)
     cells = np.asarray(rollout.cells)
     steps = int(rollout.steps)
     ret = float(rollout.discounted_return)
@@ -48,6 +54,14 @@ def greedy_path(q_table, env_params, horizon: int) -> Path2D:
             return Path2D(cells[: t + 1], -1, True, ret)
         seen.add(c.tobytes())
     return Path2D(cells, -1, False, ret)
+
+
+@partial(jax.jit, static_argnames=("horizon",))
+def _table_rollout(actions, env_params, horizon: int) -> optimal.Rollout:
+    """``optimal.rollout`` of a table of actions `[nx, ny, nx, ny]` from the task's start."""
+    flat = actions.reshape(-1)
+    policy = lambda cells: flat[optimal.state_index(cells, env_params)]
+    return optimal.rollout(policy, env_params.start, env_params, horizon)
 
 
 def network_q_table(trainer, env_params) -> Callable[[Any], Any]:
@@ -101,11 +115,13 @@ def compute_paths(res: results.Results) -> PathSet | None:
     untrained = jax.jit(jax.vmap(lambda key: trainer.init(key, spec).params))(keys)
     flat = io.load_npz(res.directory / arm.key / "params.npz")
     trained = traverse_util.unflatten_dict({k: v[arm.kept] for k, v in flat.items()}, sep="/")
-    horizon = train_config.eval_horizon
+    horizon, heads = train_config.eval_horizon, trainer.network.heads
     n, drawn = len(arm.seeds), min(PATH_SEEDS, len(arm.seeds))
-    pick = lambda tree, i: jax.tree.map(lambda x: x[i], tree)
-    before = [greedy_path(q_table(pick(untrained, i)), env_params, horizon) for i in range(n)]
-    after = [greedy_path(q_table(pick(trained, i)), env_params, horizon) for i in range(drawn)]
+    path = lambda tree, i: greedy_path(
+        q_table(jax.tree.map(lambda x: x[i], tree)), env_params, horizon, heads
+    )
+    before = [path(untrained, i) for i in range(n)]
+    after = [path(trained, i) for i in range(drawn)]
     seeds = [int(s) for s in arm.seeds[:drawn]]
     best = greedy_path(results.exact_solution(train_config).q, env_params, horizon)
     return PathSet(

@@ -3,7 +3,8 @@
 ``write_report`` assembles the page from one writer per section (``_header``,
 ``_claims_section``, ``_grids_section``, ``_constraints_section``, ``_timing_section``,
 ``_policies_section``, ``_excluded_section``, ``_figures_section``), each returning its
-markdown lines. With a second grid's rows (the replication grid: the same arms on other
+markdown lines; an agents sweep's section (``carryjax.agents_report``) follows the final
+policies when given. With a second grid's rows (the replication grid: the same arms on other
 seeds), ``_grids_section`` sets each claim's verdicts in both side by side and counts
 the flips.
 """
@@ -62,6 +63,7 @@ def write_report(
     replication: Grid | None = None,
     constraints: dict | None = None,
     timing: dict | None = None,
+    agents: list[str] | None = None,
 ) -> Path:
     """Write ``out/REPORT.md`` from the claims' rows, the figures drawn and the paths.
 
@@ -74,6 +76,7 @@ def write_report(
       replication: a second grid (same arms, other seeds) to set beside this one.
       constraints: ``paths.constraint_counts(res)``, or None.
       timing: ``claims.step_timing(...)``, or None.
+      agents: the agents sweep's section (``agents_report.write``), or None.
 
     Returns:
       The path of the report written.
@@ -87,6 +90,7 @@ def write_report(
     lines += _claims_section(rows, drawn)
     lines += _grids_section(rows, replication) + _constraints_section(res, constraints, paths)
     lines += _timing_section(timing) + _policies_section(res)
+    lines += ([""] + agents) if agents else []  # the agents sweep's section
     lines += ["", "## Caveats", ""] + _caveats(res)
     lines += _excluded_section(res) + _figures_section(drawn, paths)
     path = out / "REPORT.md"

@@ -1,4 +1,4 @@
-"""Tests for ``carryjax.agents_report``: the paired bootstrap and verdict rule, the Q and
+"""Tests for ``carryjax.agents_report``: its claims under the project's verdict rule, the Q and
 value errors of each learner against the exact solution, and the section and figure
 written from a tiny sweep of the agents arms."""
 
@@ -8,36 +8,99 @@ import jax
 import numpy as np
 import pytest
 
-from carryjax import agents_report, env, optimal, sweep
+from carryjax import agents_report, claims, env, optimal, stats, sweep
 
 # --------------------------------------------------------------------- verdicts
 
 
-def test_paired_bootstrap__pairs_by_seed_and_brackets_the_mean_difference():
+def _metrics(rng, steps, greedy, starts, value, reached=None) -> agents_report.ArmMetrics:
+    n = len(steps)
+    return agents_report.ArmMetrics(
+        seeds=np.arange(n), greedy_fraction=np.asarray(greedy, float),
+        all_starts=np.asarray(starts, float), value_error=np.asarray(value, float),
+        q_error=np.zeros(n), steps_to_joint=np.asarray(steps, float),
+        reached=np.ones(n, bool) if reached is None else np.asarray(reached),
+        env_steps=np.full(n, 2e5), curve_steps=np.zeros((n, 2)), curve_fraction=np.zeros((n, 2)),
+    )  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def two_tasks():
     rng = np.random.default_rng(0)
-    b = rng.normal(size=10) * 100  # a large spread across seeds, shared by both arms
-    a = b - 1.0 + rng.normal(size=10) * 0.01
-    mean, lo, hi = agents_report.paired_bootstrap(a, b, reps=2000)
-    assert lo <= mean <= hi < 0  # unpaired, the seeds' spread would hide the difference
-    np.testing.assert_allclose(mean, np.mean(a - b))
-    assert agents_report.paired_bootstrap(a, b, reps=2000) == (mean, lo, hi)  # seeded
+    base = rng.normal(1e5, 3e4, size=10)  # a spread across seeds that both arms share
+    noise = lambda: rng.normal(0, 1e3, size=10)
+    arms = {
+        "joint": _metrics(rng, base + noise(), 0.95 + 0 * base, 0.90 + 0 * base, 40 + 0 * base),
+        "reduced": _metrics(rng, 2 * base + noise(), 0.83 + 0 * base, 0.95 + 0 * base,
+                            27 + 0 * base, reached=np.arange(10) < 3),
+        "iql": _metrics(rng, base + noise(), 0.96 + 0 * base, 0.93 + 0 * base, 280 + noise()),
+        "vdn": _metrics(rng, 0.5 * base + noise(), 0.95 + rng.normal(0, 1e-3, 10),
+                        0.93 + 0 * base, 40 + noise() / 1e3),
+    }  # fmt: skip
+    return [
+        agents_report.Task("agents", arms, 951.5, 900.0),
+        agents_report.Task("agents_far", arms, 757.4, 700.0),
+    ]
 
 
-@pytest.mark.parametrize(
-    ("direction", "lo", "hi", "expected"),
-    [
-        ("less", -3.0, -1.0, "supported"),
-        ("less", 1.0, 3.0, "contradicted"),
-        ("less", -1.0, 1.0, "inconclusive"),
-        ("greater", 1.0, 3.0, "supported"),
-        ("greater", -3.0, -1.0, "contradicted"),
-        ("equivalent", -0.01, 0.02, "supported"),
-        ("equivalent", 0.06, 0.2, "contradicted"),
-        ("equivalent", -0.01, 0.2, "inconclusive"),
-    ],
-)
-def test_verdict__interval_against_zero_or_the_margin(direction, lo, hi, expected):
-    assert agents_report.verdict(direction, lo, hi, margin=0.05) == expected
+def test_family__every_hypothesis_on_every_task_as_a_claim(two_tasks):
+    family = agents_report.family(two_tasks)
+    assert len(family) == 2 * len(agents_report.HYPOTHESES)
+    assert [c.id for c in family[:2]] == ["hard: vdn-reduced-steps", "hard: iql-reduced-steps"]
+    assert family[len(agents_report.HYPOTHESES)].id == "far: vdn-reduced-steps"
+    a, b = family[0].measure(None, None)
+    assert (a.label, b.label) == ("VDN", "reduced 5+5")
+    np.testing.assert_array_equal(b.censored, np.arange(10) >= 3)
+    assert family[0].time_to_threshold and family[0].relative
+    assert family[3].direction == 0 and family[3].margin == 0.02  # vdn-joint-greedy
+
+
+def test_judge__the_claims_rule_paired_and_holm_across_the_family(two_tasks):
+    rows = agents_report.judge(None, two_tasks)
+    by_id = {r.claim.id: r for r in rows}
+    # VDN needs half of reduced's steps: beyond the 20% margin, in the direction stated.
+    assert by_id["hard: vdn-reduced-steps"].verdict == "reproduced"
+    assert by_id["hard: vdn-reduced-steps"].paired
+    # VDN's greedy / V* equals joint's within 0.02: the "differs little" claim holds.
+    assert by_id["hard: vdn-joint-greedy"].verdict == "reproduced"
+    # IQL is as fast as joint; vs reduced it needs half: reproduced.
+    assert by_id["far: iql-reduced-steps"].verdict == "reproduced"
+    # VDN starts equal IQL's: no meaningful effect (inside the margin).
+    assert by_id["hard: vdn-iql-starts"].verdict == "no meaningful effect"
+    # The row is the claims module's: the same paired bootstrap and outcome p-values.
+    h = by_id["hard: vdn-reduced-steps"]
+    m = two_tasks[0].metrics
+    boot = stats.paired_difference(m["vdn"].steps_to_joint, m["reduced"].steps_to_joint,
+                                   relative=True, reps=claims.CLAIM_REPS)  # fmt: skip
+    assert h.diff == boot.interval
+    assert (h.verdict, h.p) == claims.verdict(claims.outcome_p_values(boot.values, -1, 0.2))
+    np.testing.assert_array_equal([r.p_adjusted for r in rows], stats.holm([r.p for r in rows]))
+
+
+def test_section__a_table_per_task_and_one_row_per_claim(two_tasks):
+    rows = agents_report.judge(None, two_tasks)
+    res = type(
+        "R",
+        (),
+        {
+            "summary": {"seeds": list(range(10)), "env_steps": 5, "wall_seconds": 1.0},
+            "directory": "runs/agents",
+            "arm": lambda self, ab, label: _FakeArm(),
+        },
+    )()
+    lines = agents_report.section(res, two_tasks, rows)
+    text = "\n".join(lines)
+    assert sum(x.startswith("| VDN |") for x in lines) == 2  # one arm table per task
+    assert "### The family's far task" in text
+    claim_rows = [x for x in lines if x.startswith("| hard: ") or x.startswith("| far: ")]
+    assert len(claim_rows) == 2 * len(agents_report.HYPOTHESES)
+    assert "**reproduced** | **reproduced** (<1e-4) |" in claim_rows[0]
+    assert f"Holm-adjusted verdicts of the {len(rows)} claims:" in text
+
+
+class _FakeArm:
+    stage_names = ("hard",)
+    config = type("C", (), {"stages": (type("S", (), {"episodes": 200})(),)})()
 
 
 # ------------------------------------------------------------------- Q errors
@@ -101,8 +164,8 @@ def test_main__writes_the_section_and_the_figure_from_a_sweep(tmp_path, capsys):
     sweep.run_sweep(sweep.load_sweep(tmp_path / "agents.toml"), runs, progress=False)
     assert agents_report.main([str(runs), "--out", str(tmp_path / "out")]) == 0
     text = (tmp_path / "out" / "AGENTS.md").read_text()
-    for claim in agents_report.CLAIMS:
-        assert claim.text in text
+    for h in agents_report.HYPOTHESES:
+        assert f"| hard: {h.id} | {h.text} |" in text
     for label in agents_report.LABELS.values():
         assert f"| {label} |" in text
     assert (tmp_path / "out" / "fig_agents.png").stat().st_size > 10_000

@@ -4,7 +4,7 @@ import jax
 import numpy as np
 import pytest
 
-from carryjax import config, env, paths, results, train
+from carryjax import config, env, evaluate, optimal, paths, results, train
 
 
 @pytest.mark.slow
@@ -100,3 +100,25 @@ def test_constraint_counts__every_arm_trained_and_exact(smoke_runs):
     assert (int(exact.length[0]), int(exact.beyond_separation[0]), int(exact.on_obstacle[0])) == (
         11, 0, 1,
     )  # fmt: skip
+
+
+def test_greedy_path__a_factorised_table_moves_each_robot_by_its_own_head():
+    # A VDN network's outputs are two heads of 5 moves: its greedy path follows
+    # networks.greedy (each head's argmax, both robots at once), the action the trainer
+    # evaluates with, not the argmax over its 10 outputs (a reduced-set index).
+    train_config = config.apply_overrides(config.TrainConfig(), {"dqn.learner": "vdn"})
+    env_params = config.env_params(train_config.env, train_config.hard)
+    trainer = train.make_train(train_config)
+    assert trainer.network.heads == 2
+    params = trainer.network.init(jax.random.PRNGKey(3), np.zeros(10, np.float32))
+    table = paths.network_q_table(trainer, env_params)(params)
+    horizon = train_config.eval_horizon
+    path = paths.greedy_path(table, env_params, horizon, heads=2)
+    policy = lambda c: evaluate.greedy_action(trainer.network, params, c, env_params)
+    direct = optimal.rollout(policy, env_params.start, env_params, horizon)
+    length = len(path.cells)
+    np.testing.assert_array_equal(path.cells, np.asarray(direct.cells)[:length])
+    assert path.steps == int(direct.steps)
+    np.testing.assert_allclose(path.discounted_return, direct.discounted_return, rtol=1e-5)
+    plain = paths.greedy_path(table, env_params, horizon)  # argmax over all 10 outputs
+    assert not np.array_equal(plain.cells[:length], path.cells[: len(plain.cells)])

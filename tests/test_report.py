@@ -122,3 +122,16 @@ def test_count_line__every_verdict_counted():
         "- Raw verdicts of the 2 claims: 2 reproduced, 0 no meaningful effect, 0 opposite, "
         "0 inconclusive."
     )
+
+
+@pytest.mark.slow
+def test_report__the_agents_section_after_the_final_policies(smoke_runs, tmp_path):
+    res = results.load_results(smoke_runs)
+    rows = claims.evaluate_claims(res)
+    section = ["## The robots as two agents: a section", "", "| hard: vdn-reduced-steps |"]
+    text = report.write_report(res, rows, [], tmp_path, paths=None, agents=section).read_text()
+    at = text.index(section[0])
+    assert text.index("## Final policies") < at < text.index("## Caveats")
+    assert section[2] in text
+    plain = report.write_report(res, rows, [], tmp_path, paths=None).read_text()
+    assert section[0] not in plain and plain == text.replace("\n\n" + "\n".join(section), "")
