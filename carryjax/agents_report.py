@@ -67,7 +67,7 @@ from carryjax import (  # noqa: E402
 # The agents ablations a sweep may hold: name -> (the task's name, how the section calls it).
 ABLATIONS = {
     "agents": ("hard", "the paper's hard task with curriculum"),
-    "agents_far": ("far", "the family's far task (one stage)"),
+    "agents_far": ("far", "the family's far task, one stage"),
 }
 ABLATION = "agents"
 ARMS = ("joint", "reduced", "iql", "vdn")
@@ -373,7 +373,8 @@ def section(res: results.Results, tasks: list[Task], rows: list[claims.Row]) -> 
         "Verdicts by the report's one rule (`carryjax.claims`: the paired bootstrap of "
         f"IQM(A) − IQM(B), {claims.CLAIM_REPS:,} resamples, each margin declared before "
         "the data), Holm's correction across these claims (a family apart from the "
-        "paper's). Censored: runs that never reached the joint return, A · B.",
+        "paper's); *reproduced* reads here: the statement holds beyond its margin. "
+        "Censored: runs that never reached the joint return, A · B.",
         "",
         "| claim | statement | A | B | A − B [95% CI] | hypothesis | margin (units) | ρ | "
         "censored | verdict | Holm-adjusted (p) |",

@@ -8,7 +8,7 @@ import jax
 import numpy as np
 import pytest
 
-from carryjax import agents_report, claims, env, optimal, stats, sweep
+from carryjax import agents_report, claims, env, figures, optimal, stats, sweep
 
 # --------------------------------------------------------------------- verdicts
 
@@ -91,7 +91,7 @@ def test_section__a_table_per_task_and_one_row_per_claim(two_tasks):
     lines = agents_report.section(res, two_tasks, rows)
     text = "\n".join(lines)
     assert sum(x.startswith("| VDN |") for x in lines) == 2  # one arm table per task
-    assert "### The family's far task" in text
+    assert "### The family's far task, one stage" in text
     claim_rows = [x for x in lines if x.startswith("| hard: ") or x.startswith("| far: ")]
     assert len(claim_rows) == 2 * len(agents_report.HYPOTHESES)
     assert "**reproduced** | **reproduced** (<1e-4) |" in claim_rows[0]
@@ -169,5 +169,10 @@ def test_main__writes_the_section_and_the_figure_from_a_sweep(tmp_path, capsys):
     for label in agents_report.LABELS.values():
         assert f"| {label} |" in text
     assert (tmp_path / "out" / "fig_agents.png").stat().st_size > 10_000
+    # The figures command puts the same section into REPORT.md (--agents).
+    report_out = tmp_path / "report"
+    assert figures.main([str(runs), "--out", str(report_out), "--agents", str(runs)]) == 0
+    report_text = (report_out / "REPORT.md").read_text()
+    assert text.strip() in report_text and (report_out / "fig_agents.png").is_file()
     assert agents_report.main([str(tmp_path / "missing")]) == 2
     assert "error:" in capsys.readouterr().err
