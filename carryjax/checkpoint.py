@@ -8,7 +8,6 @@ it, instead of being resumed from.
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 from collections.abc import Sequence
 from pathlib import Path
@@ -83,6 +82,7 @@ def load_checkpoint(path: Path, like: TrainState, fingerprint: str) -> tuple[Tra
 
 
 def fingerprint_of(configs: Sequence[config.TrainConfig], seeds: Sequence[int]) -> str:
-    """A hash of the runs' configs and seeds: a checkpoint or result is of these runs."""
-    text = repr([dataclasses.asdict(c) for c in configs]) + repr(list(seeds))
+    """A hash of the runs' configs (``config.identity``: a field added since keeps old
+    hashes at its default) and seeds: a checkpoint or result is of these runs."""
+    text = repr([config.identity(c) for c in configs]) + repr(list(seeds))
     return hashlib.sha256(text.encode()).hexdigest()

@@ -57,3 +57,13 @@ def test_fingerprint_of__depends_on_configs_and_seeds_in_order():
     assert base != checkpoint.fingerprint_of([SMALL, other], [1, 0])
     assert base != checkpoint.fingerprint_of([other, SMALL], [0, 1])
     assert base != checkpoint.fingerprint_of([SMALL, SMALL], [0, 1])
+
+
+def test_fingerprint_of__a_paper_arm_keeps_the_hash_its_stored_runs_carry():
+    # The clamp arm of sweeps/paper.toml on seeds 0-9, as written into its run.json by
+    # the code before the task family, the learners and the replay options added fields:
+    # at their defaults those fields leave the hash, so finished runs still resume.
+    cfg = config.TrainConfig(schedule="easy")
+    assert checkpoint.fingerprint_of([cfg] * 10, range(10)) == (
+        "659e0df96bba4566ee93f10a0265f1fefac1b14d6e7819ae3deadc6765128d1a"
+    )
