@@ -509,7 +509,8 @@ def make_figures(
         grid = report.Grid(second, rows2)
     section = None if agents is None else agents_report.write(agents, out)
     report.write_report(res, rows, drawn, out, path_set, replication=grid,
-                        constraints=constraints, timing=timing, agents=section)  # fmt: skip
+                        constraints=constraints, timing=timing, agents=section,
+                        agents_dir=agents)  # fmt: skip
     return rows
 
 

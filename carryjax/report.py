@@ -64,6 +64,7 @@ def write_report(
     constraints: dict | None = None,
     timing: dict | None = None,
     agents: list[str] | None = None,
+    agents_dir: Path | str | None = None,
 ) -> Path:
     """Write ``out/REPORT.md`` from the claims' rows, the figures drawn and the paths.
 
@@ -77,15 +78,16 @@ def write_report(
       constraints: ``paths.constraint_counts(res)``, or None.
       timing: ``claims.step_timing(...)``, or None.
       agents: the agents sweep's section (``agents_report.write``), or None.
+      agents_dir: the agents sweep's folder, named in the command the report gives.
 
     Returns:
       The path of the report written.
     """
     lines = _header(res, "paper grid")
+    options = "" if replication is None else f" --replication {replication.res.directory}"
+    options += "" if agents_dir is None else f" --agents {agents_dir}"
+    lines[2] = lines[2].replace(f"{res.directory}`", f"{res.directory}{options}`")
     if replication is not None:
-        lines[2] = lines[2].replace(
-            f"{res.directory}`", f"{res.directory} --replication {replication.res.directory}`"
-        )
         lines = lines[:-1] + _header(replication.res, "replication grid")[4:]
     lines += _claims_section(rows, drawn)
     lines += _grids_section(rows, replication) + _constraints_section(res, constraints, paths)

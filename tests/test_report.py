@@ -135,3 +135,15 @@ def test_report__the_agents_section_after_the_final_policies(smoke_runs, tmp_pat
     assert section[2] in text
     plain = report.write_report(res, rows, [], tmp_path, paths=None).read_text()
     assert section[0] not in plain and plain == text.replace("\n\n" + "\n".join(section), "")
+
+
+@pytest.mark.slow
+def test_report__names_the_command_with_every_folder_it_read(smoke_runs, tmp_path):
+    res = results.load_results(smoke_runs)
+    rows = claims.evaluate_claims(res)
+    text = report.write_report(
+        res, rows, [], tmp_path, paths=None, agents=["## agents"], agents_dir="runs/agents"
+    ).read_text()
+    assert f"Written by `python -m carryjax.figures {res.directory} --agents runs/agents`" in text
+    plain = report.write_report(res, rows, [], tmp_path, paths=None).read_text()
+    assert f"Written by `python -m carryjax.figures {res.directory}`." in plain
