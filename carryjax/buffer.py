@@ -346,3 +346,17 @@ def update_priorities(
 ) -> BufferState:
     """``per.update`` of the buffer's priorities at the learned-from slots ``idx``."""
     return state._replace(priority=per.update(state.priority, idx, td, spec, do))
+
+
+def clear_where(switch: jax.Array, buf: BufferState) -> BufferState:
+    """``buffer.clear`` where ``switch``; selects only the counters, never the stored data
+    (a select over the data would copy the whole buffer every step)."""
+    cleared = clear(buf)
+    counters = ("size", "pos", "success_size", "success_pos")
+    buf = buf._replace(
+        **{f: jnp.where(switch, getattr(cleared, f), getattr(buf, f)) for f in counters}
+    )
+    if buf.priority is None:
+        return buf
+    top = jnp.where(switch, cleared.priority.max_priority, buf.priority.max_priority)
+    return buf._replace(priority=buf.priority._replace(max_priority=top))

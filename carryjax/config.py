@@ -81,7 +81,7 @@ class DQNConfig:
     per_beta: float = 0.4  # importance-weight exponent at a stage's start, annealed to 1
     per_eps: float = 1e-6  # added to |TD error|
     # static: False resets epsilon at each stage (the paper's); True carries it over
-    # (dqn.carried_epsilon: the first stage's schedule over the run's episodes)
+    # (the first stage's schedule over the run's episodes)
     eps_carry: bool = False
 
 

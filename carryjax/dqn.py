@@ -103,19 +103,6 @@ def epsilon(
     return (eps_start + progress * (eps_end - eps_start)).astype(jnp.float32)
 
 
-def carried_epsilon(
-    episodes: jax.Array,
-    first_budget: jax.Array,
-    eps_start: jax.Array | float = 1.0,
-    eps_end: jax.Array | float = 0.1,
-    fraction: jax.Array | float = 0.1,
-) -> jax.Array:
-    """Epsilon carried over between stages: the first stage's schedule (``epsilon`` over
-    ``first_budget``) counted on the run's ``episodes`` in all stages, so a later stage
-    starts where the last one left epsilon, not at ``eps_start`` again."""
-    return epsilon(episodes, first_budget, eps_start, eps_end, fraction)
-
-
 def epsilon_greedy(key: chex.PRNGKey, q: jax.Array, eps: jax.Array) -> jax.Array:
     """`[]` int32 action: uniform with probability ``eps``, else ``argmax q`` (`q`: `[A]`).
 

@@ -121,7 +121,7 @@ class Program(NamedTuple):
     learner: str = "central"  # "central", or "iql" / "vdn" (a head of 5 moves per robot)
     prioritised: bool = False  # prioritised replay (carryjax.per)
     batch_size: int = 0  # minibatch rows (prioritised replay draws them itself)
-    eps_carry: bool = False  # epsilon carried over between stages (dqn.carried_epsilon)
+    eps_carry: bool = False  # epsilon carried over between stages, not reset
 
 
 class Acted(NamedTuple):
@@ -331,11 +331,11 @@ def act(
     cells = state.env_state.cells  # (n_envs, 2, 2)
     obs = jax.vmap(env.observation, (0, None))(cells, env_params)
     q = program.network.apply(state.params, obs)  # (n_envs, A)
-    eps = dqn.epsilon(state.stage_episodes, budget, spec.eps_start, spec.eps_end, spec.eps_fraction)
-    if program.eps_carry:
-        eps = dqn.carried_epsilon(
-            state.episodes, spec.episodes[0], spec.eps_start, spec.eps_end, spec.eps_fraction
-        )
+    if program.eps_carry:  # the first stage's schedule, counted on the run's episodes
+        done, horizon = state.episodes, spec.episodes[0]
+    else:
+        done, horizon = state.stage_episodes, budget
+    eps = dqn.epsilon(done, horizon, spec.eps_start, spec.eps_end, spec.eps_fraction)
     if program.learner == "central":
         actions = jax.vmap(dqn.epsilon_greedy, (0, 0, None))(act_keys, q, eps)
     else:  # each robot epsilon-greedy on its head, both moving at once
@@ -528,7 +528,9 @@ def advance_stage(
         params=params,
         target_params=on_switch(params, learned.target_params),
         opt_state=on_switch(optimizer(spec).init(params), learned.opt_state),
-        buffer=_clear_if(switch, stored.buffer if learned.buffer is None else learned.buffer),
+        buffer=buffer.clear_where(
+            switch, stored.buffer if learned.buffer is None else learned.buffer
+        ),
         env_state=on_switch(start_envs(spec, next_stage, n_envs, start_key), acted.env_state),
         episodes_in_flight=on_switch(fresh_episodes(n_envs), recorded.episodes_in_flight),
         key=key,
@@ -619,17 +621,3 @@ def _where_tree(pred: jax.Array, new: Any, old: Any) -> Any:
     """``new`` where the scalar ``pred`` holds, else ``old``, leaf by leaf (``pred`` may
     also be `[n]` against leaves of leading axis ``n``)."""
     return jax.tree.map(lambda n, o: jnp.where(pred, n, o), new, old)
-
-
-def _clear_if(switch: jax.Array, buf: buffer.BufferState) -> buffer.BufferState:
-    """``buffer.clear`` where ``switch``; selects only the counters, never the stored data
-    (a select over the data would copy the whole buffer every step)."""
-    cleared = buffer.clear(buf)
-    counters = ("size", "pos", "success_size", "success_pos")
-    buf = buf._replace(
-        **{f: jnp.where(switch, getattr(cleared, f), getattr(buf, f)) for f in counters}
-    )
-    if buf.priority is None:
-        return buf
-    top = jnp.where(switch, cleared.priority.max_priority, buf.priority.max_priority)
-    return buf._replace(priority=buf.priority._replace(max_priority=top))

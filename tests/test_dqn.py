@@ -433,15 +433,10 @@ def test_epsilon_greedy_heads__greedy_at_zero_and_each_robot_uniform_at_one():
     assert len(np.unique(joint)) == 25  # the robots draw independently
 
 
-def test_carried_epsilon__a_later_stage_goes_on_from_where_the_first_left_it():
-    # Stage budgets 100 then 100: reset, stage two starts at eps_start again; carried, it
+def test_epsilon__carried_over_a_later_stage_goes_on_from_where_the_first_left_it():
+    # Stage budgets 100 then 100: reset, stage two starts at eps_start again; carried
+    # (the first stage's schedule on the run's episodes, as train.act computes it), it
     # goes on from the 100 episodes already run (held at eps_end past 10% of 100).
     reset = dqn.epsilon(jnp.int32(0), jnp.int32(100))
-    carried = dqn.carried_epsilon(jnp.int32(100), jnp.int32(100))
+    carried = dqn.epsilon(jnp.int32(100), jnp.int32(100))
     np.testing.assert_allclose([reset, carried], [1.0, 0.1], rtol=1e-6)
-    # and within the first stage it is the stage's own schedule
-    for e in (0, 5, 10, 50):
-        chex.assert_trees_all_equal(
-            dqn.carried_epsilon(jnp.int32(e), jnp.int32(100)),
-            dqn.epsilon(jnp.int32(e), jnp.int32(100)),
-        )
