@@ -48,7 +48,10 @@ def compute_seconds(arm: results.ArmData) -> np.ndarray:
 
 
 def _stage_steps(arm: results.ArmData) -> np.ndarray:
-    """`[S, n_stages]` environment steps of each run in each stage."""
+    """`[S, n_stages]` environment steps of each run in each stage (as recorded, for a
+    run with env-step budgets: its stages end between episodes)."""
+    if arm.step_budgets:
+        return arm.results["stage_env_steps"].astype(np.float64)
     steps = arm.results["metrics_env_steps"].astype(np.float64)
     ends = [steps[:, arm.stage_episodes(i).stop - 1] for i in range(len(arm.stage_names))]
     ends[-1] = arm.results["env_steps"].astype(np.float64)  # a run may step past its last episode

@@ -51,7 +51,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     t0 = time.perf_counter()
     try:
         result = fit.fit([cfg] * len(seeds), seeds, checkpoint=args.checkpoint)
-    except io.CorruptFileError as err:
+    except (io.CorruptFileError, config.ConfigError) as err:  # a band no start qualifies for
         print(f"error: {err}", file=sys.stderr)
         return 2
     wall = time.perf_counter() - t0
@@ -66,7 +66,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _print_summary(cfg: config.TrainConfig, result: fit.FitResult, wall: float) -> None:
-    stages = {"easy": ["easy"], "hard": ["hard"], "curriculum": ["easy", "hard"]}[cfg.schedule]
+    stages = cfg.stage_names
     lines = [f"schedule={cfg.schedule}  runs={len(result.failed_episode)}"]
     for i, name in enumerate(stages):
         frac = result.final["greedy_fraction"][:, i]

@@ -41,6 +41,11 @@ class StageConfig:
     # start distribution and its EnvConfig overrides (over the run's env), and then
     # ``start`` and ``max_steps`` above are not used.
     task: str = ""
+    # Environment-step budget (0: none): the stage ends once its recorded episodes reach
+    # ``episodes`` or its env steps reach this, whichever comes first, at that very step
+    # (episodes in flight are left unrecorded); epsilon (and PER's beta) then anneal over
+    # ``eps_fraction`` of these steps instead of the episodes.
+    env_steps: int = 0
 
 
 EASY = StageConfig(
@@ -85,7 +90,24 @@ class DQNConfig:
     eps_carry: bool = False
 
 
-SCHEDULES = ("easy", "hard", "curriculum")
+@dataclass(frozen=True)
+class AutoConfig:
+    """The automatic curriculum (``schedule="auto"``): ``stages`` band stages on the hard
+    stage's map, each drawing its starts by exact optimal path length, then the hard stage.
+
+    Band stage i (1..n) draws uniformly from the map's valid starts whose optimal path
+    length lies in ``bands[i - 1]`` (inclusive), or, with ``bands`` empty, in
+    [1, ceil(L * i / (n + 1))], where L is the longest optimal path of the hard stage's
+    start distribution (``carryjax.curriculum``).
+    """
+
+    stages: int = 2  # band stages before the hard stage
+    episodes: int = 100  # episode budget of each band stage
+    env_steps: int = 0  # env-step budget of each band stage (0: none)
+    bands: tuple[tuple[int, int], ...] = ()  # (lo, hi) optimal path lengths; (): automatic
+
+
+SCHEDULES = ("easy", "hard", "curriculum", "auto")
 LEARNERS = ("central", "iql", "vdn")
 SAMPLINGS = ("random", "revised", "prioritised")
 
@@ -94,14 +116,16 @@ SAMPLINGS = ("random", "revised", "prioritised")
 class TrainConfig:
     """A run: environment, DQN, the stages, and how the program is laid out.
 
-    ``schedule`` picks the stages: "easy" or "hard" alone, or "curriculum" (easy, then
-    hard from the easy-trained weights; buffer, epsilon and Adam state start afresh).
+    ``schedule`` picks the stages: "easy" or "hard" alone, "curriculum" (easy, then
+    hard from the easy-trained weights; buffer, epsilon and Adam state start afresh), or
+    "auto" (``auto.stages`` band stages on the hard stage's map, then hard; ``AutoConfig``).
     """
 
     env: EnvConfig = field(default_factory=EnvConfig)
     dqn: DQNConfig = field(default_factory=DQNConfig)
     easy: StageConfig = EASY
     hard: StageConfig = HARD
+    auto: AutoConfig = field(default_factory=AutoConfig)
     schedule: str = "hard"
     n_envs: int = 1  # static: parallel episodes per run, one update per vector step
     chunk_steps: int = 5_000  # environment steps per jitted chunk (progress, evaluation)
@@ -109,13 +133,27 @@ class TrainConfig:
 
     @property
     def stages(self) -> tuple[StageConfig, ...]:
+        if self.schedule == "auto":  # band stages: the hard stage's map, their own budgets
+            band = dataclasses.replace(
+                self.hard, episodes=self.auto.episodes, env_steps=self.auto.env_steps
+            )
+            return (band,) * self.auto.stages + (self.hard,)
         return {"easy": (self.easy,), "hard": (self.hard,), "curriculum": (self.easy, self.hard)}[
             self.schedule
         ]
 
     @property
+    def stage_names(self) -> tuple[str, ...]:
+        """A name per stage: "easy", "hard", or "band1".."bandN" before "hard" ("auto")."""
+        if self.schedule == "auto":
+            return tuple(f"band{i + 1}" for i in range(self.auto.stages)) + ("hard",)
+        return {"easy": ("easy",), "hard": ("hard",), "curriculum": ("easy", "hard")}[self.schedule]
+
+    @property
     def total_episodes(self) -> int:
-        return sum(s.episodes for s in self.stages)
+        """The most episodes the run can record: each stage's episode budget, or its env
+        steps where that is smaller (an episode lasts at least one step)."""
+        return sum(min(s.episodes, s.env_steps) if s.env_steps else s.episodes for s in self.stages)
 
 
 def env_params(env_cfg: EnvConfig, stage: StageConfig) -> env.EnvParams:
@@ -144,19 +182,26 @@ ADDED_FIELDS = {
         "per_eps": 1e-6,
         "eps_carry": False,
     },
-    "easy": {"task": ""},
-    "hard": {"task": ""},
+    "easy": {"task": "", "env_steps": 0},
+    "hard": {"task": "", "env_steps": 0},
+    "auto": {"stages": 2, "episodes": 100, "env_steps": 0, "bands": ()},
 }
+# Sections added whole since: left out of ``identity`` when every field holds its default.
+ADDED_SECTIONS = ("auto",)
 
 
 def identity(cfg: TrainConfig) -> dict[str, Any]:
-    """``dataclasses.asdict(cfg)`` without the ``ADDED_FIELDS`` that hold their defaults:
-    what names a run (``sweep``'s arm directories hash it)."""
+    """``dataclasses.asdict(cfg)`` without the ``ADDED_FIELDS`` that hold their defaults
+    (and an ``ADDED_SECTIONS`` section left empty): what names a run (``sweep``'s arm
+    directories hash it)."""
     out = dataclasses.asdict(cfg)
     for section, defaults in ADDED_FIELDS.items():
         for name, default in defaults.items():
             if out[section][name] == default:
                 del out[section][name]
+    for section in ADDED_SECTIONS:
+        if not out[section]:
+            del out[section]
     return out
 
 
@@ -279,6 +324,7 @@ def validate(config: TrainConfig) -> TrainConfig:
         _check(config)
     else:
         _check_once(config)
+    _check_budgets(config)
     return config
 
 
@@ -367,10 +413,48 @@ def _check(config: TrainConfig) -> None:
     _check_stage_envs(config)
 
 
+def _check_budgets(config: TrainConfig) -> None:
+    """The stages' env-step budgets and the automatic curriculum's numbers
+    (``carryjax.curriculum`` checks that a start qualifies for each band, which needs
+    the exact solution)."""
+    for stage_name in ("easy", "hard"):
+        steps = getattr(config, stage_name).env_steps
+        _check_env_steps(steps, config.n_envs, f"{stage_name}.env_steps")
+    _check_auto(config.auto, config.n_envs)
+
+
+def _check_env_steps(steps: int, n_envs: int, key: str) -> None:
+    """A step budget is 0 (none) or a positive multiple of ``n_envs`` (a vector step
+    makes ``n_envs`` env steps, so the stage then ends at exactly that many)."""
+    if steps < 0:
+        raise ConfigError(f"{key}: must be >= 0 (0: no step budget), got {steps}")
+    if steps % n_envs:
+        raise ConfigError(f"{key}: {steps} is not a multiple of n_envs={n_envs}")
+
+
+def _check_auto(auto: AutoConfig, n_envs: int) -> None:
+    """The ``auto`` section's numbers (``_check_budgets``)."""
+    if auto.stages < 1:
+        raise ConfigError(f"auto.stages: must be >= 1, got {auto.stages}")
+    if auto.episodes < 1:
+        raise ConfigError(f"auto.episodes: must be >= 1, got {auto.episodes}")
+    _check_env_steps(auto.env_steps, n_envs, "auto.env_steps")
+    if auto.bands and len(auto.bands) != auto.stages:
+        raise ConfigError(
+            f"auto.bands: {len(auto.bands)} bands for auto.stages={auto.stages} (one per stage)"
+        )
+    for i, (lo, hi) in enumerate(auto.bands):
+        if lo < 0 or lo > hi:
+            raise ConfigError(f"auto.bands[{i}]: need 0 <= lo <= hi, got ({lo}, {hi})")
+
+
 def _check_stage_envs(config: TrainConfig) -> None:
     """The stages of a run share one environment (one V*, one program): only the start,
     its distribution and the step limit may differ from stage to stage."""
-    stages = {"easy": ["easy"], "hard": ["hard"], "curriculum": ["easy", "hard"]}[config.schedule]
+    stages = {"easy": ["easy"], "hard": ["hard"], "curriculum": ["easy", "hard"]}.get(
+        config.schedule,
+        ["hard"],  # "auto": every stage is on the hard stage's map
+    )
     first = stage_env_config(config.env, getattr(config, stages[0]))
     for name in stages[1:]:
         other = stage_env_config(config.env, getattr(config, name))

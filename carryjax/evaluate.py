@@ -1,9 +1,9 @@
 """Greedy evaluation of a trained network: from each stage's start, and from every start.
 
     evaluator = make_evaluate(config, trainer.network)   # or a ``runspec.Static``
-    evals = evaluator.evaluate(params, spec)              # name -> [N_STAGES]
+    evals = evaluator.evaluate(params, spec)              # name -> [n_stages]
     rate = evaluator.evaluate_all_starts(params, spec)    # [] success rate
-    counts = greedy_constraints(network, horizon, params, spec)  # [N_STAGES, 4]
+    counts = greedy_constraints(network, horizon, params, spec)  # [n_stages, 4]
 
 Both functions are pure in ``(params, spec)`` for one run: vmap them over runs (``fit``
 does, between chunks). A greedy rollout is deterministic (no slip) and lasts at most
@@ -57,7 +57,8 @@ def greedy_action(
 
 
 def evaluate(network: QNetwork, horizon: int, params: Any, spec: runspec.RunSpec) -> dict:
-    """Greedy policy from each stage's start: `[N_STAGES]` arrays. A padding stage
+    """Greedy policy from each stage's start: `[n_stages]` arrays (the program's stage
+    count, ``runspec.n_stages``). A padding stage
     (zero budget) reads NaN return and fraction, no success, and -1 steps."""
 
     def one(stage):
@@ -74,7 +75,7 @@ def evaluate(network: QNetwork, horizon: int, params: Any, spec: runspec.RunSpec
             "optimal_steps": spec.optimal_steps[stage],
         }
 
-    return jax.vmap(one)(jnp.arange(runspec.N_STAGES))
+    return jax.vmap(one)(jnp.arange(runspec.last_stage(spec) + 1))
 
 
 def evaluate_all_starts(
@@ -102,7 +103,7 @@ def evaluate_all_starts(
 def greedy_constraints(
     network: QNetwork, horizon: int, params: Any, spec: runspec.RunSpec
 ) -> jax.Array:
-    """`[N_STAGES, len(optimal.CONSTRAINTS)]` int32 constraint counts along the greedy
+    """`[n_stages, len(optimal.CONSTRAINTS)]` int32 constraint counts along the greedy
     path from each stage's start (``optimal.path_constraints``; no slip)."""
 
     def one(stage):
@@ -111,4 +112,4 @@ def greedy_constraints(
         path = optimal.rollout(policy, env_params.start, env_params, horizon)
         return optimal.path_constraints(path, env_params)
 
-    return jax.vmap(one)(jnp.arange(runspec.N_STAGES))
+    return jax.vmap(one)(jnp.arange(runspec.last_stage(spec) + 1))

@@ -64,6 +64,7 @@ class FitResult:
     params: Any  # final network parameters, leaves [run, ...]
     # train.CONSTRAINTS: name -> [run, episode], per-episode counts beside ``metrics``
     constraints: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
+    stage_env_steps: np.ndarray | None = None  # [run, stage] env steps spent in each stage
 
 
 # ----------------------------------------------------------------- slots and tiles
@@ -300,10 +301,11 @@ def _check(configs: Sequence[config.TrainConfig], seeds: Sequence[int], tile: in
 def _run_inputs(
     configs: Sequence[config.TrainConfig], seeds: Sequence[int], n_slots: int
 ) -> tuple[runspec.RunSpec, np.ndarray]:
-    """The specs and keys of every slot, on the host in run order. Slots beyond the runs
-    hold idle pads: the last run with a budget of zero episodes."""
-    n_runs = len(configs)
-    specs = {cfg: runspec.make_spec(cfg) for cfg in dict.fromkeys(configs)}
+    """The specs and keys of every slot, on the host in run order, each run padded to the
+    most stages of any (``runspec.n_stages``). Slots beyond the runs hold idle pads: the
+    last run with a budget of zero episodes."""
+    n_runs, n_stages = len(configs), runspec.n_stages(configs)
+    specs = {cfg: runspec.make_spec(cfg, n_stages) for cfg in dict.fromkeys(configs)}
     run_specs = [specs[cfg] for cfg in configs]
     idle = run_specs[-1].replace(episodes=jnp.zeros_like(run_specs[-1].episodes))
     specs_host = jax.tree.map(np.asarray, runspec.stack(run_specs + [idle] * (n_slots - n_runs)))
@@ -477,6 +479,7 @@ def _gather(
             "constraints": states.constraints,
             "failed_episode": states.failed_episode,
             "env_steps": states.env_steps,
+            "stage_env_steps": states.stage_steps,
             "updates": states.total_updates,
             "params": states.params,
         }
@@ -499,6 +502,7 @@ def _gather(
         tile_widths=loop.tile_widths,
         params=runs["params"],
         constraints=train.constraints_dict(runs["constraints"]),
+        stage_env_steps=runs["stage_env_steps"],
     )
 
 

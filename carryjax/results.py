@@ -25,7 +25,7 @@ import jax
 import numpy as np
 from flax import traverse_util
 
-from carryjax import config, io, optimal
+from carryjax import config, io, optimal, runspec
 
 if TYPE_CHECKING:  # the annotation only: fit does not need results, nor results fit
     from carryjax.fit import FitResult
@@ -84,19 +84,24 @@ def write_results(
     meta: dict,
 ) -> None:
     """Runs ``rows`` of a ``FitResult``, all of one config, as plain files in ``directory``:
-    results.npz (arrays ``[seed, ...]``), params.npz (final weights) and run.json."""
-    n_episodes = cfg.total_episodes
+    results.npz (arrays ``[seed, ...]``), params.npz (final weights) and run.json.
+
+    Per-stage arrays keep the config's own stages (``runspec.Static.n_stages``), so an
+    arm's files do not depend on the stage count of the group it ran in."""
+    n_episodes, n_stages = cfg.total_episodes, runspec.static_of(cfg).n_stages
     arrays: dict[str, np.ndarray] = {"seeds": np.asarray(seeds)}
     for k, v in result.metrics.items():
         arrays[f"metrics_{k}"] = v[rows, :n_episodes]
     for k, v in result.constraints.items():
         arrays[f"constraints_{k}"] = v[rows, :n_episodes]
     for k, v in result.evals.items():
-        arrays[f"eval_{k}"] = v[rows]
+        arrays[f"eval_{k}"] = v[rows] if v.ndim < 3 else v[rows, :, :n_stages]
     for k, v in result.final.items():
-        arrays[f"final_{k}"] = v[rows]
+        arrays[f"final_{k}"] = v[rows, :n_stages]
     for k in ("all_starts_success", "failed_episode", "finished_at", "env_steps", "updates"):
         arrays[k] = getattr(result, k)[rows]
+    if result.stage_env_steps is not None:
+        arrays["stage_env_steps"] = result.stage_env_steps[rows, :n_stages]
     io.atomic_savez(directory / "results.npz", arrays)
     flat = traverse_util.flatten_dict(result.params, sep="/")
     io.atomic_savez(directory / "params.npz", {k: v[rows] for k, v in flat.items()})
@@ -168,20 +173,35 @@ class ArmData:
 
     @property
     def stage_names(self) -> tuple[str, ...]:
-        return {"easy": ("easy",), "hard": ("hard",), "curriculum": ("easy", "hard")}[
-            self.config.schedule
-        ]
+        return self.config.stage_names
+
+    @property
+    def step_budgets(self) -> bool:
+        """Whether a stage has an env-step budget (then its episodes vary by seed)."""
+        return any(s.env_steps > 0 for s in self.config.stages)
 
     def stage_index(self, task: str) -> int:
         return self.stage_names.index(task)
 
     def stage_episodes(self, stage: int) -> slice:
-        budgets = [s.episodes for s in self.config.stages]
+        """The episode columns of one stage: its budget's (with step budgets, up to the
+        most any stage can record: ``metric`` then picks each seed's own)."""
+        stages = self.config.stages
+        budgets = [min(s.episodes, s.env_steps) if s.env_steps else s.episodes for s in stages]
         return slice(sum(budgets[:stage]), sum(budgets[: stage + 1]))
 
     def metric(self, name: str, stage: int) -> np.ndarray:
-        """`[S, E_stage]` per-episode metric of one stage."""
-        return self.results[f"metrics_{name}"][:, self.stage_episodes(stage)].astype(np.float64)
+        """`[S, E_stage]` per-episode metric of one stage. With step budgets a seed's
+        stage holds fewer episodes than its budget: its rows come first, NaN after."""
+        values = self.results[f"metrics_{name}"].astype(np.float64)
+        if not self.step_budgets:
+            return values[:, self.stage_episodes(stage)]
+        in_stage = self.results["metrics_stage"] == stage  # [S, E]
+        width = self.stage_episodes(stage).stop - self.stage_episodes(stage).start
+        out = np.full((values.shape[0], width), np.nan)
+        for i, (row, keep) in enumerate(zip(values, in_stage, strict=True)):
+            out[i, : keep.sum()] = row[keep]
+        return out
 
     def name(self, ablation: str | None = None) -> str:
         """The arm's label in ``ablation``, or every label it has, with its schedule."""

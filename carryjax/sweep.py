@@ -44,7 +44,7 @@ import jax
 import numpy as np
 from tqdm.auto import tqdm
 
-from carryjax import cache, checkpoint, config, fit, io, results, runspec
+from carryjax import cache, checkpoint, config, curriculum, fit, io, results, runspec
 
 SWEEP_KEYS = ("name", "seeds", "first_seed", "base", "ablation")
 ABLATION_KEYS = ("name", "claim", "arms")
@@ -137,7 +137,8 @@ def parse_sweep(text: str, source: str = "<sweep>") -> Sweep:
                 raise config.ConfigError(f"{where}arms.{label}: must be a table of overrides")
             merged = {**base, **overrides}
             try:
-                cfg = config.apply_overrides(config.TrainConfig(), merged)
+                # curriculum.check: a start qualifies for each band of an "auto" arm
+                cfg = curriculum.check(config.apply_overrides(config.TrainConfig(), merged))
             except config.ConfigError as err:
                 raise config.ConfigError(f"{where}arms.{label}.{err}") from None
             key = _arm_key(cfg)

@@ -9,9 +9,10 @@ which calls ``trainer.run_chunk`` on stacked states between which plain Python r
 evaluates (``carryjax.evaluate``) and checkpoints (``carryjax.checkpoint``).
 
 A run is a list of stages (curriculum: easy then hard, weights carried over; buffer,
-epsilon and Adam state start afresh). Every run is padded to ``N_STAGES`` stages; a
-stage with a zero episode budget ends the run, so one program serves "easy", "hard" and
-"curriculum" runs side by side. Budgets are in episodes, as in the paper: a run stops
+epsilon and Adam state start afresh). Every run is padded to its program's stage count
+(``runspec.n_stages``); a stage with a zero episode budget ends the run, so one program
+serves "easy", "hard", "curriculum" and "auto" runs side by side. Budgets are in
+episodes, as in the paper, or in env steps too (``runspec.stage_over``): a run stops
 learning once its own budget is spent, while runs beside it in the vmap go on; ``fit``
 steps runs in tiles and moves the active ones into fewer tiles between chunks, so a
 finished run soon stops costing steps. A run's numbers never depend on its neighbours,
@@ -37,9 +38,9 @@ import numpy as np
 import optax
 from flax import struct
 
-from carryjax import buffer, config, dqn, env, losses, networks, optimal, per, rng
+from carryjax import buffer, config, dqn, env, losses, networks, optimal, per, rng, runspec
 from carryjax.networks import QNetwork, opaque_relu
-from carryjax.runspec import N_STAGES, RunSpec, static_of
+from carryjax.runspec import RunSpec, static_of
 
 # --------------------------------------------------------------------------- records
 
@@ -81,8 +82,9 @@ class TrainState:
     env_state: env.EnvState  # leaves with leading (n_envs,)
     episodes_in_flight: Episodes
     key: jax.Array  # (2,) uint32
-    stage: jax.Array  # () int32 current stage; N_STAGES once finished
+    stage: jax.Array  # () int32 current stage; n_stages once finished
     stage_episodes: jax.Array  # () int32 episodes finished in this stage
+    stage_steps: jax.Array  # (n_stages,) int32 environment steps of each stage
     episodes: jax.Array  # () int32 episodes recorded in total
     updates: jax.Array  # () int32 gradient updates in this stage
     total_updates: jax.Array  # () int32
@@ -166,6 +168,7 @@ class Recorded(NamedTuple):
     env_steps: jax.Array  # () int32
     n_recorded: jax.Array  # () int32 episodes recorded in this step
     stage_episodes: jax.Array  # () int32
+    stage_steps: jax.Array  # (n_stages,) int32
     constraints_in_flight: jax.Array  # (n_envs, len(CONSTRAINTS)) int32, fresh where ended
     constraints: jax.Array  # (max_episodes, len(CONSTRAINTS)) float32
 
@@ -210,15 +213,16 @@ def make_train(cfg: config.TrainConfig, max_episodes: int | None = None) -> Trai
     )
 
 
-def stage_env(spec: RunSpec, stage: jax.Array) -> env.EnvParams:
-    """The environment of ``stage`` (clipped to the last stage): its start and step limit."""
-    stage = jnp.minimum(stage, N_STAGES - 1)
-    params = spec.env.replace(start=spec.start[stage], max_steps=spec.max_steps[stage])
-    if spec.start_table is None:
-        return params
-    return params.replace(
-        start_table=spec.start_table[stage], n_start_table=spec.n_start_table[stage]
-    )
+# A stage's environment and its envs' starts (runspec's, which the step follows).
+stage_env = runspec.stage_env
+start_envs = runspec.start_envs
+
+
+def _stage_progress(
+    state: TrainState, spec: RunSpec, stage: jax.Array
+) -> tuple[jax.Array, jax.Array]:
+    """Epsilon's (and beta's) counter and horizon in the current stage."""
+    return runspec.progress(spec, stage, state.stage_episodes, state.stage_steps[stage])
 
 
 def optimizer(spec: RunSpec) -> optax.GradientTransformation:
@@ -231,18 +235,6 @@ def fresh_episodes(n_envs: int) -> Episodes:
     zf = jnp.zeros(n_envs, jnp.float32)
     zi = jnp.zeros(n_envs, jnp.int32)
     return Episodes(zf, zf, jnp.ones(n_envs, jnp.float32), zi, zf, zf, zi)
-
-
-def start_envs(
-    spec: RunSpec, stage: jax.Array, n_envs: int, key: jax.Array | None = None
-) -> env.EnvState:
-    """Every env at ``stage``'s start; drawn from its distribution with ``key`` (which a
-    fixed start leaves unused)."""
-    if spec.start_table is None:
-        cells = jnp.broadcast_to(spec.start[jnp.minimum(stage, N_STAGES - 1)], (n_envs, 2, 2))
-        return env.EnvState(cells=cells, time=jnp.zeros(n_envs, jnp.int32))
-    keys = jax.random.split(key, n_envs)
-    return jax.vmap(env.reset, (0, None))(keys, stage_env(spec, stage))[1]
 
 
 def init(program: Program, key: chex.PRNGKey, spec: RunSpec) -> TrainState:
@@ -262,6 +254,7 @@ def init(program: Program, key: chex.PRNGKey, spec: RunSpec) -> TrainState:
         key=run_key,
         stage=jnp.int32(0),
         stage_episodes=jnp.int32(0),
+        stage_steps=jnp.zeros(spec.episodes.shape, jnp.int32),
         episodes=jnp.int32(0),
         updates=jnp.int32(0),
         total_updates=jnp.int32(0),
@@ -299,10 +292,10 @@ def step(
     keys = rng.split(state.key, 2 + 2 * n_envs)
     key, sample_key = keys[0], keys[1]
     act_keys, env_keys = keys[2 : 2 + n_envs], keys[2 + n_envs :]
-    stage = jnp.minimum(state.stage, N_STAGES - 1)
+    stage = jnp.minimum(state.stage, runspec.last_stage(spec))
     env_params = stage_env(spec, stage)
     budget = spec.episodes[stage]
-    acted = act(program, state, spec, env_params, budget, act_keys, env_keys)
+    acted = act(program, state, spec, env_params, stage, act_keys, env_keys)
     stored = store(program, state, spec, acted, sample_key)
     if axis_name is None:
         any_learns = stored.do_update
@@ -310,7 +303,7 @@ def step(
         any_learns = jax.lax.psum(stored.do_update.astype(jnp.int32), axis_name) > 0
     learned = learn(program, state, spec, env_params, stage, stored, any_learns)
     recorded = record_episodes(program, state, spec, env_params, stage, budget, acted)
-    return advance_stage(program, state, spec, budget, key, acted, stored, learned, recorded)
+    return advance_stage(program, state, spec, key, acted, stored, learned, recorded)
 
 
 def act(
@@ -318,23 +311,23 @@ def act(
     state: TrainState,
     spec: RunSpec,
     env_params: env.EnvParams,
-    budget: jax.Array,
+    stage: jax.Array,
     act_keys: jax.Array,
     env_keys: jax.Array,
 ) -> Acted:
     """Epsilon-greedy actions of the online network and one step of every environment.
 
     Args:
-      budget: `[]` int32 episode budget of the current stage (epsilon's schedule).
+      stage: `[]` int32 the current stage (epsilon's schedule: ``runspec.progress``).
       act_keys, env_keys: `[n_envs, 2]` uint32 keys of the actions and of the slip noise.
     """
     cells = state.env_state.cells  # (n_envs, 2, 2)
     obs = jax.vmap(env.observation, (0, None))(cells, env_params)
     q = program.network.apply(state.params, obs)  # (n_envs, A)
-    if program.eps_carry:  # the first stage's schedule, counted on the run's episodes
-        done, horizon = state.episodes, spec.episodes[0]
+    if program.eps_carry:  # the first stage's schedule, counted on the whole run
+        done, horizon = runspec.progress(spec, 0, state.episodes, state.env_steps)
     else:
-        done, horizon = state.stage_episodes, budget
+        done, horizon = _stage_progress(state, spec, stage)
     eps = dqn.epsilon(done, horizon, spec.eps_start, spec.eps_end, spec.eps_fraction)
     if program.learner == "central":
         actions = jax.vmap(dqn.epsilon_greedy, (0, 0, None))(act_keys, q, eps)
@@ -366,8 +359,8 @@ def store(
     do_update = state.active & (buf.size >= spec.learning_starts)
     if program.prioritised:  # proportional draws, importance weights at the annealed beta
         batch, idx, prob = buffer.sample_prioritised(buf, sample_key, program.batch_size)
-        stage = jnp.minimum(state.stage, N_STAGES - 1)
-        beta = per.beta_at(spec.per.beta, state.stage_episodes, spec.episodes[stage])
+        stage = jnp.minimum(state.stage, runspec.last_stage(spec))
+        beta = per.beta_at(spec.per.beta, *_stage_progress(state, spec, stage))
         return Stored(buf, batch, do_update, idx, per.weights(prob, buf.size, beta))
     batch = program.buffer.sample(buf, sample_key, spec.success_k)
     return Stored(buf, batch, do_update)
@@ -472,6 +465,7 @@ def record_episodes(
     record = state.active & done & (state.stage_episodes + rank < budget)
     slot = jnp.where(record, state.episodes + rank, program.max_episodes)  # out of range: dropped
     env_steps = state.env_steps + n_envs * state.active.astype(jnp.int32)
+    stage_steps = state.stage_steps.at[stage].add(n_envs * state.active.astype(jnp.int32))
     rows = jnp.stack(  # (n_envs, len(METRICS)), in METRICS order
         [
             ep.disc_ret,
@@ -490,8 +484,9 @@ def record_episodes(
     ep = _where_tree(done, fresh_episodes(n_envs), ep)
     counts = jnp.where(done[:, None], 0, counts)
     n_recorded = jnp.sum(record).astype(jnp.int32)
+    stage_episodes = state.stage_episodes + n_recorded
     return Recorded(
-        ep, metrics, env_steps, n_recorded, state.stage_episodes + n_recorded, counts, constraints
+        ep, metrics, env_steps, n_recorded, stage_episodes, stage_steps, counts, constraints
     )
 
 
@@ -499,26 +494,24 @@ def advance_stage(
     program: Program,
     state: TrainState,
     spec: RunSpec,
-    budget: jax.Array,
     key: jax.Array,
     acted: Acted,
     stored: Stored,
     learned: Learned,
     recorded: Recorded,
 ) -> TrainState:
-    """The next state: on to the next stage once this one's budget is spent (weights
-    carried over; buffer, epsilon, Adam and episodes afresh), inactive once the last
-    stage is done or the run failed.
+    """The next state: on to the next stage once this one's budget is spent
+    (``runspec.stage_over``: at the very step, episodes in flight left unrecorded;
+    weights carried over; buffer, epsilon, Adam and episodes afresh), inactive once the
+    last stage is done or the run failed.
 
     Args:
       key: the run's key for the next step.
     """
-    active = state.active
-    switch = active & (recorded.stage_episodes >= budget)
-    next_stage = state.stage + switch.astype(jnp.int32)
-    next_budget = spec.episodes[jnp.minimum(next_stage, N_STAGES - 1)]
-    still = active & (learned.failed_episode < 0) & (next_stage < N_STAGES)
-    still = still & jnp.where(switch, next_budget > 0, True)
+    switch, next_stage, still = runspec.advance(
+        spec, state.stage, state.active, recorded.stage_episodes, recorded.stage_steps
+    )
+    still = still & (learned.failed_episode < 0)
     on_switch = partial(_where_tree, switch)
     params, n_envs = learned.params, program.n_envs
     start_key = None
@@ -536,6 +529,7 @@ def advance_stage(
         key=key,
         stage=next_stage,
         stage_episodes=jnp.where(switch, 0, recorded.stage_episodes),
+        stage_steps=recorded.stage_steps,
         episodes=state.episodes + recorded.n_recorded,
         updates=jnp.where(switch, 0, learned.updates),
         total_updates=state.total_updates + stored.do_update.astype(jnp.int32),

@@ -333,3 +333,63 @@ def test_identity__new_sampling_fields_at_defaults_leave_a_runs_name_unchanged()
     assert "per_alpha" not in config.identity(cfg)["dqn"]
     dosed = config.apply_overrides(cfg, ["dqn.success_k=3"])
     assert config.identity(dosed)["dqn"]["success_k"] == 3
+
+
+# --------------------------------- the automatic curriculum and env-step budgets
+
+BAD_AUTO = [
+    pytest.param(["auto.stages=0"], "auto.stages", ">= 1", id="no-band-stage"),
+    pytest.param(["auto.episodes=0"], "auto.episodes", ">= 1", id="zero-band-episodes"),
+    pytest.param(["auto.bands=[(5, 3), (1, 4)]"], "auto.bands[0]", "lo <= hi", id="lo-above-hi"),
+    pytest.param(["auto.bands=[(1, 4), (-1, 4)]"], "auto.bands[1]", "0 <= lo", id="negative-lo"),
+    pytest.param(["auto.bands=[(1, 4)]"], "auto.bands", "one per stage", id="bands-not-stages"),
+    pytest.param(["auto.bands=[(1, 4, 5), (1, 2)]"], "auto.bands[0]", "2 values", id="band-3"),
+    pytest.param(["auto.env_steps=-5"], "auto.env_steps", ">= 0", id="negative-band-steps"),
+    pytest.param(["hard.env_steps=-1"], "hard.env_steps", ">= 0", id="negative-steps"),
+    pytest.param(["n_envs=4", "hard.env_steps=10"], "hard.env_steps", "n_envs=4", id="steps-not-x"),
+    pytest.param(["auto.stagez=3"], "auto.stagez", "did you mean 'stages'", id="auto-typo"),
+]
+
+
+@pytest.mark.parametrize(("overrides", "key", "phrase"), BAD_AUTO)
+def test_apply_overrides__bad_auto_or_step_budget_raises_one_line_naming_it(overrides, key, phrase):
+    with pytest.raises(config.ConfigError) as err:
+        config.apply_overrides(config.TrainConfig(schedule="auto"), overrides)
+    message = str(err.value)
+    assert "\n" not in message and names_key(message, key), message
+    assert phrase in message, message
+
+
+def test_identity__auto_and_step_budgets_at_defaults_leave_every_name_unchanged():
+    plain = config.identity(config.TrainConfig())
+    assert "auto" not in plain and "env_steps" not in plain["hard"]
+    for overrides in (["schedule=curriculum"], ["schedule=easy", "dqn.eps_carry=True"]):
+        named = config.identity(config.apply_overrides(config.TrainConfig(), overrides))
+        assert "auto" not in named and "env_steps" not in named["easy"]
+    budget = config.apply_overrides(config.TrainConfig(), ["hard.env_steps=300000"])
+    assert config.identity(budget)["hard"]["env_steps"] == 300_000
+    auto = config.apply_overrides(config.TrainConfig(schedule="auto"), ["auto.stages=3"])
+    assert config.identity(auto)["auto"] == {"stages": 3}
+    # schedule="auto" at auto's defaults differs from "hard" by its schedule alone
+    assert config.identity(config.TrainConfig(schedule="auto"))["schedule"] == "auto"
+
+
+def test_apply_overrides__auto_keys_and_step_budgets_from_the_command_line_and_toml():
+    cfg = config.apply_overrides(
+        config.TrainConfig(),
+        [
+            "schedule=auto",
+            "auto.stages=3",
+            "auto.bands=[(1,4),(2,8),(3,12)]",
+            "hard.env_steps=3000",
+        ],
+    )
+    assert cfg.auto.bands == ((1, 4), (2, 8), (3, 12)) and cfg.hard.env_steps == 3000
+    as_toml = config.apply_overrides(  # a sweep file's arm: lists, and a table of keys
+        config.TrainConfig(),
+        {"schedule": "auto", "auto": {"stages": 3, "bands": [[1, 4], [2, 8], [3, 12]]},
+         "hard.env_steps": 3000},
+    )  # fmt: skip
+    assert as_toml == cfg and hash(as_toml) == hash(cfg)
+    assert cfg.stage_names == ("band1", "band2", "band3", "hard")
+    assert cfg.total_episodes == 3 * 100 + 3000  # hard's 3000 episodes within 3000 steps

@@ -439,3 +439,31 @@ def test_fit__narrower_tiles_for_the_last_runs_give_the_untiled_bits():
     for a, b in zip(jax.tree.leaves(narrowed.params), jax.tree.leaves(untiled.params), strict=True):
         np.testing.assert_array_equal(a, b)
     np.testing.assert_array_equal(narrowed.all_starts_success, untiled.all_starts_success)
+
+
+# A 2-stage and a 4-stage automatic curriculum on the paper's hard map (one program).
+AUTO_TWO = small("auto", "auto.stages=1", "auto.episodes=4", "hard.episodes=3", "hard.max_steps=50")
+AUTO_FOUR = small(
+    "auto", "auto.stages=3", "auto.episodes=3", "hard.episodes=3", "hard.max_steps=50"
+)
+
+
+@pytest.mark.slow
+def test_fit__a_group_of_two_and_four_stage_runs_gives_each_its_bits_alone():
+    mixed = run_fit([AUTO_TWO, AUTO_FOUR, AUTO_TWO], [0, 0, 1])
+    alone_two = run_fit([AUTO_TWO, AUTO_TWO], [0, 1])
+    alone_four = run_fit([AUTO_FOUR], [0])
+    chex.assert_shape(mixed.final["greedy_return"], (3, 4))
+    chex.assert_shape(alone_two.final["greedy_return"], (2, 2))
+    for rows, alone in (([0, 2], alone_two), ([1], alone_four)):
+        n = alone.final["greedy_return"].shape[1]
+        for name in mixed.metrics:
+            np.testing.assert_array_equal(mixed.metrics[name][rows], alone.metrics[name])
+        for name in mixed.final:
+            np.testing.assert_array_equal(mixed.final[name][rows, :n], alone.final[name])
+        np.testing.assert_array_equal(mixed.stage_env_steps[rows, :n], alone.stage_env_steps)
+        picked = jax.tree.map(lambda x, r=rows: x[r], mixed.params)
+        chex.assert_trees_all_equal(picked, alone.params)
+    # the 2-stage runs' padding stages never ran
+    assert (mixed.stage_env_steps[[0, 2], 2:] == 0).all()
+    assert (mixed.metrics["stage"][1, :12] == np.repeat([0, 1, 2, 3], 3)).all()

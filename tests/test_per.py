@@ -177,6 +177,6 @@ def test_act__carried_epsilon_starts_the_second_stage_where_the_first_left_it(ca
     state = state.replace(
         env_state=jax.tree.map(lambda x: jnp.repeat(x[:1], 64, 0), state.env_state)
     )
-    acted = act(wide, state, spec, train.stage_env(spec, 1), spec.episodes[1], keys[:64], keys[64:])
+    acted = act(wide, state, spec, train.stage_env(spec, 1), jnp.int32(1), keys[:64], keys[64:])
     is_greedy = np.asarray(acted.actions) == np.asarray(acted.q).argmax(-1)
     assert is_greedy.all() if greedy else is_greedy.mean() < 0.5

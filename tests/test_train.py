@@ -201,7 +201,7 @@ def test_act__greedy_factorised_actions_move_both_robots_by_their_heads_best_mov
     env_params = train.stage_env(spec, jnp.int32(0))
     keys = jax.random.split(jax.random.PRNGKey(5), 2)[:, None]
     act = jax.jit(lambda s, p, e, b, k1, k2: train.act(program, s, p, e, b, k1, k2))
-    acted = act(state, spec, env_params, spec.episodes[0], keys[0], keys[1])
+    acted = act(state, spec, env_params, jnp.int32(0), keys[0], keys[1])
     chex.assert_shape(acted.q, (1, 10))
     best = jnp.argmax(acted.q[0].reshape(2, 5), axis=-1)
     assert int(acted.actions[0]) == 5 * int(best[0]) + int(best[1])
@@ -270,3 +270,123 @@ def test_drop__recorded_beside_the_returns(fragile_state):
     truncated = metrics["length"][0, :n] == 200
     np.testing.assert_array_equal(drops + success + truncated, 1.0)  # one way to end each
     assert np.isnan(np.asarray(state.constraints)[n:]).all()
+
+
+# ------------------------------------------- stages beyond two, budgets in env steps
+
+
+def run_whole(cfg: config.TrainConfig, seed: int = 0) -> train.TrainState:
+    """One run of ``cfg`` start to end, in one jitted call."""
+    trainer = train.make_train(cfg)
+    return jax.device_get(jax.jit(trainer.train)(jax.random.PRNGKey(seed), runspec.make_spec(cfg)))
+
+
+# The paper's hard map (optimal path 11) as an automatic curriculum of 3 band stages.
+FOUR = small("auto", "auto.stages=3", "auto.episodes=3", "hard.episodes=4", "hard.max_steps=60")
+
+
+@pytest.mark.slow
+def test_train__a_four_stage_run_goes_through_every_stage_in_order_with_its_budget():
+    state = run_whole(FOUR)
+    metrics = train.metrics_dict(np.asarray(state.metrics))
+    np.testing.assert_array_equal(metrics["stage"][:13], [0] * 3 + [1] * 3 + [2] * 3 + [3] * 4)
+    assert int(state.stage) == 4 and not bool(state.active) and int(state.episodes) == 13
+    # each stage's env steps end at its last episode's end (budgets in episodes)
+    stage_steps = np.asarray(state.stage_steps)
+    ends = metrics["env_steps"][[2, 5, 8, 12]]
+    np.testing.assert_array_equal(np.cumsum(stage_steps), ends)
+    assert (stage_steps > 0).all() and int(state.env_steps) == stage_steps.sum()
+
+
+# Stage one ends on env steps (150 of up to 40-step episodes), long before 1000 episodes.
+STEPS = small(
+    "curriculum",
+    "easy.episodes=1000",
+    "easy.env_steps=150",
+    "easy.max_steps=40",
+    "hard.episodes=2",
+    "hard.max_steps=40",
+)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("n_envs", [1, 3])
+def test_train__a_stage_with_a_step_budget_ends_at_exactly_that_many_env_steps(n_envs):
+    cfg = config.apply_overrides(STEPS, [f"n_envs={n_envs}"])
+    assert runspec.static_of(cfg).step_budgets
+    state = run_whole(cfg, seed=2)
+    metrics = train.metrics_dict(np.asarray(state.metrics))
+    stage_steps = np.asarray(state.stage_steps)
+    assert stage_steps[0] == 150
+    first = metrics["stage"] == 0
+    assert 0 < first.sum() < 1000 and (metrics["env_steps"][first] <= 150).all()
+    # the episodes in flight at step 150 were left unrecorded: the last recorded one
+    # ended before it, and stage two starts afresh (its first episode is its own)
+    assert metrics["env_steps"][first].max() < 150
+    second = np.flatnonzero(metrics["stage"] == 1)
+    assert len(second) == 2
+    assert metrics["length"][second[0]] * n_envs == metrics["env_steps"][second[0]] - 150
+    assert int(state.env_steps) == stage_steps.sum()
+
+
+@pytest.mark.slow
+def test_train__a_step_budget_ends_the_run_before_its_episodes():
+    cfg = small("hard", "hard.episodes=100000", "hard.env_steps=250", "hard.max_steps=30")
+    state = run_whole(cfg)
+    assert int(state.env_steps) == 250 and not bool(state.active)
+    assert 0 < int(state.episodes) < 100000
+    assert cfg.total_episodes == 250  # the metric arrays: no more episodes than env steps
+
+
+def test_make_spec__step_budgets_only_in_a_program_that_has_them():
+    assert runspec.make_spec(EASY).env_steps is None
+    assert not runspec.static_of(EASY).step_budgets
+    spec = runspec.make_spec(STEPS)
+    np.testing.assert_array_equal(spec.env_steps, [150, 0])
+    assert runspec.static_of(STEPS) != runspec.static_of(small("curriculum"))
+
+
+def _greedy_share(cfg: config.TrainConfig, **counters) -> float:
+    """The share of 64 envs' actions that are greedy at the given state counters."""
+    trainer = train.make_train(cfg)
+    program, spec = trainer.step.args[0], runspec.make_spec(cfg)
+    state = trainer.init(jax.random.PRNGKey(0), spec)
+    state = state.replace(
+        env_state=jax.tree.map(lambda x: jnp.repeat(x[:1], 64, 0), state.env_state),
+        **{k: jnp.asarray(v, jnp.int32) for k, v in counters.items()},
+    )
+    keys = jax.random.split(jax.random.PRNGKey(1), 2 * 64)
+    act = jax.jit(train.act, static_argnums=0)
+    stage = jnp.int32(0)
+    acted = act(program._replace(n_envs=64), state, spec, train.stage_env(spec, stage), stage,
+                keys[:64], keys[64:])  # fmt: skip
+    return float(np.mean(np.asarray(acted.actions) == np.asarray(acted.q).argmax(-1)))
+
+
+@pytest.mark.slow
+def test_act__epsilon_anneals_over_the_step_budget_not_the_episodes():
+    cfg = small(
+        "hard",
+        "hard.episodes=10",
+        "hard.env_steps=1000",
+        "dqn.eps_fraction=0.5",
+        "dqn.eps_end=0",
+    )
+    # all episodes done but no steps: epsilon 1 (on episodes it would be 0: greedy)
+    assert _greedy_share(cfg, stage_episodes=10, stage_steps=[0, 0]) < 0.2
+    # half of the budget's 50% anneal: about half greedy; past it: all greedy
+    assert 0.3 < _greedy_share(cfg, stage_steps=[250, 0]) < 0.8
+    assert _greedy_share(cfg, stage_steps=[500, 0]) == 1.0
+    carried = config.apply_overrides(cfg, ["dqn.eps_carry=True"])  # on the run's env steps
+    assert _greedy_share(carried, env_steps=500, stage_steps=[0, 0]) == 1.0
+
+
+def test_progress__counts_steps_where_a_stage_has_a_step_budget_else_episodes():
+    spec = runspec.make_spec(STEPS)
+    done, horizon = runspec.progress(spec, jnp.int32(0), jnp.int32(7), jnp.int32(60))
+    assert (int(done), int(horizon)) == (60, 150)
+    done, horizon = runspec.progress(spec, jnp.int32(1), jnp.int32(7), jnp.int32(60))
+    assert (int(done), int(horizon)) == (7, 2)
+    over = [bool(runspec.stage_over(spec, jnp.int32(0), jnp.int32(e), jnp.int32(s)))
+            for e, s in ((0, 149), (0, 150), (1000, 0))]  # fmt: skip
+    assert over == [False, True, True]
