@@ -86,7 +86,8 @@ def write_results(
     """Runs ``rows`` of a ``FitResult``, all of one config, as plain files in ``directory``:
     results.npz (arrays ``[seed, ...]``), params.npz (final weights) and run.json.
 
-    Per-stage arrays keep the config's own stages (``runspec.Static.n_stages``), so an
+    Per-stage arrays keep the config's own stages (``runspec.Static.n_stages`` columns;
+    ``stage_env_steps``, the env steps spent in each stage, one per stage it has), so an
     arm's files do not depend on the stage count of the group it ran in."""
     n_episodes, n_stages = cfg.total_episodes, runspec.static_of(cfg).n_stages
     arrays: dict[str, np.ndarray] = {"seeds": np.asarray(seeds)}
@@ -101,7 +102,7 @@ def write_results(
     for k in ("all_starts_success", "failed_episode", "finished_at", "env_steps", "updates"):
         arrays[k] = getattr(result, k)[rows]
     if result.stage_env_steps is not None:
-        arrays["stage_env_steps"] = result.stage_env_steps[rows, :n_stages]
+        arrays["stage_env_steps"] = result.stage_env_steps[rows, : len(cfg.stages)]
     io.atomic_savez(directory / "results.npz", arrays)
     flat = traverse_util.flatten_dict(result.params, sep="/")
     io.atomic_savez(directory / "params.npz", {k: v[rows] for k, v in flat.items()})
