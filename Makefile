@@ -7,7 +7,7 @@ BENCH_STAMP := $(VENV)/.bench-installed
 EXTRAS_STAMP := $(VENV)/.extras-installed
 ADAPTER_TESTS := tests/test_compat.py tests/test_compat_pettingzoo.py tests/test_compat_jaxmarl.py
 
-.PHONY: install test test-all lint sweep quick figures bench clean
+.PHONY: install test test-all lint sweep quick figures bench clean difficulty
 .PHONY: bench-install extras test-adapters
 
 install: $(STAMP)
@@ -58,7 +58,16 @@ quick: $(STAMP)
 figures: $(STAMP)
 	$(BIN)/python -m carryjax.figures runs/paper \
 		$(if $(wildcard runs/replication/sweep.json),--replication runs/replication) \
-		$(if $(wildcard runs/agents/sweep.json),--agents runs/agents)
+		$(if $(wildcard runs/agents/sweep.json),--agents runs/agents) \
+		$(if $(wildcard runs/difficulty/sweep.json),--difficulty runs/difficulty)
+
+# The difficulty study (sweeps/difficulty.toml, at most 30 minutes on 2 cores; not part of
+# `make sweep`), then its page and figures in figures/ (DIFFICULTY.md, fig_difficulty_*),
+# its section put into figures/REPORT.md in place (`make figures` writes it there too).
+difficulty: $(STAMP)
+	$(BIN)/python -m carryjax.sweep sweeps/difficulty.toml
+	$(BIN)/python -m carryjax.difficulty_report runs/difficulty \
+		$(if $(wildcard figures/REPORT.md),--report figures/REPORT.md)
 
 # The peers of the benchmark (rejax, gymnax, gymnasium, Stable-Baselines3, CPU torch) go
 # into the same .venv: they pin nothing that conflicts with requirements.lock.

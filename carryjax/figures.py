@@ -1,7 +1,7 @@
 """The paper's figures, drawn from a sweep's results, and the benchmark's bar chart.
 
     python -m carryjax.figures runs/paper [--out figures] [--replication runs/replication]
-                               [--agents runs/agents]
+                               [--agents runs/agents] [--difficulty runs/difficulty]
     python -m carryjax.figures --bench figures/bench.json [--png figures/bench.png]
 
 The first reads ``runs/<sweep>/`` as written by ``python -m carryjax.sweep`` and writes,
@@ -23,7 +23,9 @@ curves are first smoothed per seed by a trailing moving average whose window the
 label states. A seed whose training went non-finite (``failed_episode >= 0``) is left out
 of every figure and statistic, with a printed note and a line in the report. ``--agents``
 adds the agents sweep's section (``carryjax.agents_report``: ``fig_agents.png``,
-``AGENTS.md``) to REPORT.md. The second draws ``bench.png`` (``carryjax.bench.chart``).
+``AGENTS.md``) to REPORT.md, ``--difficulty`` the difficulty study's
+(``carryjax.difficulty_report``: ``fig_difficulty_*``, ``DIFFICULTY.md``). The second
+draws ``bench.png`` (``carryjax.bench.chart``).
 """
 
 from __future__ import annotations
@@ -41,7 +43,17 @@ import numpy as np
 from matplotlib import animation
 from matplotlib.patches import Circle, Rectangle
 
-from carryjax import agents_report, claims, config, io, paths, report, results, stats
+from carryjax import (
+    agents_report,
+    claims,
+    config,
+    difficulty_report,
+    io,
+    paths,
+    report,
+    results,
+    stats,
+)
 from carryjax.bench.chart import bench_chart
 
 matplotlib.use("Agg")  # files only, never a window; pyplot picks its backend lazily
@@ -471,12 +483,14 @@ def make_figures(
     out: Path | str = "figures",
     replication: Path | str | None = None,
     agents: Path | str | None = None,
+    difficulty: Path | str | None = None,
 ) -> list[claims.Row]:
     """Draw every figure and write REPORT.md; returns the claims' rows.
 
     With ``replication`` (a second sweep of the same arms on other seeds), REPORT.md sets
     each claim's verdicts in both grids side by side; with ``agents`` (a sweep of
-    ``sweeps/agents.toml``) it includes the agents section. The actions arms' step timings
+    ``sweeps/agents.toml``) it includes the agents section, with ``difficulty`` (a sweep of
+    ``sweeps/difficulty.toml``) the difficulty study's. The actions arms' step timings
     are read from ``out/step_timing.json`` or measured once and written there."""
     res = results.load_results(directory)
     second = None if replication is None else results.load_results(replication)
@@ -508,9 +522,11 @@ def make_figures(
         )
         grid = report.Grid(second, rows2)
     section = None if agents is None else agents_report.write(agents, out)
+    study = None if difficulty is None else difficulty_report.write(difficulty, out)
     report.write_report(res, rows, drawn, out, path_set, replication=grid,
                         constraints=constraints, timing=timing, agents=section,
-                        agents_dir=agents)  # fmt: skip
+                        agents_dir=agents, difficulty=study,
+                        difficulty_dir=difficulty)  # fmt: skip
     return rows
 
 
@@ -526,6 +542,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--replication", type=Path, help="a second grid (same arms, other seeds) for REPORT.md"
     )
     parser.add_argument("--agents", type=Path, help="an agents sweep: its section in REPORT.md")
+    parser.add_argument("--difficulty", type=Path, help="a difficulty sweep: its section too")
     parser.add_argument("--bench", type=Path, help="draw the bench chart from this bench.json")
     parser.add_argument("--png", type=Path, help="the bench chart's file; default: beside --bench")
     args = parser.parse_args(argv)
@@ -538,7 +555,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.replication is not None and args.results is None:
         parser.error("--replication goes with a results directory")
     try:
-        rows = make_figures(args.results, args.out, args.replication, args.agents)
+        rows = make_figures(args.results, args.out, args.replication, args.agents, args.difficulty)
     except results.MissingResults as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

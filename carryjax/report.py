@@ -65,6 +65,8 @@ def write_report(
     timing: dict | None = None,
     agents: list[str] | None = None,
     agents_dir: Path | str | None = None,
+    difficulty: list[str] | None = None,
+    difficulty_dir: Path | str | None = None,
 ) -> Path:
     """Write ``out/REPORT.md`` from the claims' rows, the figures drawn and the paths.
 
@@ -79,6 +81,8 @@ def write_report(
       timing: ``claims.step_timing(...)``, or None.
       agents: the agents sweep's section (``agents_report.write``), or None.
       agents_dir: the agents sweep's folder, named in the command the report gives.
+      difficulty: the difficulty study's section (``difficulty_report.write``), or None.
+      difficulty_dir: the difficulty sweep's folder, named in the command.
 
     Returns:
       The path of the report written.
@@ -86,6 +90,7 @@ def write_report(
     lines = _header(res, "paper grid")
     options = "" if replication is None else f" --replication {replication.res.directory}"
     options += "" if agents_dir is None else f" --agents {agents_dir}"
+    options += "" if difficulty_dir is None else f" --difficulty {difficulty_dir}"
     lines[2] = lines[2].replace(f"{res.directory}`", f"{res.directory}{options}`")
     if replication is not None:
         lines = lines[:-1] + _header(replication.res, "replication grid")[4:]
@@ -93,6 +98,7 @@ def write_report(
     lines += _grids_section(rows, replication) + _constraints_section(res, constraints, paths)
     lines += _timing_section(timing) + _policies_section(res)
     lines += ([""] + agents) if agents else []  # the agents sweep's section
+    lines += ([""] + difficulty) if difficulty else []  # the difficulty study's section
     lines += ["", "## Caveats", ""] + _caveats(res)
     lines += _excluded_section(res) + _figures_section(drawn, paths)
     path = out / "REPORT.md"
