@@ -205,17 +205,24 @@ def _claim(level: Level, a: str, b: str, metric: str) -> claims.Claim:
     )  # fmt: skip
 
 
+def _budget_bound(cell: Cell) -> bool:
+    """Whether more than half of a cell's runs never held 0.9 V*: then its steps' median
+    is the budget, a lower bound, not a time measured."""
+    return 2 * int(cell.censored.sum()) > len(cell.censored)
+
+
 def family(levels: list[Level]) -> tuple[tuple[claims.Claim, ...], list[str]]:
     """Every comparison on every level, both metrics, as one family of ``claims.Claim``;
-    and the ids of the steps comparisons left out because no run of either side reaches
-    0.9 V* (their difference is the budgets', not a measurement)."""
+    and the ids of the steps comparisons left out because more than half of the runs of
+    each side never held 0.9 V* (``_budget_bound``: the difference is then the budgets',
+    not a measurement)."""
     out, untested = [], []
     for level in levels:
         for a, b in level.comparisons():
             for metric in ("greedy", "steps"):
                 claim = _claim(level, a, b, metric)
-                both = np.concatenate([level.cells[a].censored, level.cells[b].censored])
-                if metric == "steps" and both.all():
+                bound = _budget_bound(level.cells[a]) and _budget_bound(level.cells[b])
+                if metric == "steps" and bound:
                     untested.append(claim.id)
                 else:
                     out.append(claim)
@@ -299,10 +306,21 @@ def _matrix(levels: list[Level], methods: list[str], names: list[str], fmt, titl
     return lines + [""]
 
 
-def _sentence(a: str, b: str, by_level: dict[str, str]) -> str:
+def _effects(rows: list[claims.Row], pair: tuple[str, str], level: str) -> str:
+    """A level's two differences A - B as text: greedy / V* and steps (relative)."""
+    out = []
+    for row in rows:
+        if row.claim.id.startswith(f"{level}: {pair[0]} vs {pair[1]} (") and row.diff is not None:
+            d = row.diff.point
+            out.append(f"{d:+.2f} V*" if row.claim.metric == "greedy" else f"{100 * d:+.0f}% steps")
+    return ", ".join(out)
+
+
+def _sentence(a: str, b: str, by_level: dict[str, str], effects: dict[str, str]) -> str:
+    """One line: on which levels A helps, hurts, ... against B, each with its differences."""
     groups: dict[str, list[str]] = {}
     for level, reading in by_level.items():
-        groups.setdefault(reading, []).append(level)
+        groups.setdefault(reading, []).append(f"{level} ({effects[level]})")
     what = {"helps": "helps on", "mixed": "helps on one metric and hurts on the other on",
             "hurts": "hurts on", "no difference": "makes no difference on",
             "inconclusive": "is inconclusive on"}  # fmt: skip
@@ -329,7 +347,7 @@ def section(res: results.Results, levels: list[Level], rows: list[claims.Row],
         "level has the same budget of environment steps (a curriculum's stages counted). "
         f"Methods: {', '.join(names)}.",
         "",
-        "| level | task | V*(start) | budget (env steps) | what it is |",
+        "| level | task | V*(start) | budget (env steps) | chosen as (the sweep file) |",
         "|---|---|---|---|---|",
     ]
     for level in levels:
@@ -347,12 +365,35 @@ def section(res: results.Results, levels: list[Level], rows: list[claims.Row],
                      "Environment steps until the greedy return holds 0.9 V* (every stage "
                      "counted), IQM [95% interval]; a run that never does counts as its "
                      "budget (a lower bound), and how many never did is given:")  # fmt: skip
-    lines += _verdict_lines(levels, rows, untested)
+    lines += _regime_lines(levels) + _verdict_lines(levels, rows, untested)
     lines += ["", "Margins:", ""] + [f"- {m}: {why}" for m, why in MARGINS.items()]
     return lines + [
         "",
         "![greedy return by level](fig_difficulty_greedy.png)",
         "![steps to 0.9 V* by level](fig_difficulty_steps.png)",
+        "",
+    ]
+
+
+def regime_levels(levels: list[Level]) -> list[str]:
+    """The levels in the paper's Sec. V-C regime: most runs of random sampling never hold
+    0.9 V* within the budget, while most runs of a curriculum arm (auto, combo) do."""
+    out = []
+    for lv in levels:
+        curricula = [lv.cells[m] for m in ("auto", "combo") if m in lv.cells]
+        if _budget_bound(lv.cells[BASELINE]) and any(not _budget_bound(c) for c in curricula):
+            out.append(lv.name)
+    return out
+
+
+def _regime_lines(levels: list[Level]) -> list[str]:
+    found = regime_levels(levels)
+    where = ", ".join(found) if found else "none of the levels"
+    return [
+        "The paper's Sec. V-C regime (plain learning does not converge within the budget "
+        "while the curriculum does), read as: more than half of random sampling's runs "
+        "never hold 0.9 V*, and at most half of a curriculum arm's runs: "
+        f"{where}.",
         "",
     ]
 
@@ -386,13 +427,20 @@ def _verdict_lines(levels: list[Level], rows: list[claims.Row], untested: list[s
         )
     counts = ", ".join(f"{sum(r.adjusted == v for r in rows)} {v}" for v in claims.VERDICTS)
     lines += ["", f"- Holm-adjusted verdicts of the {len(rows)} tests: {counts}."]
+    lines += ["- The rule leaving steps comparisons untested was widened after the first "
+              "run of the sweep (from \"no run of either side\" to \"more than half of "
+              "each side\" never holding 0.9 V*): with 9 or 10 of 10 runs at the budget on "
+              "both sides it had read \"no meaningful effect\" off the budgets."]  # fmt: skip
     if untested:
-        lines.append(f"- Not tested (no run of either side reached 0.9 V*): {', '.join(untested)}.")
+        lines.append(f"- Not tested (more than half of the runs of each side never held 0.9 V*, "
+                     f"so both medians are the budget): {', '.join(untested)}.")  # fmt: skip
     lines += ["", "Where each method matters (Holm-adjusted verdicts on both metrics; *mixed*: "
-              "it helps on one and hurts on the other):", ""]  # fmt: skip
+              "it helps on one and hurts on the other; in brackets the differences A − B of "
+              "the IQMs, final greedy / V* and steps to 0.9 V*):", ""]  # fmt: skip
     labels = {m: lv.labels[m] for lv in levels[::-1] for m in lv.labels}
     for (a, b), by_level in readings(levels, rows).items():
-        lines.append(_sentence(labels[a], labels[b], by_level))
+        effects = {level: _effects(rows, (a, b), level) for level in by_level}
+        lines.append(_sentence(labels[a], labels[b], by_level, effects))
     return lines
 
 

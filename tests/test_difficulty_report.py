@@ -110,6 +110,12 @@ def test_family__every_comparison_on_both_metrics_all_censored_left_untested(lev
     a, b = family[-1].measure(None, None)  # hard: auto vs random (steps)
     np.testing.assert_array_equal(a.censored, np.arange(10) < 2)
     assert b.censored.all()
+    # More than half censored on both sides: both medians are the budget, not tested.
+    half = lambda n: _cell(np.zeros(10), np.full(10, 6e4), np.arange(10) < n)
+    for n_a, n_b, tested in ((6, 10, False), (6, 6, False), (5, 10, True), (6, 5, True)):
+        lvl = _level("x", {"random": half(n_b), "revised": half(n_a)})
+        ids = [c.id for c in difficulty_report.family([lvl])[0]]
+        assert ("x: revised vs random (steps)" in ids) == tested, (n_a, n_b)
 
 
 def test_judge__verdicts_by_the_claims_rule_holm_across_the_whole_study(levels):
@@ -186,10 +192,11 @@ def test_section__both_measures_per_level_the_verdicts_and_a_sentence_per_method
     assert "| hard | " in text and "(10/10 never)" in text and "(2/10 never)" in text
     assert text.count("| easy | ") == 3 + 12  # levels, two matrices; 12 verdict rows
     assert "Holm's correction across the study's 15 tests" in text
-    assert "Not tested (no run of either side reached 0.9 V*): hard: revised vs random" in text
-    assert "- **per** against random: helps on easy." in text
-    assert "- **auto** against random: helps on hard; helps on one metric and hurts" in text
-    assert "- **dose** against random: hurts on easy." in text
+    assert "so both medians are the budget): hard: revised vs random (steps)." in text
+    assert "- **per** against random: helps on easy (+0.05 V*, -50% steps)." in text
+    assert "- **auto** against random: helps on hard (+0.85 V*, -75% steps); helps on one " in text
+    assert "- **dose** against random: hurts on easy (-0.15 V*, +99% steps)." in text
+    assert "- **revised** against random: makes no difference on easy" in text
     assert "- **combo** against dose: " in text
 
 
@@ -293,3 +300,9 @@ def test_main__writes_the_page_the_figures_and_the_report_section_from_a_sweep(t
         assert {float(c.env_steps.max()) for c in level.cells.values()} == {1500.0}
     assert difficulty_report.main([str(tmp_path / "missing")]) == 2
     assert "error:" in capsys.readouterr().err
+
+
+def test_regime_levels__random_mostly_censored_and_a_curriculum_mostly_not(levels):
+    assert difficulty_report.regime_levels(levels) == ["hard"]  # random 10/10, auto 2/10
+    text = "\n".join(difficulty_report._regime_lines(levels[:1]))
+    assert text.endswith("at most half of a curriculum arm's runs: none of the levels.\n")
