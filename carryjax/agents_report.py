@@ -300,7 +300,9 @@ _FORMAT: dict[str, Callable[[float], str]] = {
 _DIRECTION = {+1: "A > B", -1: "A < B", 0: "A ≈ B"}
 
 
-def _interval(row: claims.Row) -> str:
+def interval_text(row: claims.Row) -> str:
+    """A claim row's difference and 95% interval as the tables print it (percent where
+    the claim is relative)."""
     d = row.diff
     if d is None:
         return "n/a"
@@ -309,7 +311,8 @@ def _interval(row: claims.Row) -> str:
     return f"{d.point:+.3f} [{d.lo:+.3f}, {d.hi:+.3f}]"
 
 
-def _p(p: float) -> str:
+def p_text(p: float) -> str:
+    """A p-value as the tables print it."""
     return "n/a" if not np.isfinite(p) else ("<1e-4" if p < 1e-4 else f"{p:.2g}")
 
 
@@ -387,9 +390,9 @@ def section(res: results.Results, tasks: list[Task], rows: list[claims.Row]) -> 
         margin = f"±{100 * c.margin:.0f}%" if c.relative else f"{c.margin:g}"
         rho = f"{row.correlation:+.2f}" if np.isfinite(row.correlation) else "—"
         lines.append(
-            f"| {c.id} | {c.paper} | {row.a.label} | {row.b.label} | {_interval(row)} | "
+            f"| {c.id} | {c.paper} | {row.a.label} | {row.b.label} | {interval_text(row)} | "
             f"{_DIRECTION[c.direction]} | {margin} ({c.units}) | {rho} | {censored} | "
-            f"**{row.verdict}** | **{row.adjusted}** ({_p(row.p_adjusted)}) |"
+            f"**{row.verdict}** | **{row.adjusted}** ({p_text(row.p_adjusted)}) |"
         )
     counts = ", ".join(f"{sum(r.adjusted == v for r in rows)} {v}" for v in claims.VERDICTS)
     lines += ["", f"- Holm-adjusted verdicts of the {len(rows)} claims: {counts}.", ""]

@@ -28,7 +28,9 @@ margins of the paper's claims (0.02 V*; a fifth of B's steps) and the rule
 comparison in which no run of either side reaches 0.9 V* is not tested (both sides are
 their budget).
 matplotlib is imported here, by the analysis layer's top (nothing imports it but
-``carryjax.figures``, whose ``--difficulty`` puts the section into REPORT.md).
+``carryjax.figures``, whose ``--difficulty`` puts the section into REPORT.md; hence its
+own ``_save``: ``figures._save`` cannot be imported from here). The claim rows' cells
+are printed as the agents section prints them (``agents_report.interval_text``).
 """
 
 from __future__ import annotations
@@ -46,7 +48,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from carryjax import claims, io, results, runspec, stats  # noqa: E402
+from carryjax import agents_report, claims, io, results, runspec, stats  # noqa: E402
 
 METHODS = ("random", "revised", "dose", "per", "auto", "combo")
 BASELINE = "random"
@@ -284,19 +286,6 @@ def _steps_cell(cell: Cell) -> str:
             f"({int(cell.censored.sum())}/{len(cell.seeds)} never)")  # fmt: skip
 
 
-def _interval_text(row: claims.Row) -> str:
-    d = row.diff
-    if d is None:
-        return "n/a"
-    if row.claim.relative:
-        return f"{100 * d.point:+.1f}% [{100 * d.lo:+.1f}%, {100 * d.hi:+.1f}%]"
-    return f"{d.point:+.3f} [{d.lo:+.3f}, {d.hi:+.3f}]"
-
-
-def _p(p: float) -> str:
-    return "n/a" if not np.isfinite(p) else ("<1e-4" if p < 1e-4 else f"{p:.2g}")
-
-
 def _matrix(levels: list[Level], methods: list[str], names: list[str], fmt, title: str):
     lines = [title, "", "| level | " + " | ".join(names) + " |",
              "|---|" + "---|" * len(names)]  # fmt: skip
@@ -340,7 +329,8 @@ def section(res: results.Results, levels: list[Level], rows: list[claims.Row],
     lines = [
         "## Where the paper's methods matter",
         "",
-        f"`sweeps/difficulty.toml` (results `{res.directory}`): {len(levels)} difficulty "
+        f"`sweeps/difficulty.toml` (results `{res.directory}`; this section: `python -m "
+        f"carryjax.difficulty_report {res.directory}`): {len(levels)} difficulty "
         f"levels x {len(present)} methods x {len(summary['seeds'])} seeds, "
         f"{summary['env_steps']:,} environment steps in {summary['wall_seconds']:.0f} s "
         f"wall ({cpu}, 2 cores as two devices, shared with other jobs). Every method of a "
@@ -420,10 +410,11 @@ def _verdict_lines(levels: list[Level], rows: list[claims.Row], untested: list[s
         margin = f"±{100 * c.margin:.0f}% of B's" if c.relative else f"{c.margin:g} V*"
         rho = f"{row.correlation:+.2f}" if np.isfinite(row.correlation) else "—"
         metric = "greedy / V*" if c.metric == "greedy" else "steps to 0.9 V*"
+        diff, p = agents_report.interval_text(row), agents_report.p_text(row.p_adjusted)
         lines.append(
-            f"| {c.section} | {row.a.label} | {row.b.label} | {metric} | {_interval_text(row)} "
-            f"| {margin} | {rho} | {censored} | {row.verdict} | **{row.adjusted}** "
-            f"({_p(row.p_adjusted)}) | {READING[row.adjusted]} |"
+            f"| {c.section} | {row.a.label} | {row.b.label} | {metric} | {diff} | {margin} | "
+            f"{rho} | {censored} | {row.verdict} | **{row.adjusted}** ({p}) | "
+            f"{READING[row.adjusted]} |"
         )
     counts = ", ".join(f"{sum(r.adjusted == v for r in rows)} {v}" for v in claims.VERDICTS)
     lines += ["", f"- Holm-adjusted verdicts of the {len(rows)} tests: {counts}."]
