@@ -48,9 +48,8 @@ def compute_seconds(arm: results.ArmData) -> np.ndarray:
 
 
 def _stage_steps(arm: results.ArmData) -> np.ndarray:
-    """`[S, n_stages]` environment steps of each run in each stage (as recorded, for a
-    run with env-step budgets: its stages end between episodes)."""
-    if arm.step_budgets:
+    """`[S, n_stages]` environment steps of each run in each stage."""
+    if arm.step_budgets:  # a stage may end mid-episode: its env steps as recorded
         return arm.results["stage_env_steps"].astype(np.float64)
     steps = arm.results["metrics_env_steps"].astype(np.float64)
     ends = [steps[:, arm.stage_episodes(i).stop - 1] for i in range(len(arm.stage_names))]

@@ -146,3 +146,17 @@ def test_step_timing__reused_on_this_cpu_and_measured_again_elsewhere(tmp_path, 
                                 "seconds_per_run_step": saved})  # fmt: skip
     assert claims.step_timing(res, path) == measured
     assert io.load_json(path)["seconds_per_run_step"] == measured
+
+
+def test_stage_steps__under_step_budgets_are_the_recorded_env_steps_of_each_stage():
+    cfg = config.apply_overrides(
+        config.TrainConfig(schedule="auto"), ["auto.stages=1", "hard.env_steps=500"]
+    )
+    recorded = np.array([[120, 500], [80, 500]])
+    ends = np.array([[50.0, 110.0, 400.0], [70.0, 300.0, 480.0]])  # episodes end mid-stage
+    arm = results.ArmData(
+        "k", [], cfg, {}, {"stage_env_steps": recorded, "metrics_env_steps": ends,
+                           "env_steps": recorded.sum(1)},
+        np.ones(2, bool), [], np.zeros(2), "tab:blue",
+    )  # fmt: skip
+    np.testing.assert_array_equal(claims._stage_steps(arm), recorded)

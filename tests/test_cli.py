@@ -57,3 +57,25 @@ def test_main__bad_override_exits_2_with_one_line_naming_the_key(capsys):
 def test_main__zero_seeds_exits_2(capsys):
     assert cli.main(["--task", "easy", "--seeds", "0"]) == 2
     assert "--seeds" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_main__runs_an_automatic_curriculum_with_a_step_budget(capsys, tmp_path):
+    argv = ["--seeds", "2", "--out", str(tmp_path / "auto")]
+    for item in ("schedule=auto", "hard.task=far", "auto.episodes=3", "hard.episodes=100",
+                 "hard.env_steps=400", "dqn.capacity=2000", "dqn.learning_starts=50",
+                 "chunk_steps=500"):  # fmt: skip
+        argv += ["--set", item]
+    assert cli.main(argv) == 0
+    stdout = capsys.readouterr().out
+    assert "schedule=auto" in stdout and "  band2: greedy" in stdout and "  hard: greedy" in stdout
+    results = io.load_npz(tmp_path / "auto" / "results.npz")
+    assert results["final_greedy_return"].shape == (2, 3)
+    np.testing.assert_array_equal(results["stage_env_steps"][:, 2], [400, 400])
+
+
+def test_main__a_band_no_start_qualifies_for_exits_2_with_one_line(capsys):
+    argv = ["--set", "schedule=auto", "--set", "auto.bands=[(300,400),(1,5)]"]
+    assert cli.main(argv) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and "auto.bands[0]: no valid start" in lines[0], lines

@@ -217,6 +217,19 @@ def test_fit__curriculum_records_easy_then_hard_episodes(lockstep):
 
 
 @pytest.mark.slow
+def test_fit__stage_env_steps_end_at_each_stages_last_episode_under_episode_budgets(lockstep):
+    # the recorded steps of each stage are those the episodes' env_steps imply
+    chex.assert_shape(lockstep.stage_env_steps, (len(LOCKSTEP), runspec.N_STAGES))
+    ends = lockstep.metrics["env_steps"][RUN_CURRICULUM]
+    n_easy = CURRICULUM.easy.episodes
+    easy_end, run_end = ends[n_easy - 1], lockstep.env_steps[RUN_CURRICULUM]
+    np.testing.assert_array_equal(
+        lockstep.stage_env_steps[RUN_CURRICULUM], [easy_end, run_end - easy_end]
+    )
+    np.testing.assert_array_equal(lockstep.stage_env_steps[RUN_EASY], [lockstep.env_steps[0], 0])
+
+
+@pytest.mark.slow
 def test_fit__curriculum_first_stage_is_the_easy_run_of_the_same_seed(lockstep):
     n_easy = CURRICULUM.easy.episodes
     for name in train.METRICS:

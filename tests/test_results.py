@@ -122,3 +122,40 @@ def test_arm_order__paper_order_then_the_rest():
         "arms": {"k9": [], "k1": [], "k0": []},
     }
     assert results._arm_order(summary) == ["k0", "k1", "k4", "k5", "k9"]
+
+
+def test_write_results__per_stage_arrays_keep_the_arms_own_stages(tmp_path):
+    # a 1-stage arm (2 stage columns, as alone) that ran in a group of 4-stage runs
+    result = dataclasses.replace(
+        fake_result(n_runs=2, n_episodes=5),
+        evals={"greedy_return": np.zeros((2, 3, 4)), "env_steps": np.zeros((2, 3))},
+        final={"greedy_success": np.zeros((2, 4), bool)},
+        stage_env_steps=np.array([[30, 0, 0, 0], [40, 0, 0, 0]]),
+    )
+    results.write_results(tmp_path, CFG, result, slice(0, 2), [0, 1], {})
+    arrays = io.load_npz(tmp_path / "results.npz")
+    assert arrays["eval_greedy_return"].shape == (2, 3, runspec.N_STAGES)
+    assert arrays["eval_env_steps"].shape == (2, 3)
+    assert arrays["final_greedy_success"].shape == (2, runspec.N_STAGES)
+    np.testing.assert_array_equal(arrays["stage_env_steps"], [[30], [40]])  # one per stage
+    four = config.apply_overrides(CFG, ["schedule=auto", "auto.stages=3"])
+    results.write_results(tmp_path, four, result, slice(0, 2), [0, 1], {})
+    assert io.load_npz(tmp_path / "results.npz")["final_greedy_success"].shape == (2, 4)
+
+
+def test_arm_metric__under_step_budgets_each_seeds_stage_rows_come_first():
+    cfg = config.apply_overrides(
+        config.TrainConfig(schedule="curriculum"),
+        ["easy.episodes=4", "easy.env_steps=100", "hard.episodes=3"],
+    )
+    stage = np.array([[0, 0, 1, 1, 1, np.nan, np.nan], [0, 0, 0, 0, 1, 1, 1]])
+    value = np.arange(14.0).reshape(2, 7)
+    arm = results.ArmData(
+        "k", [], cfg, {}, {"metrics_stage": stage, "metrics_x": value}, np.ones(2, bool), [],
+        np.zeros(2), "tab:blue",
+    )  # fmt: skip
+    assert arm.step_budgets and arm.stage_names == ("easy", "hard")
+    np.testing.assert_array_equal(arm.metric("x", 0), [[0, 1, np.nan, np.nan], [7, 8, 9, 10]])
+    np.testing.assert_array_equal(arm.metric("x", 1), [[2, 3, 4], [11, 12, 13]])
+    plain = dataclasses.replace(arm, config=config.apply_overrides(cfg, ["easy.env_steps=0"]))
+    np.testing.assert_array_equal(plain.metric("x", 1), value[:, 4:7])  # by budgets, as before

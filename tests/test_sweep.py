@@ -304,3 +304,25 @@ def test_parse_sweep__first_seed_shifts_the_seeds_and_defaults_to_zero():
     for bad in ("-1", "1.5", "true", '"10"'):
         with pytest.raises(config.ConfigError, match="first_seed"):
             sweep.parse_sweep(text.replace("seeds = 10", f"seeds = 10\nfirst_seed = {bad}"))
+
+
+def test_parse_sweep__auto_arms_and_step_budgets_parse_and_a_bad_band_names_its_arm():
+    text = """
+name = "auto"
+[base]
+"hard.task" = "far"
+"hard.env_steps" = 3000
+[[ablation]]
+name = "methods"
+arms.plain = { schedule = "hard" }
+arms.auto = { schedule = "auto", auto = { stages = 3, bands = [[1, 4], [3, 9], [8, 15]] } }
+"""
+    parsed = sweep.parse_sweep(text)
+    configs = {label: parsed.arms[key].config for label, key in parsed.ablations[0].arms.items()}
+    assert configs["auto"].auto.bands == ((1, 4), (3, 9), (8, 15))
+    assert configs["plain"].hard.env_steps == configs["auto"].hard.env_steps == 3000
+    # the automatic curriculum draws its starts: a program of its own
+    assert [len(g) for g in sweep.groups(parsed)] == [1, 1]
+    bad = text.replace("[8, 15]", "[300, 400]")
+    with pytest.raises(config.ConfigError, match=r"arms\.auto\.auto\.bands\[2\]: no valid start"):
+        sweep.parse_sweep(bad)
