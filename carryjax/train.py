@@ -218,13 +218,6 @@ stage_env = runspec.stage_env
 start_envs = runspec.start_envs
 
 
-def _stage_progress(
-    state: TrainState, spec: RunSpec, stage: jax.Array
-) -> tuple[jax.Array, jax.Array]:
-    """Epsilon's (and beta's) counter and horizon in the current stage."""
-    return runspec.progress(spec, stage, state.stage_episodes, state.stage_steps[stage])
-
-
 def optimizer(spec: RunSpec) -> optax.GradientTransformation:
     # Built inside the trace so the learning rate is a traced per-run number.
     # Flattened: Adam on one vector instead of six small arrays is fewer XLA ops.
@@ -327,7 +320,9 @@ def act(
     if program.eps_carry:  # the first stage's schedule, counted on the whole run
         done, horizon = runspec.progress(spec, 0, state.episodes, state.env_steps)
     else:
-        done, horizon = _stage_progress(state, spec, stage)
+        done, horizon = runspec.progress(
+            spec, stage, state.stage_episodes, state.stage_steps[stage]
+        )
     eps = dqn.epsilon(done, horizon, spec.eps_start, spec.eps_end, spec.eps_fraction)
     if program.learner == "central":
         actions = jax.vmap(dqn.epsilon_greedy, (0, 0, None))(act_keys, q, eps)
@@ -360,7 +355,8 @@ def store(
     if program.prioritised:  # proportional draws, importance weights at the annealed beta
         batch, idx, prob = buffer.sample_prioritised(buf, sample_key, program.batch_size)
         stage = jnp.minimum(state.stage, runspec.last_stage(spec))
-        beta = per.beta_at(spec.per.beta, *_stage_progress(state, spec, stage))
+        progress = runspec.progress(spec, stage, state.stage_episodes, state.stage_steps[stage])
+        beta = per.beta_at(spec.per.beta, *progress)
         return Stored(buf, batch, do_update, idx, per.weights(prob, buf.size, beta))
     batch = program.buffer.sample(buf, sample_key, spec.success_k)
     return Stored(buf, batch, do_update)
