@@ -8,9 +8,10 @@ Runs whose configs give equal ``Static`` share one compiled program; everything 
 ``RunSpec`` is a traced leaf, so one program serves many configs vmapped side by side.
 A program's stage count is the length of its specs' stage axis: the most stages of its
 runs (``n_stages``), never fewer than ``N_STAGES``; a shorter run is padded with stages
-of zero episodes, and such a stage ends it. ``stage_over`` and ``progress`` are the
-stage schedule the training step follows: when a stage's budget is spent, and what
-epsilon and PER's beta anneal over.
+of zero episodes, and such a stage ends it. The stage schedule the training step
+follows is here too: ``stage_over`` and ``advance`` (when a stage's budget, in episodes
+or env steps, is spent, and what comes next), ``progress`` (what epsilon and PER's beta
+anneal over), ``stage_env`` and ``start_envs`` (a stage's environment and starts).
 """
 
 from __future__ import annotations
