@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from carryjax import config, per, runspec, train
+from carryjax import buffer, config, per, runspec, train
 
 SPEC = per.spec_of(config.DQNConfig(per_alpha=0.7, per_beta=0.4, per_eps=1e-3))
 
@@ -180,3 +180,29 @@ def test_act__carried_epsilon_starts_the_second_stage_where_the_first_left_it(ca
     acted = act(wide, state, spec, train.stage_env(spec, 1), jnp.int32(1), keys[:64], keys[64:])
     is_greedy = np.asarray(acted.actions) == np.asarray(acted.q).argmax(-1)
     assert is_greedy.all() if greedy else is_greedy.mean() < 0.5
+
+
+@pytest.mark.slow
+def test_store__beta_anneals_over_a_stages_step_budget_not_its_episodes():
+    cfg = config.apply_overrides(PER_RUN, ["easy.env_steps=200", "easy.episodes=1000"])
+    trainer = train.make_train(cfg)
+    program, spec = trainer.step.args[0], runspec.make_spec(cfg)
+    state = jax.jit(trainer.init)(jax.random.PRNGKey(0), spec)
+    step = jax.jit(trainer.step)
+    for _ in range(60):  # priorities of |TD| errors, not all the same
+        state = step(state, spec)
+    keys = jax.random.split(jax.random.PRNGKey(3), 3)
+    stage = jnp.int32(0)
+    acted = train.act(
+        program, state, spec, train.stage_env(spec, stage), stage, keys[1:2], keys[2:]
+    )
+    weights = []
+    # on episodes (999 of 1000) beta would be about 1 throughout
+    for steps, beta in ((0, 0.4), (100, 0.7), (200, 1.0)):
+        at = state.replace(stage_steps=jnp.array([steps, 0], jnp.int32), stage_episodes=999)
+        stored = train.store(program, at, spec, acted, keys[0])
+        _, _, prob = buffer.sample_prioritised(stored.buffer, keys[0], program.batch_size)
+        expected = per.weights(prob, stored.buffer.size, beta)
+        np.testing.assert_allclose(stored.per_weights, expected, rtol=1e-5)
+        weights.append(np.asarray(stored.per_weights))
+    assert not np.allclose(weights[0], weights[2])
