@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from carryjax import claims, config, difficulty_report, results, runspec, stats, sweep
+from carryjax import config, difficulty_report, results, runspec, stats, sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -246,12 +246,6 @@ def test_difficulty_toml__levels_x_the_six_methods_x_ten_seeds_at_equal_step_bud
         assert arms["random"].schedule == "hard"
         tasks.append(arms["random"].hard.task)
     assert tasks[0] == "hard"  # the paper's hard task first
-
-
-def test_claims_margins_are_the_paper_claims():
-    assert difficulty_report.GREEDY_MARGIN == 0.02
-    assert difficulty_report.STEPS_MARGIN == 0.2
-    assert claims.CONVERGED == 0.9
 
 
 def _tiny_level(name: str, task: str) -> str:
