@@ -21,6 +21,14 @@ def test_registry__is_envs_and_holds_the_paper_tasks_unchanged():
     assert all(t.starts in tasks.STARTS for t in tasks.TASKS.values())
 
 
+def test_sparse_far__is_far_s_start_with_sparse_s_reward():
+    far, sparse, both = (tasks.TASKS[n] for n in ("far", "sparse", "sparse_far"))
+    assert (both.start, both.max_steps, both.starts) == (far.start, far.max_steps, "fixed")
+    assert both.env == sparse.env and sparse.env != far.env
+    cfg = both.config()
+    assert (cfg.shaping_scale, cfg.separation_scale, cfg.obstacle_penalty) == (0.0, 0.0, 0.0)
+
+
 def test_wall__crossed_only_through_its_gap():
     params = env.make_task("wall")
     rows = tasks.ascii_map(params).splitlines()[::-1]  # rows[y], y up

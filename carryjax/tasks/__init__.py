@@ -92,6 +92,9 @@ TASKS: dict[str, Task] = {
     "far": Task(((0.0, 0.5), (0.5, 0.0)), 2_000, about="paper map, start in the far corner"),
     "slip": Task(_PAPER_HARD, 2_000, (("slip", 0.2),), about="hard, 20% of actions random"),
     "sparse": Task(_PAPER_HARD, 2_000, _SPARSE, about="hard, the success reward only"),
+    "sparse_far": Task(
+        ((0.0, 0.5), (0.5, 0.0)), 2_000, _SPARSE, about="far start, the success reward only"
+    ),
     "random": Task(_PAPER_HARD, 2_000, starts="uniform", about="paper map, uniform starts"),
     "fragile": Task(_PAPER_HARD, 2_000, _FAIL, about="hard, the carry can fail"),
     "wall": Task(
