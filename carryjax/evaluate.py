@@ -82,20 +82,23 @@ def evaluate_all_starts(
 ) -> jax.Array:
     """`[]` greedy success rate over every valid start of the clamped lattice: on the
     map, no robot on an obstacle, within the separation limit, not already a success.
-    In clamp mode the greedy policy is tabulated once over the lattice (one batched
-    forward pass) and rolled out by lookup; in penalty mode, where a rollout may leave
-    the map, the network is queried at every step. Only the cells are carried
-    (``optimal.reaches``), so every start of a 29 x 29 lattice fits in memory."""
+    The greedy policy is tabulated once over every state a rollout can reach
+    (``optimal.box_cells``): in clamp mode the lattice, in one batched forward pass; in
+    penalty mode the world box, one block of states at a time. All starts are then
+    rolled out at once from the table (``optimal.reaches_all``), the same successes
+    as ``optimal.reaches`` from each start."""
     env_params = spec.env
     cells = optimal.all_cells(env_params)  # (S, 2, 2)
     valid = jax.vmap(env.valid_start, (0, None))(cells, env_params)
     if bounds == "clamp":
         obs = jax.vmap(env.observation, (0, None))(cells, env_params)
         table = networks.greedy(network.apply(params, obs), network.heads)
-        policy = lambda c: table[optimal.state_index(c, env_params)]
-    else:
-        policy = lambda c: greedy_action(network, params, c, env_params)
-    success = jax.vmap(lambda c: optimal.reaches(policy, c, env_params, horizon))(cells)
+    else:  # blocks of one first cell each: the whole box's Q-values would not fit
+        box = optimal.box_cells(env_params)
+        blocks = box.reshape(optimal.box_shape(env_params)[1][0], -1, 2, 2)
+        policy = jax.vmap(lambda c: greedy_action(network, params, c, env_params))
+        table = jax.lax.map(policy, blocks).reshape(-1)
+    success = optimal.reaches_all(table, cells, env_params, horizon)
     return jnp.sum(success & valid) / jnp.sum(valid)
 
 

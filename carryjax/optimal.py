@@ -290,6 +290,74 @@ def reaches(
     return success
 
 
+def box_shape(params: env.EnvParams) -> tuple[tuple[int, ...], tuple[int, ...]]:
+    """(lowest cell, cells per axis) over ``[cx1, cy1, cx2, cy2]`` of every state a
+    rollout can reach: the map in clamp mode, the world box of three map sizes per axis
+    in penalty mode (``env.transition``'s clip), as Python ints for a table's shape."""
+    nx, ny = params.nx, params.ny
+    if params.bounds == "clamp":
+        return (0, 0, 0, 0), (nx, ny, nx, ny)
+    lo, size = (1 - nx, 1 - ny), (3 * nx - 2, 3 * ny - 2)
+    return lo + lo, size + size
+
+
+def box_cells(params: env.EnvParams) -> jax.Array:
+    """`[B, 2, 2]` int32 cells of every state of ``box_shape``, in ``box_index`` order
+    (in clamp mode ``all_cells``)."""
+    lo, size = box_shape(params)
+    axes = [jnp.arange(n, dtype=jnp.int32) + o for o, n in zip(lo, size, strict=True)]
+    grid = jnp.stack(jnp.meshgrid(*axes, indexing="ij"), axis=-1)
+    return grid.reshape(-1, 2, 2)
+
+
+def box_index(cells: jax.Array, params: env.EnvParams) -> jax.Array:
+    """Flat index into ``box_cells`` of `[..., 2, 2]` cells inside the box."""
+    lo, size = box_shape(params)
+    flat = cells.astype(jnp.int32).reshape(*cells.shape[:-2], 4) - jnp.asarray(lo, jnp.int32)
+    index = flat[..., 0]
+    for axis in range(1, 4):
+        index = index * size[axis] + flat[..., axis]
+    return index
+
+
+def reaches_all(
+    actions: jax.Array, starts: jax.Array, params: env.EnvParams, horizon: int
+) -> jax.Array:
+    """`[N]` bool: ``reaches`` from each of ``starts`` `[N, 2, 2]` at once, for the
+    policy given as a table ``actions`` `[B]` over ``box_cells``.
+
+    A deterministic policy makes each state's next state a table too, with two
+    absorbing states past the box: ended in a success, or in a failure. The success
+    within ``horizon`` steps is whether the table applied ``horizon`` times leads there,
+    and that power takes about ``2 log2(horizon)`` gathers (squaring), not ``horizon``
+    steps of every start. The same bits as ``reaches``: only integers and the same
+    ``env.transition``.
+    """
+    cells = box_cells(params)
+    n_box = cells.shape[0]
+    success_state, failure_state = n_box, n_box + 1
+
+    def next_state(c, a):
+        next_cells, _, terminated = env.transition(c, a, params)
+        hit = terminated & ~env.is_failure(next_cells, params) if params.fail else terminated
+        ended = jnp.where(hit, success_state, failure_state)
+        return jnp.where(terminated, ended, box_index(next_cells, params))
+
+    table = jnp.concatenate(
+        [jax.vmap(next_state)(cells, actions), jnp.array([success_state, failure_state])]
+    )
+    power, state = table, jnp.arange(n_box + 2, dtype=table.dtype)
+    h = horizon
+    while h:  # binary powers of the table; they commute, so the order does not matter
+        if h & 1:
+            state = power[state]
+        h >>= 1
+        if h:
+            power = power[power]
+    after = state[box_index(starts, params)]
+    return jax.vmap(env.is_success, (0, None))(starts, params) | (after == success_state)
+
+
 # ------------------------------------------------------------- starts and constraints
 
 CONSTRAINTS = (

@@ -1,15 +1,16 @@
 """Tests for ``carryjax.evaluate``: output shapes per stage (a padding stage reads NaN,
 no success and -1 steps), vmapping over runs, the rollout against the exact solver's,
-and the all-starts rate in clamp and penalty mode."""
+and the all-starts rate in clamp and penalty mode, the same as each start's rollout alone."""
 
 from __future__ import annotations
 
 import chex
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from carryjax import config, env, evaluate, runspec, train
+from carryjax import config, env, evaluate, optimal, runspec, train
 
 EASY = config.apply_overrides(
     config.TrainConfig(schedule="easy"), ["dqn.capacity=2000", "easy.episodes=20"]
@@ -54,6 +55,28 @@ def test_evaluate_all_starts__a_rate_between_zero_and_one(bounds):
     rate = evaluate.make_evaluate(cfg, trainer.network).evaluate_all_starts(params, spec)
     chex.assert_shape(rate, ())
     assert 0.0 <= float(rate) <= 1.0
+
+
+@pytest.mark.parametrize(
+    "overrides",
+    [["env.bounds=clamp"], ["env.bounds=penalty"], ["env.bounds=penalty", "dqn.learner=iql"]],
+)
+def test_evaluate_all_starts__the_rate_of_each_start_rolled_out_alone_with_the_network(overrides):
+    cfg = config.apply_overrides(EASY, overrides)
+    trainer, spec, params = first_params(cfg)
+    params = jax.tree.map(lambda x: x * 4.0, params)  # sharper: more starts succeed
+    static = runspec.static_of(cfg)
+    rate = jax.jit(evaluate.make_evaluate(cfg, trainer.network).evaluate_all_starts)(params, spec)
+
+    def alone(cells):  # the network asked at every step of every start's rollout
+        policy = lambda c: evaluate.greedy_action(trainer.network, params, c, spec.env)
+        return optimal.reaches(policy, cells, spec.env, static.eval_horizon)
+
+    starts = optimal.all_cells(spec.env)
+    valid = jax.vmap(env.valid_start, (0, None))(starts, spec.env)
+    success = jax.jit(jax.vmap(alone))(starts)
+    assert 0 < int(jnp.sum(success & valid))
+    assert rate == jnp.sum(success & valid) / jnp.sum(valid)
 
 
 def test_greedy_action__a_factorised_network_takes_each_robots_best_move():

@@ -546,3 +546,50 @@ def test_solution__one_cached_solve_per_task():
     a = optimal.solution(optimal.task_params("random"))
     assert optimal.solution(env.make_task("hard")) is a  # same geometry, other starts
     assert optimal.solution(env.make_task("fragile")) is not a
+
+
+# ------------------------------------------------------- every start from one table
+
+SMALL_MAP = dict(width=2.0, height=3.0, target=(2.0, 2.5), obstacles=((1.0, 1.0),),
+                 start=((0.0, 0.0), (0.5, 0.0)))  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    "fields",
+    [
+        dict(bounds="clamp"),
+        dict(bounds="penalty"),
+        dict(bounds="clamp", action_set="reduced"),
+        dict(bounds="penalty", fail=True),
+    ],
+    ids=["clamp", "penalty", "reduced", "penalty-fail"],
+)
+@pytest.mark.parametrize("horizon", [1, 37, 200])
+def test_reaches_all__the_successes_of_each_start_rolled_out_alone(fields, horizon):
+    params = env.EnvParams.create(**SMALL_MAP, **fields)
+    cells = optimal.box_cells(params)
+    n_actions = env.num_actions(params.action_set)
+    actions = jax.random.randint(jax.random.PRNGKey(horizon), (cells.shape[0],), 0, n_actions)
+    starts = optimal.all_cells(params)
+    table = jax.jit(optimal.reaches_all, static_argnums=3)(actions, starts, params, horizon)
+
+    def alone(start):
+        policy = lambda c: actions[optimal.box_index(c, params)]
+        return optimal.reaches(policy, start, params, horizon)
+
+    each = jax.jit(jax.vmap(alone))(starts)
+    chex.assert_shape(table, (starts.shape[0],))
+    np.testing.assert_array_equal(np.asarray(table), np.asarray(each))
+    assert 0 < int(each.sum()) < starts.shape[0]  # both outcomes occur
+
+
+def test_box_cells__indexed_in_order_and_the_lattice_in_clamp_mode():
+    for bounds, states in (("clamp", 5 * 7 * 5 * 7), ("penalty", 13 * 19 * 13 * 19)):
+        params = env.EnvParams.create(**SMALL_MAP, bounds=bounds)
+        cells = optimal.box_cells(params)
+        chex.assert_shape(cells, (states, 2, 2))
+        np.testing.assert_array_equal(optimal.box_index(cells, params), np.arange(states))
+    np.testing.assert_array_equal(cells.min(axis=0), [[-4, -6], [-4, -6]])
+    np.testing.assert_array_equal(cells.max(axis=0), [[8, 12], [8, 12]])
+    clamp = env.EnvParams.create(**SMALL_MAP)
+    np.testing.assert_array_equal(optimal.box_cells(clamp), optimal.all_cells(clamp))
