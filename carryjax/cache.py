@@ -26,7 +26,6 @@ from pathlib import Path
 from typing import Any
 
 import jax
-from jax._src import config as jax_config  # the thread-local switch of JAX's own cache
 from jax.experimental import serialize_executable
 
 from carryjax import io
@@ -97,10 +96,7 @@ def compiled(
             return _load(path, key, devices)
         except Exception as err:  # any damage: the program is compiled again below
             print(f"warning: {path}: unreadable ({_short(err)}); compiling again", file=sys.stderr)
-    # Compiled afresh, not loaded from JAX's own cache: an executable loaded from there
-    # serialises without some of its functions (its load then fails to run).
-    with jax_config.enable_compilation_cache(False):  # this thread only
-        program = _compile(jitted, args)
+    program = _compile(jitted, args)
     try:
         io.atomic_write_bytes(path, _serialised(key, program))
     except Exception as err:  # a program that cannot be stored still runs

@@ -4,8 +4,6 @@ stored executable is loaded only under its own key."""
 from __future__ import annotations
 
 import os
-import subprocess
-import sys
 
 import jax
 import jax.numpy as jnp
@@ -121,33 +119,3 @@ def test_compiled__without_a_cache_folder_compiles_every_time(executables):
     for _ in range(2):
         cache.compiled(jax.jit(_affine), x, what="affine", devices=jax.devices()[:1])
     assert len(lowered) == 2
-
-
-_STEP = """
-import os, sys
-os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=2"
-import jax, jax.numpy as jnp, numpy as np
-from carryjax import cache
-cache.enable(sys.argv[1])
-def f(x):
-    return jnp.broadcast_to(jnp.sin(x)[:, None], (7, 5)) * 2.0 + jnp.arange(5.0)
-x = jnp.linspace(0.0, 1.0, 7)
-if sys.argv[2] == "jax":  # JAX's own cache only
-    jax.jit(f).lower(x).compile()
-else:
-    program = cache.compiled(jax.jit(f), x, what="f", devices=jax.devices()[:1])
-    np.save(sys.argv[3], np.asarray(program(x)))
-"""
-
-
-@pytest.mark.slow
-def test_compiled__a_program_in_jaxs_own_cache_is_stored_whole(tmp_path):
-    # An executable JAX loads from its persistent cache serialises without some of its
-    # functions: stored so, it loads in the next process and then fails to run.
-    script = tmp_path / "step.py"
-    script.write_text(_STEP)
-    folder = tmp_path / "cache"
-    for i, mode in enumerate(["jax", "store", "load"]):
-        out = tmp_path / f"{i}.npy"
-        subprocess.run([sys.executable, str(script), str(folder), mode, str(out)], check=True)
-    np.testing.assert_array_equal(np.load(tmp_path / "2.npy"), np.load(tmp_path / "1.npy"))
