@@ -30,7 +30,7 @@ from jax.sharding import NamedSharding
 from jax.sharding import PartitionSpec as P
 from tqdm.auto import tqdm
 
-from carryjax import cache, config, evaluate, runspec, train
+from carryjax import config, evaluate, runspec, train
 from carryjax.checkpoint import (
     fingerprint_of,
     read_checkpoint,
@@ -108,11 +108,10 @@ def _chunk_cost(active_in_slots: np.ndarray, n_dev: int, tile: int) -> float:
 
 
 class _Chunks:
-    """The chunk programs of one fit by tile width, each compiled (or loaded from the
-    cache folder) when first needed."""
+    """The chunk programs of one fit by tile width, each compiled when first needed."""
 
-    def __init__(self, programs: _Programs, n_steps: jax.Array) -> None:
-        self._programs, self._n_steps = programs, n_steps
+    def __init__(self, program_of: Callable[[int], Callable], n_steps: jax.Array) -> None:
+        self._program_of, self._n_steps = program_of, n_steps
         self._compiled: dict[int, Callable] = {}
         self.compile_seconds = 0.0  # of every chunk program
         self.first_seconds = 0.0  # of the first, compiled before the run loop
@@ -120,9 +119,8 @@ class _Chunks:
     def compiled(self, tile: int, states: Any, specs: Any) -> Callable:
         if tile not in self._compiled:
             t0 = time.perf_counter()
-            self._compiled[tile] = self._programs.compiled(
-                "chunk", self._programs.chunk(tile), states, specs, self._n_steps, tile=tile
-            )
+            lowered = self._program_of(tile).lower(states, specs, self._n_steps)
+            self._compiled[tile] = lowered.compile()
             seconds = time.perf_counter() - t0
             self.compile_seconds += seconds
             self.first_seconds = self.first_seconds or seconds
@@ -188,14 +186,6 @@ class _Programs(NamedTuple):
     chunk: Callable  # tile -> jitted (states, specs, n_steps) -> states, donating states
     evaluate: Callable  # (params, specs) -> name -> [slot, stage]
     all_starts: Callable  # (params, specs) -> [slot]
-    # What the programs close over: the static shape and the metric arrays' length.
-    shape: tuple[runspec.Static, int]
-    devices: tuple[jax.Device, ...]  # the mesh's, in order
-
-    def compiled(self, name: str, jitted: Callable, *args: Any, tile: int = 0) -> Callable:
-        """``jitted`` compiled for ``args``, or loaded as compiled before (``cache``)."""
-        what = (name, *self.shape, tile)
-        return cache.compiled(jitted, *args, what=what, devices=self.devices)
 
 
 @dataclasses.dataclass
@@ -262,7 +252,7 @@ def fit(
     slots = _Slots(NamedSharding(mesh, P("runs")), len(configs), n_dev, width, n_tiles, sizes)
     specs_host, keys_host = _run_inputs(configs, seeds, slots.n_slots)
     evaluator = evaluate.make_evaluate(configs[0], trainer.network)
-    programs = _programs(trainer, evaluator, mesh, runspec.static_of(configs[0]))
+    programs = _programs(trainer, evaluator, mesh)
 
     # A damaged or foreign checkpoint is named before anything is compiled.
     fingerprint = fingerprint_of(configs, seeds)
@@ -272,9 +262,9 @@ def fit(
     t0 = time.perf_counter()
     loop = _start(programs, slots, specs_host, keys_host)
     n_steps = jnp.int32(min(c.chunk_steps for c in configs))
-    chunks = _Chunks(programs, n_steps)
+    chunks = _Chunks(programs.chunk, n_steps)
     chunks.compiled(slots.tile, loop.states, loop.specs)
-    eval_fn = programs.compiled("evaluate", programs.evaluate, loop.states.params, loop.specs)
+    eval_fn = programs.evaluate.lower(loop.states.params, loop.specs).compile()
     compile_seconds = time.perf_counter() - t0 - chunks.compile_seconds
     if saved is not None:
         _resume(loop, slots, specs_host, path, saved)
@@ -288,7 +278,7 @@ def fit(
     # Chunk programs of narrower tiles compile when first needed, inside the run loop.
     compile_seconds += chunks.compile_seconds
     run_seconds -= chunks.compile_seconds - chunks.first_seconds
-    return _gather(loop, slots, eval_fn, programs, compile_seconds, run_seconds)
+    return _gather(loop, slots, eval_fn, programs.all_starts, compile_seconds, run_seconds)
 
 
 def _check(configs: Sequence[config.TrainConfig], seeds: Sequence[int], tile: int | None) -> None:
@@ -323,10 +313,7 @@ def _run_inputs(
 
 
 def _programs(
-    trainer: train.Trainer,
-    evaluator: evaluate.Evaluator,
-    mesh: jax.sharding.Mesh,
-    static: runspec.Static,
+    trainer: train.Trainer, evaluator: evaluate.Evaluator, mesh: jax.sharding.Mesh
 ) -> _Programs:
     # Runs are independent: no collectives, so the varying-axis checks have nothing to
     # find and would only demand casts on every loop carry.
@@ -349,8 +336,6 @@ def _programs(
         chunk=chunk,
         evaluate=jax.jit(shard(jax.vmap(evaluator.evaluate))),
         all_starts=jax.jit(shard(jax.vmap(evaluator.evaluate_all_starts))),
-        shape=(static, trainer.max_episodes),
-        devices=tuple(mesh.devices.flat),
     )
 
 
@@ -359,8 +344,8 @@ def _start(
 ) -> _Loop:
     """Every run's first state, placed with the runs that have a budget first."""
     slots.order = layout(specs_host.episodes[:, 0] > 0, slots.n_dev)
-    specs, keys = slots.place(specs_host), slots.place(keys_host)
-    states = programs.compiled("init", programs.init, keys, specs)(keys, specs)
+    specs = slots.place(specs_host)
+    states = programs.init(slots.place(keys_host), specs)
     return _Loop(states, specs, finished_at=np.full(slots.n_runs, np.nan), tile=slots.tile)
 
 
@@ -477,7 +462,7 @@ def _gather(
     loop: _Loop,
     slots: _Slots,
     eval_fn: Callable,
-    programs: _Programs,
+    all_starts_fn: Callable,
     compile_seconds: float,
     run_seconds: float,
 ) -> FitResult:
@@ -485,7 +470,6 @@ def _gather(
     states, specs = loop.states, loop.specs
     finished_at = np.where(np.isnan(loop.finished_at), run_seconds, loop.finished_at)
     final = slots.on_host(eval_fn(states.params, specs))
-    all_starts = programs.compiled("all_starts", programs.all_starts, states.params, specs)
     # The fields the result keeps, not the whole state: the buffers stay on the devices.
     runs = slots.on_host(
         {
@@ -502,7 +486,7 @@ def _gather(
         metrics=train.metrics_dict(runs["metrics"]),
         evals={k: np.stack([h[k] for h in history], axis=1) for k in _EVAL_KEYS} if history else {},
         final=final,
-        all_starts_success=slots.on_host(all_starts(states.params, specs)),
+        all_starts_success=slots.on_host(all_starts_fn(states.params, specs)),
         failed_episode=runs["failed_episode"],
         finished_at=finished_at,
         env_steps=runs["env_steps"],

@@ -17,9 +17,8 @@ import chex
 import jax
 import numpy as np
 import pytest
-from jax.experimental.compilation_cache import compilation_cache
 
-from carryjax import cache, config, fit, io, runspec, train
+from carryjax import config, fit, io, runspec, train
 
 M = 60  # length of every fit's per-episode metric arrays
 SMALL = [
@@ -440,29 +439,3 @@ def test_fit__narrower_tiles_for_the_last_runs_give_the_untiled_bits():
     for a, b in zip(jax.tree.leaves(narrowed.params), jax.tree.leaves(untiled.params), strict=True):
         np.testing.assert_array_equal(a, b)
     np.testing.assert_array_equal(narrowed.all_starts_success, untiled.all_starts_success)
-
-
-@pytest.mark.slow
-def test_fit__programs_loaded_from_stored_executables_give_the_same_bits(
-    lockstep, tmp_path, compile_cache, monkeypatch
-):
-    compiled: list[tuple] = []
-    compile_ = cache._compile
-
-    def counting(jitted, args):
-        compiled.append(args)
-        return compile_(jitted, args)
-
-    monkeypatch.setattr(cache, "_compile", counting)
-    cache.enable(tmp_path / "cache")
-    try:
-        stored = run_fit(LOCKSTEP, SEEDS)
-        n_programs = len(compiled)
-        loaded = run_fit(LOCKSTEP, SEEDS)
-    finally:
-        cache.enable(compile_cache)
-        compilation_cache.reset_cache()
-    assert n_programs >= 4  # init, evaluation, all starts and a chunk program at least
-    assert len(compiled) == n_programs, "a program compiled before was lowered again"
-    assert_same_fit(stored, lockstep)
-    assert_same_fit(loaded, lockstep)
