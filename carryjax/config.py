@@ -150,6 +150,13 @@ class TrainConfig:
         return {"easy": ("easy",), "hard": ("hard",), "curriculum": ("easy", "hard")}[self.schedule]
 
     @property
+    def step_budget(self) -> int:
+        """The run's environment steps when every stage has a step budget (their sum),
+        else 0."""
+        steps = [s.env_steps for s in self.stages]
+        return sum(steps) if all(steps) else 0
+
+    @property
     def total_episodes(self) -> int:
         """The most episodes the run can record: each stage's episode budget, or its env
         steps where that is smaller (an episode lasts at least one step)."""

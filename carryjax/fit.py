@@ -271,9 +271,9 @@ def fit(
         _resume(loop, slots, specs_host, path, saved)
         del saved
 
-    bar = _progress(progress, int(sum(c.total_episodes for c in configs)))
+    bar = _progress(progress, configs)
     run_seconds = _run_chunks(
-        loop, slots, specs_host, chunks, eval_fn, bar,
+        loop, slots, specs_host, chunks, eval_fn, _Counted(bar, configs),
         path, fingerprint, checkpoint_every, on_chunk,
     )  # fmt: skip
     # Chunk programs of narrower tiles compile when first needed, inside the run loop.
@@ -392,7 +392,7 @@ def _run_chunks(
     Returns:
       Seconds of the run loop, a resumed fit's earlier ones included.
     """
-    done_episodes = int(to_host(loop.states.episodes).sum())
+    done_episodes = bar.done(loop, slots)
     bar.update(done_episodes)
     t_start = time.perf_counter() - loop.elapsed_before
     last_saved = loop.elapsed_before
@@ -408,7 +408,7 @@ def _run_chunks(
         active = slots.on_host(loop.states.active, pads=True)
         finished = ~active[: slots.n_runs] & np.isnan(loop.finished_at)
         loop.finished_at = np.where(finished, now, loop.finished_at)
-        episodes = int(to_host(loop.states.episodes).sum())
+        episodes = bar.done(loop, slots)
         bar.update(episodes - done_episodes)
         done_episodes = episodes
         snapshot = None  # the whole state on the host, gathered at most once a chunk
@@ -506,15 +506,50 @@ def _gather(
     )
 
 
-def _progress(progress: bool | str | Any, total: int):
+def progress_total(configs: Sequence[config.TrainConfig]) -> tuple[str, int]:
+    """What a progress bar over these runs counts, and its total: environment steps
+    ("step") when every stage of every run has a step budget (their episodes are then
+    only caps), else episodes ("ep")."""
+    if all(c.step_budget for c in configs):
+        return "step", sum(c.step_budget for c in configs)
+    return "ep", sum(c.total_episodes for c in configs)
+
+
+def _progress(progress: bool | str | Any, configs: Sequence[config.TrainConfig]):
     if hasattr(progress, "update"):  # the caller's bar: advanced here, closed by the caller
         return _Borrowed(progress)
-    label = progress if isinstance(progress, str) else "episodes"
-    return tqdm(total=total, desc=label, unit="ep", disable=progress is False, file=sys.stderr)
+    unit, total = progress_total(configs)
+    label = progress if isinstance(progress, str) else {"step": "env steps", "ep": "episodes"}[unit]
+    return tqdm(total=total, desc=label, unit=unit, disable=progress is False, file=sys.stderr)
+
+
+class _Counted(NamedTuple):
+    """A bar and what it counts (its ``unit``: "step" or "ep"), summed over the runs;
+    under step budgets a finished run counts its whole budget."""
+
+    bar: Any
+    configs: Sequence[config.TrainConfig]
+
+    def done(self, loop: _Loop, slots: _Slots) -> int:
+        if getattr(self.bar, "unit", "ep") != "step":
+            return int(to_host(loop.states.episodes).sum())
+        budget = np.asarray([c.step_budget for c in self.configs])
+        steps, active = slots.on_host((loop.states.env_steps, loop.states.active))
+        return int(np.where(active, steps, budget).sum())
+
+    def update(self, n: int) -> None:
+        self.bar.update(n)
+
+    def close(self) -> None:
+        self.bar.close()
 
 
 class _Borrowed(NamedTuple):
     bar: Any
+
+    @property
+    def unit(self) -> str:
+        return getattr(self.bar, "unit", "ep")
 
     def update(self, n: int) -> None:
         self.bar.update(n)

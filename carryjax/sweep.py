@@ -221,8 +221,10 @@ def run_sweep(
     if jax.process_index() == 0:
         io.remove_stale_temps(out)  # left by a writer killed mid-write; never read
     t_sweep = time.perf_counter()
-    total = sum(a.config.total_episodes for arms in arm_groups for a in arms) * len(sweep.seeds)
-    bar = _SharedBar(tqdm(total=total, desc=sweep.name, unit="ep", disable=not progress,
+    unit, total = fit.progress_total(
+        [a.config for arms in arm_groups for a in arms for _ in sweep.seeds]
+    )
+    bar = _SharedBar(tqdm(total=total, desc=sweep.name, unit=unit, disable=not progress,
                           file=sys.stderr, smoothing=0.05))  # fmt: skip
     stop = threading.Event()  # set when a group fails or the sweep is interrupted
 
@@ -316,6 +318,7 @@ class _SharedBar:
 
     def __init__(self, bar: tqdm) -> None:
         self._bar, self._lock = bar, threading.Lock()
+        self.unit = bar.unit  # what the groups count into it ("step" or "ep")
 
     def update(self, n: int) -> None:
         with self._lock:

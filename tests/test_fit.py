@@ -480,3 +480,37 @@ def test_fit__a_group_of_two_and_four_stage_runs_gives_each_its_bits_alone():
     # the 2-stage runs' padding stages never ran
     assert (mixed.stage_env_steps[[0, 2], 2:] == 0).all()
     assert (mixed.metrics["stage"][1, :12] == np.repeat([0, 1, 2, 3], 3)).all()
+
+
+def test_progress_total__counts_steps_only_when_every_stage_has_a_step_budget():
+    steps = small("hard", "hard.episodes=100", "hard.env_steps=300")
+    auto = small("auto", "auto.env_steps=50", "hard.env_steps=300")  # 2 bands + hard
+    assert steps.step_budget == 300 and auto.step_budget == 400
+    assert fit.progress_total([steps, auto]) == ("step", 700)
+    no_band_budget = small("auto", "hard.env_steps=300")
+    assert no_band_budget.step_budget == 0
+    assert fit.progress_total([steps, no_band_budget]) == (
+        "ep", steps.total_episodes + no_band_budget.total_episodes
+    )  # fmt: skip
+
+
+class _Bar:
+    """A progress bar that keeps what it is given."""
+
+    def __init__(self, unit: str) -> None:
+        self.unit, self.counts = unit, []
+
+    def update(self, n: int) -> None:
+        self.counts.append(n)
+
+
+@pytest.mark.slow
+def test_fit__a_step_budget_bar_ends_at_the_runs_step_budgets():
+    cfg = small("hard", f"hard.episodes={M}", "hard.env_steps=300")
+    bar = _Bar("step")
+    result = fit.fit([cfg, cfg], [0, 1], max_episodes=M, progress=bar)
+    np.testing.assert_array_equal(result.env_steps, [300, 300])
+    assert sum(bar.counts) == 600 and all(n >= 0 for n in bar.counts)
+    episodes = _Bar("ep")
+    result = fit.fit([cfg, cfg], [0, 1], max_episodes=M, progress=episodes)
+    assert sum(episodes.counts) == int(np.isfinite(result.metrics["episode_return"]).sum())
