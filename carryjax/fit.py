@@ -520,7 +520,9 @@ def _progress(progress: bool | str | Any, configs: Sequence[config.TrainConfig])
         return _Borrowed(progress)
     unit, total = progress_total(configs)
     label = progress if isinstance(progress, str) else {"step": "env steps", "ep": "episodes"}[unit]
-    return tqdm(total=total, desc=label, unit=unit, disable=progress is False, file=sys.stderr)
+    bar = tqdm(total=total, desc=label, unit=unit, disable=progress is False, file=sys.stderr)
+    bar.unit = unit  # a disabled tqdm keeps no unit of its own
+    return bar
 
 
 class _Counted(NamedTuple):

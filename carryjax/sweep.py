@@ -225,7 +225,7 @@ def run_sweep(
         [a.config for arms in arm_groups for a in arms for _ in sweep.seeds]
     )
     bar = _SharedBar(tqdm(total=total, desc=sweep.name, unit=unit, disable=not progress,
-                          file=sys.stderr, smoothing=0.05))  # fmt: skip
+                          file=sys.stderr, smoothing=0.05), unit)  # fmt: skip
     stop = threading.Event()  # set when a group fails or the sweep is interrupted
 
     def run(g: int, arms: list[Arm]) -> dict[str, Any]:
@@ -316,9 +316,9 @@ class _Stopped(Exception):
 class _SharedBar:
     """One progress bar for the whole sweep, advanced by every group's thread."""
 
-    def __init__(self, bar: tqdm) -> None:
+    def __init__(self, bar: tqdm, unit: str) -> None:
         self._bar, self._lock = bar, threading.Lock()
-        self.unit = bar.unit  # what the groups count into it ("step" or "ep")
+        self.unit = unit  # what the groups count into it ("step" or "ep")
 
     def update(self, n: int) -> None:
         with self._lock:
