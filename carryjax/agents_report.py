@@ -300,6 +300,13 @@ _FORMAT: dict[str, Callable[[float], str]] = {
 _DIRECTION = {+1: "A > B", -1: "A < B", 0: "A ≈ B"}
 
 
+def machine_text(summary: dict) -> str:
+    """Where a sweep ran, from its sweep.json: the CPU model and the JAX devices."""
+    cpu = summary.get("machine", {}).get("cpu", "unknown CPU")
+    devices = summary.get("devices", [])
+    return f"{cpu}, {len(devices)} JAX device{'' if len(devices) == 1 else 's'}"
+
+
 def interval_text(row: claims.Row) -> str:
     """A claim row's difference and 95% interval as the tables print it (percent where
     the claim is relative)."""
@@ -345,14 +352,13 @@ def _arm_table(res: results.Results, task: Task) -> list[str]:
 def section(res: results.Results, tasks: list[Task], rows: list[claims.Row]) -> list[str]:
     """The section's markdown lines: what ran, a table per task, the family's verdicts."""
     summary = res.summary
-    cpu = summary.get("machine", {}).get("cpu", "unknown CPU")
     lines = [
         "## The robots as two agents: IQL and VDN beside joint and reduced actions",
         "",
         f"`sweeps/agents.toml` (results `{res.directory}`): {len(ARMS)} arms x "
         f"{len(summary['seeds'])} seeds on {len(tasks)} task{'s' * (len(tasks) > 1)}, "
         f"{summary['env_steps']:,} environment steps in {summary['wall_seconds']:.0f} s "
-        f"wall ({cpu}, 2 cores as two devices, shared with other jobs). IQL and VDN: the "
+        f"wall ({machine_text(summary)}). IQL and VDN: the "
         "paper's torso (MLP 16 -> 32) with a head of 5 moves per robot (10 outputs, the "
         "reduced arm's size), both robots epsilon-greedy on their own head and moving at "
         "once (joint action `5 a1 + a2`), the team reward, the same replay, target network "

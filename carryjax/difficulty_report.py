@@ -322,7 +322,6 @@ def section(res: results.Results, levels: list[Level], rows: list[claims.Row],
     """The section's markdown lines: what ran, the two measures per level and method,
     the verdicts, one sentence per method."""
     summary = res.summary
-    cpu = summary.get("machine", {}).get("cpu", "unknown CPU")
     present = [m for m in METHODS if any(m in lv.cells for lv in levels)]
     first = levels[0]
     names = [first.labels.get(m, m) for m in present]
@@ -333,7 +332,7 @@ def section(res: results.Results, levels: list[Level], rows: list[claims.Row],
         f"carryjax.difficulty_report {res.directory}`): {len(levels)} difficulty "
         f"levels x {len(present)} methods x {len(summary['seeds'])} seeds, "
         f"{summary['env_steps']:,} environment steps in {summary['wall_seconds']:.0f} s "
-        f"wall ({cpu}, 2 cores as two devices, shared with other jobs). Every method of a "
+        f"wall ({agents_report.machine_text(summary)}). Every method of a "
         "level has the same budget of environment steps (a curriculum's stages counted). "
         f"Methods: {', '.join(names)}.",
         "",

@@ -176,3 +176,9 @@ def test_main__writes_the_section_and_the_figure_from_a_sweep(tmp_path, capsys):
     assert text.strip() in report_text and (report_out / "fig_agents.png").is_file()
     assert agents_report.main([str(tmp_path / "missing")]) == 2
     assert "error:" in capsys.readouterr().err
+
+
+def test_machine_text__names_the_cpu_and_counts_the_devices():
+    summary = {"machine": {"cpu": "Some CPU", "cores": 2}, "devices": ["cpu:0", "cpu:1"]}
+    assert agents_report.machine_text(summary) == "Some CPU, 2 JAX devices"
+    assert agents_report.machine_text({"devices": ["gpu:0"]}) == "unknown CPU, 1 JAX device"
