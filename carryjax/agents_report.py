@@ -59,6 +59,7 @@ from carryjax import (  # noqa: E402
     io,
     networks,
     optimal,
+    report,
     results,
     stats,
     train,
@@ -318,11 +319,6 @@ def interval_text(row: claims.Row) -> str:
     return f"{d.point:+.3f} [{d.lo:+.3f}, {d.hi:+.3f}]"
 
 
-def p_text(p: float) -> str:
-    """A p-value as the tables print it."""
-    return "n/a" if not np.isfinite(p) else ("<1e-4" if p < 1e-4 else f"{p:.2g}")
-
-
 def _arm_table(res: results.Results, task: Task) -> list[str]:
     name, about = ABLATIONS[task.ablation]
     arm = res.arm(task.ablation, "joint")
@@ -394,11 +390,11 @@ def section(res: results.Results, tasks: list[Task], rows: list[claims.Row]) -> 
         ca, cb = claims.censored_counts(row)
         censored = "" if ca is None else f"{ca}/{row.n[0]} · {cb}/{row.n[1]}"
         margin = f"±{100 * c.margin:.0f}%" if c.relative else f"{c.margin:g}"
-        rho = f"{row.correlation:+.2f}" if np.isfinite(row.correlation) else "—"
+        rho = report.rho_text(row)
         lines.append(
             f"| {c.id} | {c.paper} | {row.a.label} | {row.b.label} | {interval_text(row)} | "
             f"{_DIRECTION[c.direction]} | {margin} ({c.units}) | {rho} | {censored} | "
-            f"**{row.verdict}** | **{row.adjusted}** ({p_text(row.p_adjusted)}) |"
+            f"**{row.verdict}** | **{row.adjusted}** ({report.p_text(row.p_adjusted)}) |"
         )
     counts = ", ".join(f"{sum(r.adjusted == v for r in rows)} {v}" for v in claims.VERDICTS)
     lines += ["", f"- Holm-adjusted verdicts of the {len(rows)} claims: {counts}.", ""]

@@ -28,9 +28,9 @@ margins of the paper's claims (0.02 V*; a fifth of B's steps) and the rule
 comparison in which no run of either side reaches 0.9 V* is not tested (both sides are
 their budget).
 matplotlib is imported here, by the analysis layer's top (nothing imports it but
-``carryjax.figures``, whose ``--difficulty`` puts the section into REPORT.md; hence its
-own ``_save``: ``figures._save`` cannot be imported from here). The claim rows' cells
-are printed as the agents section prints them (``agents_report.interval_text``).
+``carryjax.figures``, whose ``--difficulty`` puts the section into REPORT.md); both write
+their figures through ``io.atomic_write_figure``. The claim rows' cells are printed as the
+agents section prints them (``agents_report.interval_text``, ``report.p_text``).
 """
 
 from __future__ import annotations
@@ -38,7 +38,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import sys
-from io import BytesIO
 from pathlib import Path
 from typing import NamedTuple
 
@@ -48,7 +47,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from carryjax import agents_report, claims, io, results, runspec, stats  # noqa: E402
+from carryjax import agents_report, claims, io, report, results, runspec, stats  # noqa: E402
 
 METHODS = ("random", "revised", "dose", "per", "auto", "combo")
 BASELINE = "random"
@@ -407,9 +406,9 @@ def _verdict_lines(levels: list[Level], rows: list[claims.Row], untested: list[s
         ca, cb = claims.censored_counts(row)
         censored = "" if ca is None else f"{ca}/{row.n[0]} · {cb}/{row.n[1]}"
         margin = f"±{100 * c.margin:.0f}% of B's" if c.relative else f"{c.margin:g} V*"
-        rho = f"{row.correlation:+.2f}" if np.isfinite(row.correlation) else "—"
+        rho = report.rho_text(row)
         metric = "greedy / V*" if c.metric == "greedy" else "steps to 0.9 V*"
-        diff, p = agents_report.interval_text(row), agents_report.p_text(row.p_adjusted)
+        diff, p = agents_report.interval_text(row), report.p_text(row.p_adjusted)
         lines.append(
             f"| {c.section} | {row.a.label} | {row.b.label} | {metric} | {diff} | {margin} | "
             f"{rho} | {censored} | {row.verdict} | **{row.adjusted}** ({p}) | "
@@ -435,11 +434,7 @@ def _verdict_lines(levels: list[Level], rows: list[claims.Row], untested: list[s
 
 
 def _save(fig, out: Path, name: str) -> None:
-    for ext in ("png", "pdf"):
-        buffer = BytesIO()
-        metadata = {"CreationDate": None} if ext == "pdf" else {}
-        fig.savefig(buffer, format=ext, dpi=DPI, bbox_inches="tight", metadata=metadata)
-        io.atomic_write_bytes(out / f"{name}.{ext}", buffer.getvalue())
+    io.atomic_write_figure(out, name, fig, DPI)
     plt.close(fig)
 
 

@@ -19,7 +19,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from carryjax import config, env, networks, optimal, runspec, train
+from carryjax import config, env, networks, optimal, runspec
 from carryjax.networks import QNetwork
 
 
@@ -62,7 +62,7 @@ def evaluate(network: QNetwork, horizon: int, params: Any, spec: runspec.RunSpec
     (zero budget) reads NaN return and fraction, no success, and -1 steps."""
 
     def one(stage):
-        env_params = train.stage_env(spec, stage)
+        env_params = runspec.stage_env(spec, stage)
         policy = lambda c: greedy_action(network, params, c, env_params)
         path = optimal.rollout(policy, env_params.start, env_params, horizon)
         ret, success, steps = path.discounted_return, path.success, path.steps
@@ -110,7 +110,7 @@ def greedy_constraints(
     path from each stage's start (``optimal.path_constraints``; no slip)."""
 
     def one(stage):
-        env_params = train.stage_env(spec, stage)
+        env_params = runspec.stage_env(spec, stage)
         policy = lambda c: greedy_action(network, params, c, env_params)
         path = optimal.rollout(policy, env_params.start, env_params, horizon)
         return optimal.path_constraints(path, env_params)

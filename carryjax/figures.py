@@ -34,7 +34,6 @@ import argparse
 import sys
 import tempfile
 from collections.abc import Sequence
-from io import BytesIO
 from pathlib import Path
 
 import matplotlib
@@ -67,11 +66,7 @@ PAPER_SECONDS = {"joint": (820.0, 5897.0), "reduced": (556.0, 3297.0)}
 
 
 def _save(fig, out: Path, name: str) -> None:
-    for ext in ("png", "pdf"):
-        buffer = BytesIO()
-        metadata = {"CreationDate": None} if ext == "pdf" else {}
-        fig.savefig(buffer, format=ext, dpi=DPI, bbox_inches="tight", metadata=metadata)
-        io.atomic_write_bytes(out / f"{name}.{ext}", buffer.getvalue())
+    io.atomic_write_figure(out, name, fig, DPI)
     plt.close(fig)
     print(f"wrote {out / name}.png and .pdf", file=sys.stderr)
 

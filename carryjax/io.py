@@ -12,6 +12,7 @@ import json
 import os
 import tempfile
 import zipfile
+from io import BytesIO
 from pathlib import Path
 from typing import Any
 
@@ -61,6 +62,16 @@ def atomic_savez(path: Path | str, arrays: dict[str, Any]) -> None:
 
 def atomic_write_bytes(path: Path | str, data: bytes) -> None:
     _atomic_write(path, lambda f: f.write(data))
+
+
+def atomic_write_figure(out: Path | str, name: str, fig: Any, dpi: int) -> None:
+    """A matplotlib figure as ``out/name.png`` and ``out/name.pdf``, each written whole;
+    the pdf without a creation date, so the same figure gives the same bytes."""
+    for ext in ("png", "pdf"):
+        buffer = BytesIO()
+        metadata = {"CreationDate": None} if ext == "pdf" else {}
+        fig.savefig(buffer, format=ext, dpi=dpi, bbox_inches="tight", metadata=metadata)
+        atomic_write_bytes(Path(out) / f"{name}.{ext}", buffer.getvalue())
 
 
 def atomic_write_json(path: Path | str, obj: Any) -> None:

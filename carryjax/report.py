@@ -156,8 +156,14 @@ def _diff(row: claims.Row) -> str:
     return _ci(row.diff, pct=row.claim.relative)
 
 
-def _p(p: float) -> str:
+def p_text(p: float) -> str:
+    """A p-value as the report's tables print it."""
     return "n/a" if not np.isfinite(p) else ("<1e-4" if p < 1e-4 else f"{p:.2g}")
+
+
+def rho_text(row: claims.Row) -> str:
+    """A claim row's between-arm correlation as the tables print it ("—": unpaired)."""
+    return f"{row.correlation:+.2f}" if np.isfinite(row.correlation) else "—"
 
 
 def _claims_section(rows: list[claims.Row], drawn: list[str]) -> list[str]:
@@ -183,12 +189,12 @@ def _claims_section(rows: list[claims.Row], drawn: list[str]) -> list[str]:
         b_iqm = _ci(row.b_iqm) if row.b_iqm is not None else (
             _fmt(row.b.reference) if row.b is not None else "n/a")  # fmt: skip
         margin = f"±{100 * c.margin:.0f}%" if c.relative else f"{c.margin:g}"
-        rho = f"{row.correlation:+.2f}" if np.isfinite(row.correlation) else "—"
+        rho = rho_text(row)
         lines.append(
             f"| {c.id} | {c.section} | {_cell(c.paper)} | {_cell(c.metric)} | {_side(row, 'a')} "
             f"| {_side(row, 'b')} | {_ci(row.a_iqm)} | {b_iqm} | {_diff(row)} | "
             f"{DIRECTION_TEXT[c.direction]} | {margin} ({c.units}) | {rho} | {_censored(row)} | "
-            f"**{row.verdict}** | **{row.adjusted}** ({_p(row.p_adjusted)}) | {figure} |"
+            f"**{row.verdict}** | **{row.adjusted}** ({p_text(row.p_adjusted)}) | {figure} |"
         )
     lines += ["", _count_line(rows, "raw"), _count_line(rows, "adjusted"), ""]
     lines += ["Margins, declared with each claim before the data:", ""]

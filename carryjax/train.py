@@ -213,11 +213,6 @@ def make_train(cfg: config.TrainConfig, max_episodes: int | None = None) -> Trai
     )
 
 
-# A stage's environment and its envs' starts (runspec's, which the step follows).
-stage_env = runspec.stage_env
-start_envs = runspec.start_envs
-
-
 def optimizer(spec: RunSpec) -> optax.GradientTransformation:
     # Built inside the trace so the learning rate is a traced per-run number.
     # Flattened: Adam on one vector instead of six small arrays is fewer XLA ops.
@@ -242,7 +237,7 @@ def init(program: Program, key: chex.PRNGKey, spec: RunSpec) -> TrainState:
         target_params=params,
         opt_state=optimizer(spec).init(params),
         buffer=program.buffer.init(),
-        env_state=start_envs(spec, jnp.int32(0), program.n_envs, start_key),
+        env_state=runspec.start_envs(spec, jnp.int32(0), program.n_envs, start_key),
         episodes_in_flight=fresh_episodes(program.n_envs),
         key=run_key,
         stage=jnp.int32(0),
@@ -286,7 +281,7 @@ def step(
     key, sample_key = keys[0], keys[1]
     act_keys, env_keys = keys[2 : 2 + n_envs], keys[2 + n_envs :]
     stage = jnp.minimum(state.stage, runspec.last_stage(spec))
-    env_params = stage_env(spec, stage)
+    env_params = runspec.stage_env(spec, stage)
     budget = spec.episodes[stage]
     acted = act(program, state, spec, env_params, stage, act_keys, env_keys)
     stored = store(program, state, spec, acted, sample_key)
@@ -520,7 +515,9 @@ def advance_stage(
         buffer=buffer.clear_where(
             switch, stored.buffer if learned.buffer is None else learned.buffer
         ),
-        env_state=on_switch(start_envs(spec, next_stage, n_envs, start_key), acted.env_state),
+        env_state=on_switch(
+            runspec.start_envs(spec, next_stage, n_envs, start_key), acted.env_state
+        ),
         episodes_in_flight=on_switch(fresh_episodes(n_envs), recorded.episodes_in_flight),
         key=key,
         stage=next_stage,

@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from carryjax import config, curriculum, env, optimal, runspec, train
+from carryjax import config, curriculum, env, optimal, runspec
 
 
 def auto(*overrides: str) -> config.TrainConfig:
@@ -77,11 +77,11 @@ def test_start_envs__every_drawn_start_of_band_stage_i_lies_in_its_band():
     lengths = lengths_of(cfg)
     for stage, (lo, hi) in enumerate(curriculum.bands(cfg)):
         key = jax.random.PRNGKey(stage)
-        cells = train.start_envs(spec, jnp.int32(stage), 512, key).cells  # (512, 2, 2)
+        cells = runspec.start_envs(spec, jnp.int32(stage), 512, key).cells  # (512, 2, 2)
         drawn = lengths[np.asarray(jax.vmap(optimal.state_index, (0, None))(cells, params))]
         assert ((drawn >= lo) & (drawn <= hi)).all(), (stage, drawn.min(), drawn.max())
         assert len(np.unique(drawn)) > 1  # drawn, not one start
-    final = train.start_envs(spec, jnp.int32(3), 8, jax.random.PRNGKey(9)).cells
+    final = runspec.start_envs(spec, jnp.int32(3), 8, jax.random.PRNGKey(9)).cells
     np.testing.assert_array_equal(np.asarray(final), np.broadcast_to(params.start, (8, 2, 2)))
 
 

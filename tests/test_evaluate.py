@@ -82,7 +82,7 @@ def test_evaluate_all_starts__the_rate_of_each_start_rolled_out_alone_with_the_n
 def test_greedy_action__a_factorised_network_takes_each_robots_best_move():
     cfg = config.apply_overrides(EASY, ["dqn.learner=iql"])
     trainer, spec, params = first_params(cfg)
-    env_params = train.stage_env(spec, 0)
+    env_params = runspec.stage_env(spec, 0)
     cells = spec.start[0]
     q = trainer.network.apply(params, env.observation(cells, env_params)).reshape(2, 5)
     action = evaluate.greedy_action(trainer.network, params, cells, env_params)

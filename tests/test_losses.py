@@ -22,7 +22,7 @@ def test_factored_td_loss__joint_action_splits_into_robot_one_then_robot_two(lea
     batch = buffer.to_transition(
         cells, jnp.array([5 * 1 + 3]), jnp.array([2.0]), cells, jnp.array([False])
     )
-    env_params = train.stage_env(spec, jnp.int32(0))
+    env_params = runspec.stage_env(spec, jnp.int32(0))
     loss = lambda p: losses.factored_td_loss(
         learner, trainer.network, trainer.network, p, params, batch, env_params
     )

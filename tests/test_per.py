@@ -177,7 +177,7 @@ def test_act__carried_epsilon_starts_the_second_stage_where_the_first_left_it(ca
     state = state.replace(
         env_state=jax.tree.map(lambda x: jnp.repeat(x[:1], 64, 0), state.env_state)
     )
-    acted = act(wide, state, spec, train.stage_env(spec, 1), jnp.int32(1), keys[:64], keys[64:])
+    acted = act(wide, state, spec, runspec.stage_env(spec, 1), jnp.int32(1), keys[:64], keys[64:])
     is_greedy = np.asarray(acted.actions) == np.asarray(acted.q).argmax(-1)
     assert is_greedy.all() if greedy else is_greedy.mean() < 0.5
 
@@ -194,7 +194,7 @@ def test_store__beta_anneals_over_a_stages_step_budget_not_its_episodes():
     keys = jax.random.split(jax.random.PRNGKey(3), 3)
     stage = jnp.int32(0)
     acted = train.act(
-        program, state, spec, train.stage_env(spec, stage), stage, keys[1:2], keys[2:]
+        program, state, spec, runspec.stage_env(spec, stage), stage, keys[1:2], keys[2:]
     )
     weights = []
     # on episodes (999 of 1000) beta would be about 1 throughout

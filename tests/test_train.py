@@ -198,7 +198,7 @@ def test_act__greedy_factorised_actions_move_both_robots_by_their_heads_best_mov
     spec = runspec.make_spec(cfg)
     state = trainer.init(jax.random.PRNGKey(4), spec)
     program = trainer.step.args[0]
-    env_params = train.stage_env(spec, jnp.int32(0))
+    env_params = runspec.stage_env(spec, jnp.int32(0))
     keys = jax.random.split(jax.random.PRNGKey(5), 2)[:, None]
     act = jax.jit(lambda s, p, e, b, k1, k2: train.act(program, s, p, e, b, k1, k2))
     acted = act(state, spec, env_params, jnp.int32(0), keys[0], keys[1])
@@ -358,7 +358,7 @@ def _greedy_share(cfg: config.TrainConfig, **counters) -> float:
     keys = jax.random.split(jax.random.PRNGKey(1), 2 * 64)
     act = jax.jit(train.act, static_argnums=0)
     stage = jnp.int32(0)
-    acted = act(program._replace(n_envs=64), state, spec, train.stage_env(spec, stage), stage,
+    acted = act(program._replace(n_envs=64), state, spec, runspec.stage_env(spec, stage), stage,
                 keys[:64], keys[64:])  # fmt: skip
     return float(np.mean(np.asarray(acted.actions) == np.asarray(acted.q).argmax(-1)))
 
