@@ -29,6 +29,13 @@ def test_sparse_far__is_far_s_start_with_sparse_s_reward():
     assert (cfg.shaping_scale, cfg.separation_scale, cfg.obstacle_penalty) == (0.0, 0.0, 0.0)
 
 
+def test_sparse_far_short__is_sparse_far_with_episodes_of_40_steps():
+    long, short = tasks.TASKS["sparse_far"], tasks.TASKS["sparse_far_short"]
+    assert short.max_steps == 40 and long.max_steps == 2_000
+    assert (short.start, short.env, short.starts) == (long.start, long.env, long.starts)
+    assert env.make_task("sparse_far_short").max_steps == 40
+
+
 def test_wall__crossed_only_through_its_gap():
     params = env.make_task("wall")
     rows = tasks.ascii_map(params).splitlines()[::-1]  # rows[y], y up

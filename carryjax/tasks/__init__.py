@@ -95,6 +95,9 @@ TASKS: dict[str, Task] = {
     "sparse_far": Task(
         ((0.0, 0.5), (0.5, 0.0)), 2_000, _SPARSE, about="far start, the success reward only"
     ),
+    "sparse_far_short": Task(
+        ((0.0, 0.5), (0.5, 0.0)), 40, _SPARSE, about="sparse_far with episodes of 40 steps"
+    ),
     "random": Task(_PAPER_HARD, 2_000, starts="uniform", about="paper map, uniform starts"),
     "fragile": Task(_PAPER_HARD, 2_000, _FAIL, about="hard, the carry can fail"),
     "wall": Task(
