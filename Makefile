@@ -7,7 +7,7 @@ BENCH_STAMP := $(VENV)/.bench-installed
 EXTRAS_STAMP := $(VENV)/.extras-installed
 ADAPTER_TESTS := tests/test_compat.py tests/test_compat_pettingzoo.py tests/test_compat_jaxmarl.py
 
-.PHONY: install test test-all lint sweep quick figures bench clean difficulty
+.PHONY: install test test-all lint sweep quick figures bench clean difficulty regime
 .PHONY: bench-install extras test-adapters
 
 install: $(STAMP)
@@ -68,6 +68,11 @@ difficulty: $(STAMP)
 	$(BIN)/python -m carryjax.sweep sweeps/difficulty.toml
 	$(BIN)/python -m carryjax.difficulty_report runs/difficulty \
 		$(if $(wildcard figures/REPORT.md),--report figures/REPORT.md)
+
+# The Sec. V-C regime on 20 more seeds (random sampling against the automatic curriculum).
+regime: $(STAMP)
+	$(BIN)/python -m carryjax.sweep sweeps/regime.toml
+	$(BIN)/python -m carryjax.difficulty_report runs/regime --out figures/regime
 
 # The peers of the benchmark (rejax, gymnax, gymnasium, Stable-Baselines3, CPU torch) go
 # into the same .venv: they pin nothing that conflicts with requirements.lock.

@@ -5,7 +5,8 @@ tasks of rising difficulty, at equal environment-step budgets.
     python -m carryjax.difficulty_report runs/difficulty --out figures [--report figures/REPORT.md]
     # -> figures/DIFFICULTY.md, fig_difficulty_greedy.{png,pdf}, fig_difficulty_steps.{png,pdf}
 
-From a sweep of ``sweeps/difficulty.toml``: one ablation per difficulty level, in the
+From a sweep of ``sweeps/difficulty.toml`` (or of a subset of its levels and methods,
+as ``sweeps/regime.toml``): one ablation per difficulty level, in the
 file's order (the paper's hard task first), each with arms named by ``METHODS``:
 ``random`` (k = 0 success rows per minibatch), ``revised`` (the paper's k = 1), ``dose``
 (a larger k), ``per`` (proportional prioritised replay), ``auto`` (the automatic
@@ -327,7 +328,7 @@ def section(res: results.Results, levels: list[Level], rows: list[claims.Row],
     lines = [
         "## Where the paper's methods matter",
         "",
-        f"`sweeps/difficulty.toml` (results `{res.directory}`; this section: `python -m "
+        f"`sweeps/{summary['name']}.toml` (results `{res.directory}`; this section: `python -m "
         f"carryjax.difficulty_report {res.directory}`): {len(levels)} difficulty "
         f"levels x {len(present)} methods x {len(summary['seeds'])} seeds, "
         f"{summary['env_steps']:,} environment steps in {summary['wall_seconds']:.0f} s "
@@ -551,7 +552,7 @@ def write(directory: Path | str, out: Path | str) -> list[str]:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("runs", type=Path, help="a sweep of sweeps/difficulty.toml")
+    parser.add_argument("runs", type=Path, help="a sweep of sweeps/difficulty.toml or regime.toml")
     parser.add_argument("--out", type=Path, default=Path("figures"))
     parser.add_argument("--report", type=Path, help="an existing REPORT.md to put the section in")
     args = parser.parse_args(argv)

@@ -178,9 +178,9 @@ def test_judge__holm_turns_a_lone_raw_verdict_inconclusive_in_a_large_family():
 # --------------------------------------------------------------------- outputs
 
 
-def _res(tmp_path: Path):
-    summary = {"seeds": list(range(10)), "env_steps": 1_234_567, "wall_seconds": 321.0,
-               "machine": {"cpu": "Test CPU"}}  # fmt: skip
+def _res(tmp_path: Path, name: str = "difficulty"):
+    summary = {"name": name, "seeds": list(range(10)), "env_steps": 1_234_567,
+               "wall_seconds": 321.0, "machine": {"cpu": "Test CPU"}}  # fmt: skip
     return types.SimpleNamespace(directory=tmp_path / "runs", summary=summary)
 
 
@@ -188,6 +188,9 @@ def test_section__both_measures_per_level_the_verdicts_and_a_sentence_per_method
     rows, untested = difficulty_report.judge(levels)
     text = "\n".join(difficulty_report.section(_res(tmp_path), levels, rows, untested))
     assert text.startswith("## Where the paper's methods matter")
+    assert text.count("`sweeps/difficulty.toml` (results") == 1  # the sweep named in sweep.json
+    again = difficulty_report.section(_res(tmp_path, "regime"), levels, rows, untested)
+    assert "`sweeps/regime.toml` (results" in again[2]
     assert "2 difficulty levels x 6 methods x 10 seeds" in text and "321 s" in text
     assert "| hard | " in text and "(10/10 never)" in text and "(2/10 never)" in text
     assert text.count("| easy | ") == 3 + 12  # levels, two matrices; 12 verdict rows
@@ -246,6 +249,17 @@ def test_difficulty_toml__levels_x_the_six_methods_x_ten_seeds_at_equal_step_bud
         assert arms["random"].schedule == "hard"
         tasks.append(arms["random"].hard.task)
     assert tasks[0] == "hard"  # the paper's hard task first
+
+
+def test_regime_toml__random_and_auto_as_in_the_study_on_other_seeds():
+    study = sweep.load_sweep(ROOT / "sweeps" / "difficulty.toml")
+    regime = sweep.load_sweep(ROOT / "sweeps" / "regime.toml")
+    assert not set(study.seeds) & set(regime.seeds) and len(regime.seeds) >= 20
+    levels = {a.name: a for a in study.ablations}
+    for ablation in regime.ablations:
+        assert tuple(ablation.arms) == ("random", "auto"), ablation.name
+        for m, key in ablation.arms.items():
+            assert key == levels[ablation.name].arms[m], (ablation.name, m)  # the same config
 
 
 def _tiny_level(name: str, task: str) -> str:
