@@ -81,6 +81,7 @@ def _wall(y: float, xs: Sequence[int], gap: Sequence[int]) -> tuple:
 
 
 _PAPER_HARD = ((2.0, 4.0), (2.0, 5.0))
+_FAR = ((0.0, 0.5), (0.5, 0.0))  # the paper map's far corner
 _FAIL = (("fail", True), ("object_radius", 0.25))
 _SPARSE = (("shaping_scale", 0.0), ("separation_scale", 0.0), ("obstacle_penalty", 0.0))
 _LARGE = (("width", 14.0), ("height", 14.0), ("target", (12.0, 12.0)))
@@ -89,15 +90,11 @@ _LARGE_OBSTACLES = (("obstacles", ((8.0, 10.0), (6.0, 6.0), (10.0, 4.0), (4.0, 1
 TASKS: dict[str, Task] = {
     "easy": Task(((2.0, 5.0), (3.0, 6.0)), 2_000, about="paper (Sec. IV-D)"),
     "hard": Task(_PAPER_HARD, 10_000, about="paper (Sec. IV-D)"),
-    "far": Task(((0.0, 0.5), (0.5, 0.0)), 2_000, about="paper map, start in the far corner"),
+    "far": Task(_FAR, 2_000, about="paper map, start in the far corner"),
     "slip": Task(_PAPER_HARD, 2_000, (("slip", 0.2),), about="hard, 20% of actions random"),
     "sparse": Task(_PAPER_HARD, 2_000, _SPARSE, about="hard, the success reward only"),
-    "sparse_far": Task(
-        ((0.0, 0.5), (0.5, 0.0)), 2_000, _SPARSE, about="far start, the success reward only"
-    ),
-    "sparse_far_short": Task(
-        ((0.0, 0.5), (0.5, 0.0)), 40, _SPARSE, about="sparse_far with episodes of 40 steps"
-    ),
+    "sparse_far": Task(_FAR, 2_000, _SPARSE, about="far start, the success reward only"),
+    "sparse_far_short": Task(_FAR, 40, _SPARSE, about="sparse_far with episodes of 40 steps"),
     "random": Task(_PAPER_HARD, 2_000, starts="uniform", about="paper map, uniform starts"),
     "fragile": Task(_PAPER_HARD, 2_000, _FAIL, about="hard, the carry can fail"),
     "wall": Task(
