@@ -454,6 +454,19 @@ def test_fit__narrower_tiles_for_the_last_runs_give_the_untiled_bits():
     np.testing.assert_array_equal(narrowed.all_starts_success, untiled.all_starts_success)
 
 
+def test_fit__runs_moved_to_the_idle_device_keep_their_own_evaluations():
+    # Dealt round-robin in tiles of one, one device holds both long runs and the other
+    # both short ones; once the short runs end, one long run is moved to the idle
+    # device. It must take its spec along, and every chunk's evaluations, before the
+    # move and after it, must stay in its run's row.
+    short = config.apply_overrides(EASY, ["easy.episodes=2"])
+    configs, seeds = [EASY, short, EASY, short], [0, 1, 2, 3]
+    moved = run_fit(configs, seeds, tile=1)
+    untiled = run_fit(configs, seeds, tile=None)
+    assert moved.moves == 1 and moved.chunks > 2
+    assert_same_fit(moved, untiled)
+
+
 # A 2-stage and a 4-stage automatic curriculum on the paper's hard map (one program).
 AUTO_TWO = small("auto", "auto.stages=1", "auto.episodes=4", "hard.episodes=3", "hard.max_steps=50")
 AUTO_FOUR = small(
