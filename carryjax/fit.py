@@ -448,16 +448,31 @@ def _retile(
       active: `[slot]` bool in run order, pads included.
       snapshot: the state on the host in run order, or None to gather it here.
     """
-    n_dev = slots.n_dev
-    here = min(slots.sizes, key=lambda t: _chunk_cost(active[slots.order], n_dev, t))
-    packed = layout(active, n_dev)
-    there = min(slots.sizes, key=lambda t: _chunk_cost(active[packed], n_dev, t))
-    loop.tile = here
-    if _chunk_cost(active[packed], n_dev, there) < _chunk_cost(active[slots.order], n_dev, here):
+    loop.tile, packed = next_tiles(active, slots.order, slots.n_dev, slots.sizes)
+    if packed is not None:
         if snapshot is None:
             snapshot = slots.on_host(loop.states, pads=True)
-        slots.order, loop.moves, loop.tile = packed, loop.moves + 1, there
+        slots.order, loop.moves = packed, loop.moves + 1
         loop.states, loop.specs = slots.place(snapshot), slots.place(specs_host)
+
+
+def next_tiles(
+    active: np.ndarray, order: np.ndarray, n_dev: int, sizes: Sequence[int]
+) -> tuple[int, np.ndarray | None]:
+    """The next chunk's tile width, and the layout to move the runs into first (None to
+    leave them where they are): the cheapest of both by ``_chunk_cost``.
+
+    Args:
+      active: `[slot]` bool in run order, pads included.
+      order: the run in each slot now (``layout``).
+      sizes: the tile widths a chunk may step (``_tile_sizes``).
+    """
+    here = min(sizes, key=lambda t: _chunk_cost(active[order], n_dev, t))
+    packed = layout(active, n_dev)
+    there = min(sizes, key=lambda t: _chunk_cost(active[packed], n_dev, t))
+    if _chunk_cost(active[packed], n_dev, there) < _chunk_cost(active[order], n_dev, here):
+        return there, packed
+    return here, None
 
 
 def _gather(
