@@ -1,0 +1,182 @@
+"""What the best schedule could make of a finished sweep: its tiles replayed on the host.
+
+    python -m carryjax.bench.schedule runs/paper [--overhead 0.74]
+
+Each group of a sweep is replayed chunk by chunk as ``fit`` stepped it: the same slots,
+tile widths and moves (``fit.next_tiles``), from the lockstep steps each run took (its
+environment steps over ``n_envs``). The replay gives every chunk's tile-steps on every
+device, so it reproduces the lane-steps and the chunk count the sweep recorded, and it
+prices them with a tile-step's cost: its lanes plus ``overhead`` lanes of fixed work.
+
+The printed bound is the runs' lockstep steps priced at full width (every lane of
+8-run tiles busy) over the lane-steps the replay priced: the utilisation a sweep would reach with
+these tiles if its devices never waited and every lane-step cost what it costs in a
+program running alone. A measured utilisation below the bound is lost to the
+schedule (a device waiting) or to programs slowing each other down; the bound itself
+moves only with the tiles, that is with how differently long the runs of a group are.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from carryjax import fit, io
+
+# A tile-step costs its lanes plus this many lanes' worth of fixed work: 16 us + 21.6 us
+# a lane, measured on the 2-core AMD EPYC (docs/performance.md, "Fourth round").
+OVERHEAD = 0.74
+FULL_WIDTH = fit.TILE
+
+
+def replay(steps: np.ndarray, chunk_steps: int, n_dev: int, tile: int = fit.TILE) -> dict:
+    """``fit``'s tiles for runs of the given lockstep steps, chunk by chunk.
+
+    Args:
+      steps: `[run]` lockstep steps each run took (environment steps / ``n_envs``).
+      chunk_steps: lockstep steps of a chunk (the least ``chunk_steps`` of the runs).
+      n_dev: devices the runs were sharded over.
+
+    Returns:
+      ``chunks``, ``lane_steps`` (idle lanes of busy tiles included), ``moves``,
+      ``tile_steps`` (width -> tile-steps over every device) and ``device_lanes``
+      (`[chunk, device]` lane-steps, each tile priced at its width).
+    """
+    steps = np.asarray(steps, np.int64)
+    width, n_tiles = fit._tiling(len(steps), n_dev, tile)
+    sizes = fit._tile_sizes(width)
+    left = np.zeros(width * n_tiles * n_dev, np.int64)
+    left[: len(steps)] = steps  # the pads take no step
+    order, tile_now = fit.layout(left > 0, n_dev), width
+    tile_steps: Counter[int] = Counter()
+    device_lanes, moves = [], 0
+    while (left > 0).any():
+        by_tile = left[order].reshape(n_dev, -1, tile_now)
+        stepped = np.minimum(by_tile.max(-1), chunk_steps)  # [device, tile]
+        tile_steps[tile_now] += int(stepped.sum())
+        device_lanes.append(stepped.sum(-1) * tile_now)
+        taken = np.minimum(stepped[..., None], by_tile).reshape(-1)
+        left[order] -= taken
+        if (left > 0).any():
+            tile_now, packed = fit.next_tiles(left > 0, order, n_dev, sizes)
+            if packed is not None:
+                order, moves = packed, moves + 1
+    device_lanes = np.asarray(device_lanes, np.int64).reshape(-1, n_dev)
+    return {
+        "chunks": len(device_lanes),
+        "lane_steps": int(device_lanes.sum()),
+        "moves": moves,
+        "tile_steps": dict(sorted(tile_steps.items())),
+        "device_lanes": device_lanes,
+    }
+
+
+def priced(tile_steps: dict[int, int], overhead: float = OVERHEAD) -> float:
+    """Tile-steps priced in lane-steps: each its width plus ``overhead``."""
+    return float(sum(n * (w + overhead) for w, n in tile_steps.items()))
+
+
+def sweep_schedule(run_dir: Path | str, overhead: float = OVERHEAD) -> dict[str, Any]:
+    """Every group of a finished sweep replayed, and the sweep's bound.
+
+    Raises:
+      io.CorruptFileError: sweep.json or an arm's files are unreadable.
+      FileNotFoundError: the directory holds no finished sweep.
+    """
+    run_dir = Path(run_dir)
+    if not (run_dir / "sweep.json").is_file():
+        raise FileNotFoundError(f"{run_dir}: no sweep.json (run the sweep first)")
+    summary = io.load_json(run_dir / "sweep.json")
+    groups, env_steps, lockstep, cost = [], 0, 0, 0.0
+    for entry in summary["groups"]:
+        metas = [io.load_json(run_dir / key / "run.json") for key in entry["arms"]]
+        runs = [io.load_npz(run_dir / key / "results.npz")["env_steps"] for key in entry["arms"]]
+        n_envs = {m["config"]["n_envs"] for m in metas}.pop()
+        chunk_steps = min(m["config"]["chunk_steps"] for m in metas)
+        steps = np.concatenate(runs).astype(np.int64)
+        result = replay(steps // n_envs, chunk_steps, len(metas[0]["devices"]))
+        result.update(
+            index=entry["index"],
+            runs=len(steps),
+            arms=entry["arms"],
+            recorded={k: entry.get(k) for k in ("chunks", "lane_steps", "moves")},
+            env_steps=int(steps.sum()),
+            priced=priced(result["tile_steps"], overhead),
+        )
+        groups.append(result)
+        env_steps += int(steps.sum())
+        lockstep += int((steps // n_envs).sum())
+        cost += result["priced"]
+    full = lockstep * (FULL_WIDTH + overhead) / FULL_WIDTH  # a lane-step per lockstep step
+    return {
+        "groups": groups,
+        "env_steps": env_steps,
+        "priced": cost,
+        "bound": full / cost if cost else None,
+        "measured": summary.get("utilisation"),
+        "overhead": overhead,
+    }
+
+
+def format_schedule(report: dict[str, Any]) -> str:
+    lines = [
+        f"{'group':>5}  {'runs':>4}  {'chunks':>6}  {'lane-steps':>11}  {'env steps':>11}  "
+        f"{'priced':>11}  tile-steps by width",
+    ]
+    for g in report["groups"]:
+        widths = ", ".join(f"{w}: {n:,}" for w, n in g["tile_steps"].items())
+        lines.append(
+            f"{g['index']:>5}  {g['runs']:>4}  "
+            f"{g['chunks']:>6}  {g['lane_steps']:>11,}  {g['env_steps']:>11,}  "
+            f"{g['priced']:>11,.0f}  {widths}"
+        )
+        rec = g["recorded"]
+        if rec["lane_steps"] is not None and (rec["lane_steps"], rec["chunks"]) != (
+            g["lane_steps"],
+            g["chunks"],
+        ):
+            lines.append(
+                f"       the sweep recorded {rec['chunks']} chunks, {rec['lane_steps']:,} "
+                "lane-steps: it was not run with fit's tiles of today"
+            )
+    measured = report["measured"]
+    lines.append(
+        f"bound {report['bound']:.0%}: {report['env_steps']:,} environment steps at full width "
+        f"over {report['priced']:,.0f} priced lane-steps (overhead {report['overhead']} lanes "
+        "a tile-step)" + (f"; the sweep measured {measured:.0%}" if measured is not None else "")
+    )
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m carryjax.bench.schedule",
+        description="Replay a finished sweep's tiles: the utilisation its best schedule reaches.",
+    )
+    parser.add_argument("runs", type=Path, help="a sweep's output directory, e.g. runs/paper")
+    parser.add_argument(
+        "--overhead",
+        type=float,
+        default=OVERHEAD,
+        help=f"a tile-step's fixed work, in lanes (default {OVERHEAD})",
+    )
+    args = parser.parse_args(argv)
+    if args.overhead < 0:
+        print(f"error: --overhead must be >= 0, got {args.overhead}", file=sys.stderr)
+        return 2
+    try:
+        report = sweep_schedule(args.runs, args.overhead)
+    except (FileNotFoundError, io.CorruptFileError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    print(format_schedule(report))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,60 @@
+"""Tests for ``carryjax.bench.schedule``: the replay of a sweep's tiles agrees with the
+tiles ``fit`` stepped, and its arithmetic is the documented one."""
+
+import numpy as np
+import pytest
+
+from carryjax import io
+from carryjax.bench import schedule
+
+
+def test_replay__two_chunks_in_tiles_of_two_then_the_long_runs_in_tiles_of_one():
+    # Runs 0 and 2 sit on device 0, 1 and 3 on device 1, a tile of two each. After two
+    # chunks of 2 steps the short runs (3 steps) are done; the long ones (10) are stepped
+    # alone, 2 steps a chunk, for 3 more chunks: moving them would cost as much.
+    got = schedule.replay(np.array([3, 3, 10, 10]), chunk_steps=2, n_dev=2)
+    assert got["chunks"] == 5 and got["moves"] == 0
+    assert got["tile_steps"] == {1: 12, 2: 8}
+    assert got["lane_steps"] == 28
+    np.testing.assert_array_equal(got["device_lanes"], [[4, 4], [4, 4], [2, 2], [2, 2], [2, 2]])
+    assert schedule.priced(got["tile_steps"], overhead=0.5) == 12 * 1.5 + 8 * 2.5
+
+
+def test_replay__runs_on_one_device_are_moved_to_the_idle_one():
+    # Dealt round-robin, device 0 holds both long runs (0, 2), device 1 the short ones.
+    got = schedule.replay(np.array([9, 1, 9, 1]), chunk_steps=3, n_dev=2, tile=1)
+    assert got["moves"] == 1
+    np.testing.assert_array_equal(got["device_lanes"][0], [6, 2])  # 2 tiles a device
+    np.testing.assert_array_equal(got["device_lanes"][1:], [[3, 3], [3, 3]])
+
+
+def test_sweep_schedule__replays_the_chunks_lane_steps_and_moves_the_sweep_recorded(smoke_runs):
+    report = schedule.sweep_schedule(smoke_runs)
+    summary = io.load_json(smoke_runs / "sweep.json")
+    assert len(report["groups"]) == len(summary["groups"])
+    for got, entry in zip(report["groups"], summary["groups"], strict=True):
+        assert (got["chunks"], got["lane_steps"], got["moves"]) == (
+            entry["chunks"],
+            entry["lane_steps"],
+            entry["moves"],
+        )
+    assert report["env_steps"] == sum(g["env_steps"] for g in summary["groups"])
+    assert 0 < report["bound"] <= 1
+
+
+def test_cli__a_directory_without_a_sweep_exits_2_with_one_line(tmp_path, capsys):
+    assert schedule.main([str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "no sweep.json" in err
+
+
+def test_cli__a_negative_overhead_exits_2(smoke_runs, capsys):
+    assert schedule.main([str(smoke_runs), "--overhead", "-1"]) == 2
+    assert "--overhead must be >= 0" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("overhead", [0.0, 0.74])
+def test_cli__prints_each_group_and_the_bound(smoke_runs, capsys, overhead):
+    assert schedule.main([str(smoke_runs), "--overhead", str(overhead)]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("group") and "bound " in out and "not run with" not in out
