@@ -1,5 +1,6 @@
 """Tests for ``carryjax.bench.schedule``: the replay of a sweep's tiles agrees with the
-tiles ``fit`` stepped, and its arithmetic is the documented one."""
+tiles ``fit`` stepped, and its arithmetic is the documented one. The tests on the smoke
+sweep's results are slow (the sweep runs once a session, for the slow tier)."""
 
 import numpy as np
 import pytest
@@ -28,6 +29,7 @@ def test_replay__runs_on_one_device_are_moved_to_the_idle_one():
     np.testing.assert_array_equal(got["device_lanes"][1:], [[3, 3], [3, 3]])
 
 
+@pytest.mark.slow
 def test_sweep_schedule__replays_the_chunks_lane_steps_and_moves_the_sweep_recorded(smoke_runs):
     report = schedule.sweep_schedule(smoke_runs)
     summary = io.load_json(smoke_runs / "sweep.json")
@@ -48,11 +50,13 @@ def test_cli__a_directory_without_a_sweep_exits_2_with_one_line(tmp_path, capsys
     assert err.count("\n") == 0 and "no sweep.json" in err
 
 
+@pytest.mark.slow
 def test_cli__a_negative_overhead_exits_2(smoke_runs, capsys):
     assert schedule.main([str(smoke_runs), "--overhead", "-1"]) == 2
     assert "--overhead must be >= 0" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("overhead", [0.0, 0.74])
 def test_cli__prints_each_group_and_the_bound(smoke_runs, capsys, overhead):
     assert schedule.main([str(smoke_runs), "--overhead", str(overhead)]) == 0
