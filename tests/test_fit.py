@@ -454,6 +454,7 @@ def test_fit__narrower_tiles_for_the_last_runs_give_the_untiled_bits():
     np.testing.assert_array_equal(narrowed.all_starts_success, untiled.all_starts_success)
 
 
+@pytest.mark.slow
 def test_fit__runs_moved_to_the_idle_device_keep_their_own_evaluations():
     # Dealt round-robin in tiles of one, one device holds both long runs and the other
     # both short ones; once the short runs end, one long run is moved to the idle
