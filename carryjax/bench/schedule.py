@@ -116,6 +116,7 @@ def sweep_schedule(run_dir: Path | str, overhead: float = OVERHEAD) -> dict[str,
     return {
         "groups": groups,
         "env_steps": env_steps,
+        "lockstep_steps": lockstep,
         "priced": cost,
         "bound": full / cost if cost else None,
         "measured": summary.get("utilisation"),
@@ -146,7 +147,7 @@ def format_schedule(report: dict[str, Any]) -> str:
             )
     measured = report["measured"]
     lines.append(
-        f"bound {report['bound']:.0%}: {report['env_steps']:,} environment steps at full width "
+        f"bound {report['bound']:.0%}: {report['lockstep_steps']:,} run-steps at full width "
         f"over {report['priced']:,.0f} priced lane-steps (overhead {report['overhead']} lanes "
         "a tile-step)" + (f"; the sweep measured {measured:.0%}" if measured is not None else "")
     )
