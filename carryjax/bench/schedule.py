@@ -9,9 +9,9 @@ device, so it reproduces the lane-steps and the chunk count the sweep recorded, 
 prices them with a tile-step's cost: its lanes plus ``overhead`` lanes of fixed work.
 
 The printed bound is the runs' lockstep steps priced at full width (every lane of
-8-run tiles busy) over the lane-steps the replay priced: the utilisation a sweep would reach with
-these tiles if its devices never waited and every lane-step cost what it costs in a
-program running alone. A measured utilisation below the bound is lost to the
+8-run tiles busy) over the lane-steps the replay priced: the utilisation a sweep would
+reach with these tiles if its devices never waited and every lane-step cost what it
+costs in a program running alone. A measured utilisation below the bound is lost to the
 schedule (a device waiting) or to programs slowing each other down; the bound itself
 moves only with the tiles, that is with how differently long the runs of a group are.
 """
@@ -92,14 +92,18 @@ def sweep_schedule(run_dir: Path | str, overhead: float = OVERHEAD) -> dict[str,
     if not (run_dir / "sweep.json").is_file():
         raise FileNotFoundError(f"{run_dir}: no sweep.json (run the sweep first)")
     summary = io.load_json(run_dir / "sweep.json")
-    groups, env_steps, lockstep, cost = [], 0, 0, 0.0
+    groups, lockstep = [], 0
+    # The arms' files as written: ``results.load_results`` leaves failed seeds out, and
+    # every run took its steps.
     for entry in summary["groups"]:
         metas = [io.load_json(run_dir / key / "run.json") for key in entry["arms"]]
         runs = [io.load_npz(run_dir / key / "results.npz")["env_steps"] for key in entry["arms"]]
         n_envs = {m["config"]["n_envs"] for m in metas}.pop()
         chunk_steps = min(m["config"]["chunk_steps"] for m in metas)
         steps = np.concatenate(runs).astype(np.int64)
-        result = replay(steps // n_envs, chunk_steps, len(metas[0]["devices"]))
+        run_steps = steps // n_envs
+        lockstep += int(run_steps.sum())
+        result = replay(run_steps, chunk_steps, len(metas[0]["devices"]))
         result.update(
             index=entry["index"],
             runs=len(steps),
@@ -109,13 +113,11 @@ def sweep_schedule(run_dir: Path | str, overhead: float = OVERHEAD) -> dict[str,
             priced=priced(result["tile_steps"], overhead),
         )
         groups.append(result)
-        env_steps += int(steps.sum())
-        lockstep += int((steps // n_envs).sum())
-        cost += result["priced"]
+    cost = sum(g["priced"] for g in groups)
     full = lockstep * (FULL_WIDTH + overhead) / FULL_WIDTH  # a lane-step per lockstep step
     return {
         "groups": groups,
-        "env_steps": env_steps,
+        "env_steps": sum(g["env_steps"] for g in groups),
         "lockstep_steps": lockstep,
         "priced": cost,
         "bound": full / cost if cost else None,
