@@ -4,19 +4,16 @@
     spec = runspec.make_spec(config)                 # traced per-run numbers (+ exact V*)
     state = jax.jit(trainer.train)(jax.random.PRNGKey(0), spec)   # one whole run
 
-or, for many runs in lockstep with progress bars and checkpoints, ``carryjax.fit.fit``,
-which calls ``trainer.run_chunk`` on stacked states between which plain Python reports,
-evaluates (``carryjax.evaluate``) and checkpoints (``carryjax.checkpoint``).
+or many runs in lockstep with ``carryjax.fit.fit``, which calls ``trainer.run_chunk`` on
+stacked states and evaluates, reports and checkpoints between the calls.
 
 A run is a list of stages (curriculum: easy then hard, weights carried over; buffer,
-epsilon and Adam state start afresh). Every run is padded to its program's stage count
-(``runspec.n_stages``); a stage with a zero episode budget ends the run, so one program
-serves "easy", "hard", "curriculum" and "auto" runs side by side. Budgets are in
-episodes, as in the paper, or in env steps too (``runspec.stage_over``): a run stops
-learning once its own budget is spent, while runs beside it in the vmap go on; ``fit``
-steps runs in tiles and moves the active ones into fewer tiles between chunks, so a
-finished run soon stops costing steps. A run's numbers never depend on its neighbours,
-its tile or its device.
+epsilon and Adam state start afresh), padded to its program's stage count
+(``runspec.n_stages``): a stage of zero episodes ends the run, so one program serves
+"easy", "hard", "curriculum" and "auto" runs side by side. Budgets are in episodes, as in
+the paper, or in env steps too (``runspec.stage_over``): a run stops learning once its
+own budget is spent, while the runs beside it in the vmap go on. A run's numbers never
+depend on its neighbours, its tile (``fit``'s) or its device.
 
 One step (``step``) is five named pieces, each a pure function of what it is given:
 ``act`` (epsilon-greedy actions, one environment step), ``store`` (into the replay buffer,
