@@ -30,7 +30,7 @@ from jax.sharding import NamedSharding
 from jax.sharding import PartitionSpec as P
 from tqdm.auto import tqdm
 
-from carryjax import config, evaluate, runspec, train
+from carryjax import config, evaluate, records, runspec, train
 from carryjax.checkpoint import (
     fingerprint_of,
     read_checkpoint,
@@ -62,7 +62,7 @@ class FitResult:
     lane_steps: int  # run-steps computed, masked and idle lanes of busy tiles included
     tile_widths: list[int]  # [chunk] width of the tiles each chunk stepped
     params: Any  # final network parameters, leaves [run, ...]
-    # train.CONSTRAINTS: name -> [run, episode], per-episode counts beside ``metrics``
+    # records.CONSTRAINTS: name -> [run, episode], per-episode counts beside ``metrics``
     constraints: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
     stage_env_steps: np.ndarray | None = None  # [run, stage] env steps spent in each stage
 
@@ -501,7 +501,7 @@ def _gather(
     )
     history = loop.history
     return FitResult(
-        metrics=train.metrics_dict(runs["metrics"]),
+        metrics=records.metrics_dict(runs["metrics"]),
         evals={k: np.stack([h[k] for h in history], axis=1) for k in _EVAL_KEYS} if history else {},
         final=final,
         all_starts_success=slots.on_host(all_starts_fn(states.params, specs)),
@@ -516,7 +516,7 @@ def _gather(
         lane_steps=int(to_host(states.lane_steps).astype(np.int64).sum()),
         tile_widths=loop.tile_widths,
         params=runs["params"],
-        constraints=train.constraints_dict(runs["constraints"]),
+        constraints=records.constraints_dict(runs["constraints"]),
         stage_env_steps=runs["stage_env_steps"],
     )
 

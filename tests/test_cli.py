@@ -10,7 +10,7 @@ import chex
 import numpy as np
 import pytest
 
-from carryjax import cli, config, io, train
+from carryjax import cli, config, io, records
 
 M = 60  # length of every run's per-episode metric arrays
 
@@ -35,7 +35,7 @@ def test_main__trains_prints_summary_and_writes_a_rerunnable_result(capsys, tmp_
     assert "schedule=easy" in stdout and "runs=4" in stdout
     assert "greedy return / V*(start)" in stdout
     results = io.load_npz(out / "results.npz")
-    assert {f"metrics_{name}" for name in train.METRICS} <= set(results)
+    assert {f"metrics_{name}" for name in records.METRICS} <= set(results)
     chex.assert_shape(results["metrics_length"], (4, M))
     np.testing.assert_array_equal(results["seeds"], np.arange(4))
     meta = io.load_json(out / "run.json")

@@ -18,7 +18,7 @@ import jax
 import numpy as np
 import pytest
 
-from carryjax import config, fit, io, runspec, train
+from carryjax import config, fit, io, records, runspec, train
 
 M = 60  # length of every fit's per-episode metric arrays
 SMALL = [
@@ -63,7 +63,7 @@ def assert_results_equal(
     a: fit.FitResult, b: fit.FitResult, rows_a=slice(None), rows_b=slice(None)
 ):
     """Bit-identical results (NaNs in the same places) for the given rows of each."""
-    for name in train.METRICS:
+    for name in records.METRICS:
         np.testing.assert_array_equal(a.metrics[name][rows_a], b.metrics[name][rows_b], name)
     for name in a.final:
         np.testing.assert_array_equal(a.final[name][rows_a], b.final[name][rows_b], name)
@@ -133,7 +133,7 @@ def learned() -> fit.FitResult:
 @pytest.mark.slow
 def test_fit__result_shapes(lockstep):
     n = len(LOCKSTEP)
-    for name in train.METRICS:
+    for name in records.METRICS:
         chex.assert_shape(lockstep.metrics[name], (n, M))
     for value in lockstep.final.values():
         chex.assert_shape(value, (n, runspec.N_STAGES))
@@ -174,7 +174,7 @@ def test_fit__budgets_in_episodes_each_run_records_exactly_its_budget(lockstep):
         mask = recorded(lockstep, run)
         assert mask.sum() == cfg.total_episodes
         assert mask[: cfg.total_episodes].all(), "episodes must fill the front"
-        for name in train.METRICS:
+        for name in records.METRICS:
             assert np.isnan(lockstep.metrics[name][run][cfg.total_episodes :]).all(), name
 
 
@@ -232,7 +232,7 @@ def test_fit__stage_env_steps_end_at_each_stages_last_episode_under_episode_budg
 @pytest.mark.slow
 def test_fit__curriculum_first_stage_is_the_easy_run_of_the_same_seed(lockstep):
     n_easy = CURRICULUM.easy.episodes
-    for name in train.METRICS:
+    for name in records.METRICS:
         np.testing.assert_array_equal(
             lockstep.metrics[name][RUN_CURRICULUM][:n_easy],
             lockstep.metrics[name][RUN_EASY][:n_easy],
@@ -304,7 +304,7 @@ def test_fit__overestimation_is_max_q_minus_exact_value_of_visited_states(lockst
 def test_fit__q_statistics_are_finite_in_clamp_mode(lockstep):
     for run in range(len(LOCKSTEP)):
         mask = recorded(lockstep, run)
-        for name in train.METRICS:
+        for name in records.METRICS:
             assert np.isfinite(lockstep.metrics[name][run][mask]).all(), name
 
 

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import smoke
 
-from carryjax import config, fit, io, results, runspec, train
+from carryjax import config, fit, io, records, results, runspec
 
 CFG = config.apply_overrides(config.TrainConfig(schedule="easy"), ["easy.episodes=3"])
 
@@ -25,7 +25,7 @@ def fake_result(n_runs: int, n_episodes: int, n_chunks: int = 2) -> fit.FitResul
     per_run = lambda *shape: np.broadcast_to(runs.reshape(-1, *[1] * len(shape)), (n_runs, *shape))
     stage = runspec.N_STAGES
     return fit.FitResult(
-        metrics={name: per_run(n_episodes).astype(np.float32) for name in train.METRICS},
+        metrics={name: per_run(n_episodes).astype(np.float32) for name in records.METRICS},
         evals={"greedy_return": per_run(n_chunks, stage), "env_steps": per_run(n_chunks)},
         final={"greedy_success": per_run(stage) > 0},
         all_starts_success=runs / 10,
@@ -49,7 +49,7 @@ def test_write_results__rows_of_one_config_as_seed_by_episode_arrays(tmp_path):
     results.write_results(tmp_path, CFG, result, slice(1, 3), [7, 8], meta)
     arrays = io.load_npz(tmp_path / "results.npz")
     np.testing.assert_array_equal(arrays["seeds"], [7, 8])
-    for name in train.METRICS:  # cut to the config's own budget
+    for name in records.METRICS:  # cut to the config's own budget
         np.testing.assert_array_equal(arrays[f"metrics_{name}"], [[1] * 3, [2] * 3])
     assert arrays["eval_greedy_return"].shape == (2, 2, runspec.N_STAGES)
     np.testing.assert_array_equal(arrays["final_greedy_success"], [[True, True]] * 2)

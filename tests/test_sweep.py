@@ -19,7 +19,7 @@ import jax
 import numpy as np
 import pytest
 
-from carryjax import config, fit, io, results, runspec, sweep, train
+from carryjax import config, fit, io, records, results, runspec, sweep
 
 SWEEPS = Path(__file__).resolve().parents[1] / "sweeps"
 CHUNK_EVENT = "/jax/core/compile/backend_compile_duration"
@@ -191,7 +191,7 @@ def test_run_sweep__writes_per_arm_results_seed_by_episode(grid):
         results = io.load_npz(grid.out / key / "results.npz")
         n_seeds, n_episodes = len(parsed.seeds), arm.config.total_episodes
         np.testing.assert_array_equal(results["seeds"], parsed.seeds)
-        for name in train.METRICS:
+        for name in records.METRICS:
             assert results[f"metrics_{name}"].shape == (n_seeds, n_episodes), name
         assert np.isfinite(results["metrics_length"]).all(), "every budgeted episode ran"
         chunks = io.load_json(grid.out / key / "run.json")["group"]["chunks"]

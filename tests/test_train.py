@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from carryjax import config, env, runspec, train
+from carryjax import config, env, records, runspec, train
 
 SMALL = [
     "dqn.capacity=2000",
@@ -173,7 +173,7 @@ def test_init__state_shapes():
     spec = runspec.make_spec(STEPPED)
     state = jax.eval_shape(trainer.init, jax.random.PRNGKey(0), spec)
     n_envs = STEPPED.n_envs
-    chex.assert_shape(state.metrics, (40, len(train.METRICS)))
+    chex.assert_shape(state.metrics, (40, len(records.METRICS)))
     chex.assert_shape(state.env_state.cells, (n_envs, 2, 2))
     chex.assert_shape(state.episodes_in_flight.ret, (n_envs,))
     assert state.buffer.data.cells.shape == (STEPPED.dqn.capacity, 2, 2)
@@ -217,7 +217,7 @@ def test_train__factorised_learner_runs_a_whole_stage_and_learns(learner):
     spec = runspec.make_spec(cfg)
     first = trainer.init(jax.random.PRNGKey(0), spec)
     state = jax.jit(trainer.train)(jax.random.PRNGKey(0), spec)
-    metrics = train.metrics_dict(np.asarray(state.metrics))
+    metrics = records.metrics_dict(np.asarray(state.metrics))
     assert int(state.episodes) == 20 and int(state.total_updates) > 0
     assert np.isfinite(metrics["mean_max_q"]).all() and int(state.failed_episode) == -1
     assert not trees_equal(first.params, state.params)
@@ -262,9 +262,9 @@ def test_drop__ends_the_episode_and_is_terminal_in_the_buffer(fragile_state):
 def test_drop__recorded_beside_the_returns(fragile_state):
     state, _ = fragile_state
     n = int(state.episodes)
-    metrics = train.metrics_dict(np.asarray(state.metrics)[None])
-    counts = train.constraints_dict(np.asarray(state.constraints)[None])
-    assert n > 0 and set(counts) == set(train.CONSTRAINTS)
+    metrics = records.metrics_dict(np.asarray(state.metrics)[None])
+    counts = records.constraints_dict(np.asarray(state.constraints)[None])
+    assert n > 0 and set(counts) == set(records.CONSTRAINTS)
     drops, success = counts["drops"][0, :n], metrics["success"][0, :n]
     assert drops.sum() > 0 and not (drops.astype(bool) & success.astype(bool)).any()
     truncated = metrics["length"][0, :n] == 200
@@ -288,7 +288,7 @@ FOUR = small("auto", "auto.stages=3", "auto.episodes=3", "hard.episodes=4", "har
 @pytest.mark.slow
 def test_train__a_four_stage_run_goes_through_every_stage_in_order_with_its_budget():
     state = run_whole(FOUR)
-    metrics = train.metrics_dict(np.asarray(state.metrics))
+    metrics = records.metrics_dict(np.asarray(state.metrics))
     np.testing.assert_array_equal(metrics["stage"][:13], [0] * 3 + [1] * 3 + [2] * 3 + [3] * 4)
     assert int(state.stage) == 4 and not bool(state.active) and int(state.episodes) == 13
     # each stage's env steps end at its last episode's end (budgets in episodes)
@@ -315,7 +315,7 @@ def test_train__a_stage_with_a_step_budget_ends_at_exactly_that_many_env_steps(n
     cfg = config.apply_overrides(STEPS, [f"n_envs={n_envs}"])
     assert runspec.static_of(cfg).step_budgets
     state = run_whole(cfg, seed=2)
-    metrics = train.metrics_dict(np.asarray(state.metrics))
+    metrics = records.metrics_dict(np.asarray(state.metrics))
     stage_steps = np.asarray(state.stage_steps)
     assert stage_steps[0] == 150
     first = metrics["stage"] == 0
