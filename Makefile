@@ -27,9 +27,12 @@ $(EXTRAS_STAMP): $(STAMP) requirements-extras.lock
 	touch $(EXTRAS_STAMP)
 
 # The fast tier: every test but the slow end-to-end ones (marked `slow`). Without the
-# extras installed, the adapter tests skip.
+# extras installed, the adapter tests skip. A cold run is mostly compiling small programs,
+# which one process does on little more than one core, so the test files are spread over
+# TEST_WORKERS processes (pytest-xdist), a file's tests in one, its fixtures built once.
+TEST_WORKERS ?= 2
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -m "not slow"
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile -m "not slow"
 
 # The whole suite, the slow end-to-end tests and the adapter tests (extras) included.
 test-all: $(EXTRAS_STAMP)
