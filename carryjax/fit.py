@@ -215,6 +215,7 @@ def fit(
     on_chunk: Callable[[int], None] | None = None,
     checkpoint_every: float = 0.0,
     tile: int | None = TILE,
+    n_stages: int | None = None,
 ) -> FitResult:
     """Train ``len(configs)`` runs in lockstep, one compiled program, sharded over devices.
 
@@ -251,7 +252,7 @@ def fit(
     width, n_tiles = _tiling(len(configs), n_dev, tile)
     sizes = (width,) if tile is None else _tile_sizes(width)
     slots = _Slots(NamedSharding(mesh, P("runs")), len(configs), n_dev, width, n_tiles, sizes)
-    specs_host, keys_host = _run_inputs(configs, seeds, slots.n_slots)
+    specs_host, keys_host = _run_inputs(configs, seeds, slots.n_slots, n_stages)
     evaluator = evaluate.make_evaluate(configs[0], trainer.network)
     programs = _programs(trainer, evaluator, mesh)
 
@@ -299,12 +300,15 @@ def _check(configs: Sequence[config.TrainConfig], seeds: Sequence[int], tile: in
 
 
 def _run_inputs(
-    configs: Sequence[config.TrainConfig], seeds: Sequence[int], n_slots: int
+    configs: Sequence[config.TrainConfig],
+    seeds: Sequence[int],
+    n_slots: int,
+    n_stages: int | None = None,
 ) -> tuple[runspec.RunSpec, np.ndarray]:
     """The specs and keys of every slot, on the host in run order, each run padded to the
     most stages of any (``runspec.n_stages``). Slots beyond the runs hold idle pads: the
     last run with a budget of zero episodes."""
-    n_runs, n_stages = len(configs), runspec.n_stages(configs)
+    n_runs, n_stages = len(configs), n_stages or runspec.n_stages(configs)
     specs = {cfg: runspec.make_spec(cfg, n_stages) for cfg in dict.fromkeys(configs)}
     run_specs = [specs[cfg] for cfg in configs]
     idle = run_specs[-1].replace(episodes=jnp.zeros_like(run_specs[-1].episodes))
