@@ -7,12 +7,14 @@ overrides plus its own, applied to ``TrainConfig()`` (keys as in ``--set``). Arm
 come out identical (e.g. "hard, random sampling" is both the sampling ablation's
 baseline and the curriculum ablation's "normal") run once. Arms whose programs have the
 same static shape (``runspec.Static``) form a group and run as one program vmapped over
-arms x seeds, sharded over every JAX device; with ``--distributed`` over every process
-of a ``jax.distributed`` cluster too. The groups run at once, each in a thread of its
-own: each compiles while the others run, and while one group's last slow runs keep a
-device busy, the others' chunks use the device it leaves idle. The schedule changes the
-wall time only; every run's numbers are the same bits as in a sweep run group by group
-(``--sequential``).
+arms x seeds. On a CPU host every group's runs are dealt to worker processes, one per
+core, each with one device and one XLA thread (``carryjax.workers``, ``--workers``);
+with ``--workers 0`` (and on other backends) the groups run in this process at once, a
+thread each, sharded over every JAX device, and with ``--distributed`` over every
+process of a ``jax.distributed`` cluster, one group after another. Either way each
+group compiles while the others run and fills the cores another's last slow runs leave.
+The schedule changes the wall time only; every run's numbers are the same bits as in a
+sweep run group by group (``--sequential``).
 
 Results, under ``runs/<sweep>/``:
   sweep.json             the grid: ablations, arm directories, groups, wall times
@@ -44,7 +46,7 @@ import jax
 import numpy as np
 from tqdm.auto import tqdm
 
-from carryjax import cache, checkpoint, config, curriculum, fit, io, results, runspec
+from carryjax import cache, checkpoint, config, curriculum, fit, io, results, runspec, workers
 
 SWEEP_KEYS = ("name", "seeds", "first_seed", "base", "ablation")
 ABLATION_KEYS = ("name", "claim", "arms")
@@ -203,6 +205,7 @@ def run_sweep(
     checkpoint_every: float = 30.0,
     concurrent: bool = True,
     full_rate: float | None = None,
+    workers: int = 0,
 ) -> dict[str, Any]:
     """Run every group not already done, write results, return the sweep's summary.
 
@@ -213,10 +216,16 @@ def run_sweep(
       full_rate: environment steps per second of this code with every lane busy on
         these devices (``full_rate_of`` a ``make bench`` report); with it the summary
         holds the sweep's utilisation.
+      workers: if above 0, the runs are fitted in this many worker processes of one CPU
+        device each (``carryjax.workers``; ``devices`` and ``concurrent`` then play no
+        part), with the same bits; 0 fits them in this process.
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    device_names = [str(d) for d in (devices or jax.devices())]
+    if workers > 0:  # each worker's device is its process's only CPU device
+        device_names = [f"{jax.devices('cpu')[0]} of worker {w}" for w in range(workers)]
+    else:
+        device_names = [str(d) for d in (devices or jax.devices())]
     arm_groups = groups(sweep)
     if jax.process_index() == 0:
         io.remove_stale_temps(out)  # left by a writer killed mid-write; never read
@@ -243,22 +252,18 @@ def run_sweep(
         )  # fmt: skip
         return entry
 
-    workers = len(arm_groups) if concurrent and jax.process_count() == 1 else 1
-    pool = concurrent_futures.ThreadPoolExecutor(workers, thread_name_prefix="group")
-    futures = [pool.submit(run, g, arms) for g, arms in enumerate(arm_groups)]
-    try:
-        concurrent_futures.wait(futures, return_when=concurrent_futures.FIRST_EXCEPTION)
-    finally:  # a failed group or Ctrl-C: the others stop after their next checkpoint
-        if not all(f.done() and f.exception() is None for f in futures):
-            stop.set()
-        concurrent_futures.wait(futures)
-        pool.shutdown()
-        bar.close()
-    errors = [f.exception() for f in futures if f.exception() is not None]
-    failures = [e for e in errors if not isinstance(e, _Stopped)]
-    if errors:
-        raise (failures or errors)[0]
-    summary_groups = [f.result() for f in futures]
+    if workers > 0:
+        if jax.process_count() > 1:
+            raise ValueError("workers: worker processes need a single-process sweep")
+        try:
+            summary_groups = _run_in_workers(
+                sweep, out, arm_groups, device_names, bar=bar, on_chunk=on_chunk,
+                checkpoint_every=checkpoint_every,
+            )  # fmt: skip
+        finally:
+            bar.close()
+    else:
+        summary_groups = _run_in_threads(arm_groups, run, concurrent, stop, bar)
     wall = time.perf_counter() - t_sweep
     summary = {
         "name": sweep.name,
@@ -276,6 +281,28 @@ def run_sweep(
     if jax.process_index() == 0:
         io.atomic_write_json(out / "sweep.json", summary)
     return summary
+
+
+def _run_in_threads(
+    arm_groups: list[list[Arm]], run: Any, concurrent: bool, stop: threading.Event, bar: Any
+) -> list[dict[str, Any]]:
+    """``run(g, arms)`` for every group, at once (a thread each) or one after another."""
+    n_threads = len(arm_groups) if concurrent and jax.process_count() == 1 else 1
+    pool = concurrent_futures.ThreadPoolExecutor(n_threads, thread_name_prefix="group")
+    futures = [pool.submit(run, g, arms) for g, arms in enumerate(arm_groups)]
+    try:
+        concurrent_futures.wait(futures, return_when=concurrent_futures.FIRST_EXCEPTION)
+    finally:  # a failed group or Ctrl-C: the others stop after their next checkpoint
+        if not all(f.done() and f.exception() is None for f in futures):
+            stop.set()
+        concurrent_futures.wait(futures)
+        pool.shutdown()
+        bar.close()
+    errors = [f.exception() for f in futures if f.exception() is not None]
+    failures = [e for e in errors if not isinstance(e, _Stopped)]
+    if errors:
+        raise (failures or errors)[0]
+    return [f.result() for f in futures]
 
 
 def utilisation(
@@ -339,28 +366,103 @@ def _run_group(
 ) -> dict[str, Any]:
     """Fit one group's runs (arms x seeds) unless its results are all there, write each
     arm's files, and return the group's entry of sweep.json."""
-    seeds = sweep.seeds
     checkpoint_file = out / ".checkpoints" / f"group-{g}.npz"
-    is_writer = jax.process_index() == 0
-    if all(_arm_done(out, a, seeds) for a in arms):
-        if is_writer:  # killed after its results were written, before this unlink
-            checkpoint_file.unlink(missing_ok=True)
-        names = ", ".join(a.key.rsplit("-", 1)[0] for a in arms)
-        print(f"{label} already done: {names}", file=sys.stderr)
-        return io.load_json(out / arms[0].key / "run.json")["group"]
-    configs = [a.config for a in arms for _ in seeds]
-    run_seeds = [s for _ in arms for s in seeds]
+    done = _done_entry(sweep, out, arms, label, _checkpoints_of(out, g))
+    if done is not None:
+        return done
+    configs, run_seeds = _group_runs(sweep, arms)
     if checkpoint_file.exists():
         io.load_npz(checkpoint_file)  # a damaged checkpoint is named before a compile
     t0 = time.perf_counter()
     result = fit.fit(configs, run_seeds, checkpoint=checkpoint_file, **fit_options)
+    wall = time.perf_counter() - t0
+    return _record_group(sweep, out, g, arms, result, wall, device_names, _checkpoints_of(out, g))
+
+
+def _run_in_workers(
+    sweep: Sweep,
+    out: Path,
+    arm_groups: list[list[Arm]],
+    device_names: list[str],
+    *,
+    bar: Any,
+    on_chunk: Any,
+    checkpoint_every: float,
+) -> list[dict[str, Any]]:
+    """Every group not already done, over one worker process per name in
+    ``device_names`` (``carryjax.workers``); the groups' entries of sweep.json, in order."""
+    ckpt_dir = out / ".checkpoints"
+    entries: dict[int, dict[str, Any]] = {}
+    jobs = []
+    for g, arms in enumerate(arm_groups):
+        label = f"group {g + 1}/{len(arm_groups)}"
+        done = _done_entry(sweep, out, arms, label, _checkpoints_of(out, g))
+        if done is not None:
+            entries[g] = {"arms": [a.key for a in arms], **done}
+            continue
+        configs, run_seeds = _group_runs(sweep, arms)
+        jobs.append(workers.GroupJob(g, tuple(configs), tuple(run_seeds), len(sweep.seeds),
+                                     ckpt_dir, checkpoint_every))  # fmt: skip
+    t0 = time.perf_counter()
+    fitted = workers.fit_groups(
+        jobs, len(device_names), bar=bar, unit=bar.unit, on_chunk=on_chunk,
+        cache_dir=jax.config.jax_compilation_cache_dir,
+    )  # fmt: skip
+    wall = time.perf_counter() - t0
+    for job in jobs:
+        arms, ckpts = arm_groups[job.index], _checkpoints_of(out, job.index)
+        entries[job.index] = {"arms": [a.key for a in arms]}
+        entries[job.index].update(
+            _record_group(sweep, out, job.index, arms, fitted[job.index], wall, device_names, ckpts)
+        )
+    return [entries[g] for g in range(len(arm_groups))]
+
+
+def _checkpoints_of(out: Path, g: int) -> list[Path]:
+    """Group ``g``'s checkpoints in either mode: the whole group's and its parts'."""
+    ckpt_dir = out / ".checkpoints"
+    return [ckpt_dir / f"group-{g}.npz", *ckpt_dir.glob(f"group-{g}-part-*.npz")]
+
+
+def _group_runs(sweep: Sweep, arms: list[Arm]) -> tuple[list[config.TrainConfig], list[int]]:
+    """A group's runs, arm by arm, each arm's seeds in order: configs and seeds."""
+    return [a.config for a in arms for _ in sweep.seeds], [s for _ in arms for s in sweep.seeds]
+
+
+def _done_entry(
+    sweep: Sweep, out: Path, arms: list[Arm], label: str, checkpoints: list[Path]
+) -> dict[str, Any] | None:
+    """The group's entry of sweep.json if every arm's results are there, else None."""
+    if not all(_arm_done(out, a, sweep.seeds) for a in arms):
+        return None
+    if jax.process_index() == 0:  # killed after its results were written, before the unlink
+        for path in checkpoints:
+            path.unlink(missing_ok=True)
+    names = ", ".join(a.key.rsplit("-", 1)[0] for a in arms)
+    print(f"{label} already done: {names}", file=sys.stderr)
+    return io.load_json(out / arms[0].key / "run.json")["group"]
+
+
+def _record_group(
+    sweep: Sweep,
+    out: Path,
+    g: int,
+    arms: list[Arm],
+    result: fit.FitResult,
+    wall: float,
+    device_names: list[str],
+    checkpoints: list[Path],
+) -> dict[str, Any]:
+    """Write each arm's files from the group's result, delete its checkpoints, report
+    failed runs; the group's entry of sweep.json."""
+    seeds = sweep.seeds
     group_meta = {
         "index": g,
         "compile_seconds": result.compile_seconds,
         "run_seconds": result.run_seconds,
-        "wall_seconds": time.perf_counter() - t0,
+        "wall_seconds": wall,
         "chunks": result.chunks,
-        "runs": len(configs),
+        "runs": len(arms) * len(seeds),
         "lockstep_steps": int(np.max(result.env_steps)) // arms[0].config.n_envs,
         # Run-steps computed (idle lanes of busy tiles included): with run_seconds,
         # the cost of one run-step of this program (Fig. 9's wall time).
@@ -368,11 +470,12 @@ def _run_group(
         "env_steps": int(np.sum(result.env_steps, dtype=np.int64)),
         "moves": result.moves,
     }
-    if is_writer:
+    if jax.process_index() == 0:
         for i, arm in enumerate(arms):
             rows = slice(i * len(seeds), (i + 1) * len(seeds))
             _write_arm(out, arm, seeds, result, rows, group_meta, device_names)
-        checkpoint_file.unlink(missing_ok=True)
+        for path in checkpoints:
+            path.unlink(missing_ok=True)
     _report_failures(arms, seeds, result)
     return group_meta
 
@@ -426,6 +529,14 @@ def main(argv: list[str] | None = None) -> int:
         "--sequential", action="store_true", help="run the groups one after another"
     )
     parser.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        metavar="N",
+        help="worker processes of one CPU device each (default: one per CPU core on a CPU "
+        "host; 0: every run in this process over its devices)",
+    )
+    parser.add_argument(
         "--bench",
         type=Path,
         default=Path("figures/bench.json"),
@@ -439,6 +550,8 @@ def main(argv: list[str] | None = None) -> int:
         help="checkpoint after the first chunk, then at most this often (0: every chunk)",
     )
     args = parser.parse_args(argv)
+    if args.workers is not None and args.workers < 0:
+        parser.error(f"--workers must be 0 or more, not {args.workers}")
     cache.enable()  # a repeated sweep loads its programs instead of compiling them
     try:
         sweep = load_sweep(args.sweep)
@@ -447,6 +560,10 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if args.distributed:
         jax.distributed.initialize()
+    n_workers = args.workers
+    if n_workers is None:  # worker processes pay off on a CPU host alone
+        on_cpu = jax.default_backend() == "cpu" and jax.process_count() == 1
+        n_workers = workers.default_workers() if on_cpu and not args.sequential else 0
     out = args.out or Path("runs") / sweep.name
     n_groups = len(groups(sweep))
     print(
@@ -457,7 +574,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         summary = run_sweep(
             sweep, out, progress=not args.no_progress, checkpoint_every=args.checkpoint_every,
-            concurrent=not args.sequential, full_rate=full_rate_of(args.bench, jax.device_count()),
+            concurrent=not args.sequential, workers=n_workers,
+            full_rate=full_rate_of(args.bench, n_workers or jax.device_count()),
         )  # fmt: skip
     except io.CorruptFileError as err:
         print(f"error: {err}; delete it to recompute it from the start", file=sys.stderr)

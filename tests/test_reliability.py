@@ -134,7 +134,7 @@ def cli_env(cache: Path) -> dict[str, str]:
 def sweep_command(toml: Path, out: Path) -> list[str]:
     return [
         sys.executable, "-m", "carryjax.sweep", str(toml), "--out", str(out),
-        "--no-progress", "--checkpoint-every", "0",
+        "--no-progress", "--checkpoint-every", "0", "--workers", "0",
     ]  # fmt: skip
 
 
@@ -489,7 +489,9 @@ def test_sweep__truncated_checkpoint_exits_2_with_one_line_naming_it(killed, tmp
     checkpoint.parent.mkdir(parents=True)
     half = killed.checkpoint[: len(killed.checkpoint) // 2]
     checkpoint.write_bytes(half)
-    code = sweep.main([str(toml), "--out", str(tmp_path / "out"), "--no-progress"])
+    code = sweep.main(
+        [str(toml), "--out", str(tmp_path / "out"), "--no-progress", "--workers", "0"]
+    )
     message = capsys.readouterr().err.strip().splitlines()[-1]
     assert code == 2
     assert message.startswith(f"error: {checkpoint}: truncated or corrupt"), message
@@ -506,7 +508,9 @@ def test_sweep__checkpoint_of_another_config_exits_2_instead_of_resuming(killed,
     checkpoint = tmp_path / "out" / ".checkpoints" / "group-0.npz"
     checkpoint.parent.mkdir(parents=True)
     checkpoint.write_bytes(killed.checkpoint)
-    code = sweep.main([str(toml), "--out", str(tmp_path / "out"), "--no-progress"])
+    code = sweep.main(
+        [str(toml), "--out", str(tmp_path / "out"), "--no-progress", "--workers", "0"]
+    )
     message = capsys.readouterr().err.strip().splitlines()[-1]
     assert code == 2
     assert message.startswith(f"error: {checkpoint}: "), message

@@ -1,0 +1,329 @@
+"""A sweep's runs over worker processes of one CPU device and one XLA thread each.
+
+    results = workers.fit_groups(jobs, n_workers=2, bar=bar)  # in the sweep's process
+    python -m carryjax.workers JOB_FILE                        # what each worker runs
+
+Why processes: XLA:CPU gives a process at least one pool thread per device, and a
+program whose device cannot fill them keeps them all busy anyway (one run stepped alone
+on one of two devices held 1.9 cores for one core's work). A sweep's groups end in tails
+of a few slow runs, so in one process those tails take the cores from the groups still
+running. A worker started here has one CPU device and ``PJRT_NPROC=1``: one pool thread,
+on which its programs take turns.
+
+Each group's runs are dealt to the workers in turn (run ``i`` to part ``i mod p``, ``p``
+the fewer of the workers and the group's seeds, so every part holds some of each arm);
+a worker fits its part of every group, a thread each, with the group's stage count and
+episode length, and ``merge`` puts the parts back in run order. A run's numbers do not
+depend on its neighbours, tile or device (``carryjax.fit``), so they are the bits of the
+one-process sweep. Each part checkpoints on its own (``group-<g>-part-<k>-of-<p>.npz``);
+a killed sweep resumes from them when rerun with the same number of workers.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import pickle
+import subprocess
+import sys
+import tempfile
+import threading
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+
+from carryjax import cache, fit, io, runspec
+
+
+@dataclasses.dataclass(frozen=True)
+class GroupJob:
+    """One group's fit, as the sweep would call ``fit.fit`` on it in its own process."""
+
+    index: int
+    configs: tuple  # config.TrainConfig per run
+    seeds: tuple[int, ...]  # per run
+    n_arm_seeds: int  # seeds per arm: the most parts the group is split into
+    checkpoint_dir: Path | None
+    checkpoint_every: float
+
+
+@dataclasses.dataclass(frozen=True)
+class _Part:
+    """What a worker fits of one group: runs ``k::p`` of it."""
+
+    group: int
+    k: int
+    p: int
+    configs: tuple
+    seeds: tuple[int, ...]
+    n_stages: int
+    max_episodes: int
+    checkpoint: Path | None
+    checkpoint_every: float
+
+
+@dataclasses.dataclass(frozen=True)
+class _WorkerJob:
+    parts: tuple[_Part, ...]
+    unit: str  # what the progress bar counts ("step" or "ep")
+    cache_dir: str | None  # JAX's persistent compilation cache, as the parent's
+    result: Path  # where the worker pickles {group: FitResult} or {"error": exception}
+
+
+def default_workers() -> int:
+    """One worker per CPU core this process may run on."""
+    return len(os.sched_getaffinity(0))
+
+
+def checkpoint_path(directory: Path, group: int, k: int, p: int) -> Path:
+    return directory / f"group-{group}-part-{k}-of-{p}.npz"
+
+
+def split(jobs: Sequence[GroupJob], n_workers: int) -> list[list[_Part]]:
+    """Each worker's parts: every group's runs dealt to ``p = min(n_workers, seeds)``
+    parts, part ``k`` of group ``g`` to worker ``(g + k) mod n_workers``."""
+    per_worker: list[list[_Part]] = [[] for _ in range(n_workers)]
+    for job in jobs:
+        p = max(1, min(n_workers, job.n_arm_seeds, len(job.configs)))
+        n_stages = runspec.n_stages(job.configs)
+        max_episodes = max(c.total_episodes for c in job.configs)
+        for k in range(p):
+            ckpt = job.checkpoint_dir and checkpoint_path(job.checkpoint_dir, job.index, k, p)
+            part = _Part(
+                job.index, k, p, tuple(job.configs[k::p]), tuple(job.seeds[k::p]),
+                n_stages, max_episodes, ckpt, job.checkpoint_every,
+            )  # fmt: skip
+            per_worker[(job.index + k) % n_workers].append(part)
+    return [parts for parts in per_worker if parts]
+
+
+def merge(parts: Sequence[Any]) -> Any:
+    """One ``fit.FitResult`` from the results of runs ``k::p`` (``parts[k]``), in run
+    order. A part that ended in fewer chunks repeats its last evaluation, as its finished
+    runs would in the longer fit; wall times are each part's own (compile and run: the
+    slowest part's), lane-steps and moves their sum."""
+    p = len(parts)
+    if p == 1:
+        return parts[0]
+
+    def runs(*xs):
+        out = np.empty((sum(len(x) for x in xs), *xs[0].shape[1:]), xs[0].dtype)
+        for k, x in enumerate(xs):
+            out[k::p] = x
+        return out
+
+    n_chunks = max(r.chunks for r in parts)
+
+    def padded(x):  # [run, chunk, ...] with ``n_chunks`` chunks
+        pad = [(0, 0), (0, n_chunks - x.shape[1])] + [(0, 0)] * (x.ndim - 2)
+        return np.pad(x, pad, mode="edge")
+
+    def field(name):
+        return jax.tree.map(runs, *[getattr(r, name) for r in parts])
+
+    widths = [r.tile_widths + [0] * (n_chunks - len(r.tile_widths)) for r in parts]
+    return fit.FitResult(
+        metrics=field("metrics"),
+        evals={k: runs(*[padded(r.evals[k]) for r in parts]) for k in parts[0].evals},
+        final=field("final"),
+        all_starts_success=field("all_starts_success"),
+        failed_episode=field("failed_episode"),
+        finished_at=field("finished_at"),
+        env_steps=field("env_steps"),
+        updates=field("updates"),
+        compile_seconds=max(r.compile_seconds for r in parts),
+        run_seconds=max(r.run_seconds for r in parts),
+        chunks=n_chunks,
+        moves=sum(r.moves for r in parts),
+        lane_steps=sum(r.lane_steps for r in parts),
+        tile_widths=[max(w) for w in zip(*widths, strict=True)],
+        params=field("params"),
+        constraints=field("constraints"),
+        stage_env_steps=None if parts[0].stage_env_steps is None else field("stage_env_steps"),
+    )
+
+
+def worker_env(base: dict[str, str] | None = None) -> dict[str, str]:
+    """The environment of a worker: the caller's, with one CPU device and one XLA thread."""
+    env = dict(os.environ if base is None else base)
+    flags = [f for f in env.get("XLA_FLAGS", "").split() if "device_count" not in f]
+    env["XLA_FLAGS"] = " ".join(flags + ["--xla_force_host_platform_device_count=1"])
+    env["PJRT_NPROC"] = "1"
+    env["JAX_PLATFORMS"] = "cpu"
+    return env
+
+
+def fit_groups(
+    jobs: Sequence[GroupJob],
+    n_workers: int,
+    *,
+    bar: Any,
+    unit: str,
+    on_chunk: Callable[[int], None] | None = None,
+    cache_dir: str | None = None,
+) -> dict[int, Any]:
+    """Fit every job's runs over ``n_workers`` worker processes; ``{group: FitResult}``.
+
+    Args:
+      bar: advanced by the workers' progress (anything with ``update(n)``).
+      unit: what ``bar`` counts ("step" or "ep", ``fit.progress_total``).
+      on_chunk: called with a part's chunk number after each of its chunks; if it raises,
+        every worker is stopped (their checkpoints stay) and the exception is raised here.
+
+    Raises:
+      The first exception a worker's fit raised (the others are stopped), or
+      RuntimeError naming a worker that died without a result.
+    """
+    per_worker = split(jobs, n_workers)
+    with tempfile.TemporaryDirectory(prefix="carryjax-workers-") as tmp:
+        procs, readers, failures = [], [], []
+        lock = threading.Lock()
+
+        def read(proc: subprocess.Popen) -> None:
+            for line in proc.stdout:
+                kind, _, value = line.strip().partition(" ")
+                try:
+                    if kind == "progress":
+                        with lock:
+                            bar.update(int(value))
+                    elif kind == "chunk" and on_chunk is not None:
+                        on_chunk(int(value))
+                except BaseException as err:  # noqa: BLE001 (re-raised by fit_groups)
+                    failures.append(err)
+                    _stop(procs)
+                    return
+            if proc.wait() != 0:  # a failed worker: the others stop too (checkpoints stay)
+                _stop(procs)
+
+        try:
+            for w, parts in enumerate(per_worker):
+                job = _WorkerJob(tuple(parts), unit, cache_dir, Path(tmp) / f"result-{w}.pkl")
+                job_file = Path(tmp) / f"job-{w}.pkl"
+                job_file.write_bytes(pickle.dumps(job))
+                proc = subprocess.Popen(
+                    [sys.executable, "-m", "carryjax.workers", str(job_file)],
+                    stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=worker_env(),
+                )  # fmt: skip
+                procs.append((proc, job.result))
+                readers.append(threading.Thread(target=read, args=(proc,), daemon=True))
+                readers[-1].start()
+            for t in readers:
+                t.join()
+            for proc, _ in procs:
+                proc.wait()
+        except BaseException:  # Ctrl-C: stop the workers, keep their checkpoints
+            _stop(procs)
+            raise
+        if failures:
+            raise failures[0]
+        results: dict[int, list[Any]] = {}
+        for w, (proc, path) in enumerate(procs):
+            if not path.is_file():
+                raise RuntimeError(
+                    f"sweep worker {w} exited with code {proc.returncode} and no result; "
+                    "its checkpoints are kept: rerun the sweep to resume"
+                )
+            out = pickle.loads(path.read_bytes())
+            if "error" in out:
+                _stop(procs)
+                raise out["error"]
+            for part, result in out["parts"]:
+                results.setdefault(part.group, [None] * part.p)[part.k] = result
+    return {g: merge(parts) for g, parts in results.items()}
+
+
+def _stop(procs: list) -> None:
+    for proc, _ in procs:
+        if proc.poll() is None:
+            proc.terminate()
+        if proc.stdin is not None:
+            proc.stdin.close()
+
+
+# -------------------------------------------------------------------- the worker side
+
+
+class _PipeBar:
+    """The progress bar of a worker's fits: counts written to stdout for the parent."""
+
+    def __init__(self, unit: str) -> None:
+        self.unit, self._lock = unit, threading.Lock()
+
+    def update(self, n: int) -> None:
+        if n:
+            self.emit(f"progress {n}")
+
+    def emit(self, line: str) -> None:
+        with self._lock:
+            sys.stdout.write(line + "\n")
+            sys.stdout.flush()
+
+
+class _Stopped(Exception):
+    """A part stopped because another part of this worker failed."""
+
+
+def _run(job: _WorkerJob) -> list[tuple[_Part, Any]]:
+    if job.cache_dir:
+        cache.enable(job.cache_dir)
+    bar = _PipeBar(job.unit)
+    stop = threading.Event()
+    done: dict[int, Any] = {}
+    errors: list[BaseException] = []
+
+    def run(i: int, part: _Part) -> None:
+        def chunk_done(n: int) -> None:
+            bar.emit(f"chunk {n}")
+            if stop.is_set():
+                raise _Stopped
+
+        try:
+            done[i] = fit.fit(
+                part.configs, part.seeds, checkpoint=part.checkpoint, progress=bar,
+                max_episodes=part.max_episodes, on_chunk=chunk_done,
+                checkpoint_every=part.checkpoint_every, n_stages=part.n_stages,
+            )  # fmt: skip
+        except BaseException as err:  # noqa: BLE001 (sent to the parent)
+            errors.append(err)
+            stop.set()
+
+    threads = [threading.Thread(target=run, args=(i, p)) for i, p in enumerate(job.parts)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    failures = [e for e in errors if not isinstance(e, _Stopped)]
+    if errors:
+        raise (failures or errors)[0]
+    return [(part, done[i]) for i, part in enumerate(job.parts)]
+
+
+def _exit_with_parent() -> None:
+    """End this worker when the sweep's process ends, however it ends: its end closes
+    the pipe on stdin (the parts' last checkpoints stay for a resume)."""
+    sys.stdin.read()
+    os._exit(3)
+
+
+def main(argv: list[str]) -> int:
+    threading.Thread(target=_exit_with_parent, daemon=True).start()
+    job: _WorkerJob = pickle.loads(Path(argv[0]).read_bytes())
+    try:
+        out = {"parts": _run(job)}
+        code = 0
+    except Exception as err:  # noqa: BLE001 (raised again in the parent)
+        out, code = {"error": err}, 1
+    try:
+        data = pickle.dumps(out)
+    except Exception:  # noqa: BLE001 (an exception that does not pickle: its message)
+        err = out["error"]
+        data = pickle.dumps({"error": RuntimeError(f"{type(err).__name__}: {err}")})
+    io.atomic_write_bytes(job.result, data)
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

@@ -1,0 +1,186 @@
+"""Tests for ``carryjax.workers`` (issue 19): a sweep over worker processes gives every run
+the bits of the one-process sweep, whatever the parts; parts merge back in run order;
+an interrupted sweep resumes from the parts' checkpoints; a damaged one is named.
+
+Budget: ``GRID`` of tests/test_sweep.py with two seeds (two tiny programs) in two
+workers. Each worker starts its own Python and JAX (a few seconds) and loads its
+one-device programs from the session's compilation cache after their first compile.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+from test_sweep import GRID, TIMINGS
+
+from carryjax import config, fit, io, records, runspec, sweep, workers
+
+GRID2 = GRID.replace("seeds = 1", "seeds = 2")  # two seeds: every group split in two parts
+
+
+class _Interrupted(Exception):
+    pass
+
+
+def assert_sweeps_equal(a: Path, b: Path) -> None:
+    for key in sweep.parse_sweep(GRID2).arms:
+        for name in ("results.npz", "params.npz"):
+            x, y = io.load_npz(a / key / name), io.load_npz(b / key / name)
+            assert x.keys() == y.keys()
+            for array in sorted(set(x) - set(TIMINGS)):
+                np.testing.assert_array_equal(x[array], y[array], err_msg=f"{key}/{name}:{array}")
+
+
+@pytest.fixture(scope="module")
+def in_process(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("in_process") / "out"
+    sweep.run_sweep(sweep.parse_sweep(GRID2), out, progress=False)
+    return out
+
+
+@pytest.fixture(scope="module")
+def in_workers(tmp_path_factory) -> tuple[Path, dict, list[int]]:
+    out = tmp_path_factory.mktemp("in_workers") / "out"
+    chunks: list[int] = []
+    summary = sweep.run_sweep(
+        sweep.parse_sweep(GRID2), out, progress=False, workers=2, on_chunk=chunks.append
+    )
+    assert chunks, "the workers reported their chunks"
+    return out, summary, chunks
+
+
+# ------------------------------------------------------------------------- splitting
+
+
+def _job(n_runs: int, n_arm_seeds: int, index: int = 0) -> workers.GroupJob:
+    cfg = config.TrainConfig()
+    return workers.GroupJob(index, (cfg,) * n_runs, tuple(range(n_runs)), n_arm_seeds, None, 0.0)
+
+
+def test_split__every_run_in_one_part_runs_k_mod_p_and_groups_spread_over_workers():
+    parts = workers.split([_job(6, 3), _job(6, 3, index=1), _job(2, 1, index=2)], n_workers=2)
+    assert len(parts) == 2
+    by_group: dict[int, list] = {}
+    for worker in parts:
+        for part in worker:
+            by_group.setdefault(part.group, []).append(part)
+    assert sorted((p.k, p.p, p.seeds) for p in by_group[0]) == [
+        (0, 2, (0, 2, 4)),
+        (1, 2, (1, 3, 5)),
+    ]
+    assert [(p.k, p.p) for p in by_group[2]] == [(0, 1)], "one seed an arm: one part"
+    cfg = config.TrainConfig()
+    # Every part's arrays line up with its group's: the group's stages and episodes.
+    assert {(p.n_stages, p.max_episodes) for w in parts for p in w} == {
+        (runspec.n_stages([cfg]), cfg.total_episodes)
+    }
+    # Part k of group g goes to worker (g + k) mod 2: group 1's part 0 is on worker 1.
+    assert [p.group for p in parts[1] if p.k == 0] == [1]
+
+
+def test_worker_env__one_device_one_thread_and_the_other_flags_kept():
+    env = workers.worker_env(
+        {"XLA_FLAGS": "--xla_force_host_platform_device_count=2 --xla_cpu_enable_fast_math=false"}
+    )
+    assert env["XLA_FLAGS"].split() == [
+        "--xla_cpu_enable_fast_math=false",
+        "--xla_force_host_platform_device_count=1",
+    ]
+    assert env["PJRT_NPROC"] == "1" and env["JAX_PLATFORMS"] == "cpu"
+
+
+# --------------------------------------------------------------------------- merging
+
+SMALL = ["dqn.capacity=2000", "dqn.learning_starts=50", "chunk_steps=500", "easy.max_steps=200"]
+EASY = config.apply_overrides(config.TrainConfig(schedule="easy"), [*SMALL, "easy.episodes=8"])
+LONG = config.apply_overrides(config.TrainConfig(schedule="easy"), [*SMALL, "easy.episodes=20"])
+
+
+@pytest.mark.slow
+def test_merge__a_fits_parts_merge_to_the_whole_fit_bit_for_bit():
+    configs, seeds = [EASY, LONG, EASY, LONG], [0, 0, 1, 1]
+    whole = fit.fit(configs, seeds, progress=False, devices=jax.devices()[:1])
+    n_stages, m = runspec.n_stages(configs), max(c.total_episodes for c in configs)
+    parts = [
+        fit.fit(configs[k::2], seeds[k::2], progress=False, devices=jax.devices()[:1],
+                max_episodes=m, n_stages=n_stages)
+        for k in range(2)
+    ]  # fmt: skip
+    assert parts[0].chunks < parts[1].chunks == whole.chunks, "the short runs' part ends first"
+    merged = workers.merge(parts)
+    assert merged.chunks == whole.chunks
+    for name in records.METRICS:
+        np.testing.assert_array_equal(merged.metrics[name], whole.metrics[name], name)
+    for name in whole.evals:
+        np.testing.assert_array_equal(merged.evals[name], whole.evals[name], name)
+    for name in whole.final:
+        np.testing.assert_array_equal(merged.final[name], whole.final[name], name)
+    for name in whole.constraints:
+        np.testing.assert_array_equal(merged.constraints[name], whole.constraints[name], name)
+    for x, y in zip(jax.tree.leaves(merged.params), jax.tree.leaves(whole.params), strict=True):
+        np.testing.assert_array_equal(x, y)
+    for name in ("env_steps", "updates", "failed_episode", "all_starts_success", "stage_env_steps"):
+        np.testing.assert_array_equal(getattr(merged, name), getattr(whole, name), name)
+    assert merged.lane_steps == sum(p.lane_steps for p in parts)
+
+
+# -------------------------------------------------------------------------- sweeping
+
+
+@pytest.mark.slow
+def test_run_sweep__workers_give_every_run_the_bits_of_one_process(in_process, in_workers):
+    out, summary, _ = in_workers
+    assert_sweeps_equal(out, in_process)
+    devices = io.load_json(out / next(iter(sweep.parse_sweep(GRID2).arms)) / "run.json")["devices"]
+    assert len(devices) == 2 and all("worker" in d for d in devices)
+    assert summary["env_steps"] == io.load_json(in_process / "sweep.json")["env_steps"]
+    assert list((out / ".checkpoints").iterdir()) == [], "the parts' checkpoints are gone"
+
+
+@pytest.mark.slow
+def test_run_sweep__interrupted_workers_resume_from_their_parts_checkpoints(
+    in_process, in_workers, tmp_path
+):
+    out = tmp_path / "out"
+
+    def interrupt(n: int) -> None:
+        raise _Interrupted
+
+    with pytest.raises(_Interrupted):
+        sweep.run_sweep(
+            sweep.parse_sweep(GRID2), out, progress=False, workers=2, on_chunk=interrupt
+        )
+    saved = sorted(p.name for p in (out / ".checkpoints").glob("group-*-part-*-of-2.npz"))
+    assert saved, "the first chunk's checkpoints are kept"
+    assert not list(out.glob("*/results.npz"))
+    resumed: list[int] = []
+    sweep.run_sweep(
+        sweep.parse_sweep(GRID2), out, progress=False, workers=2, on_chunk=resumed.append
+    )
+    assert len(resumed) < len(in_workers[2]), "a part resumed after its saved chunk"
+    assert_sweeps_equal(out, in_process)
+
+
+@pytest.mark.slow
+def test_run_sweep__a_damaged_part_checkpoint_is_named_and_left_as_it_was(tmp_path):
+    out = tmp_path / "out"
+    damaged = out / ".checkpoints" / "group-0-part-0-of-2.npz"
+    damaged.parent.mkdir(parents=True)
+    damaged.write_bytes(b"not a checkpoint")
+    with pytest.raises(io.CorruptFileError, match=str(damaged)):
+        sweep.run_sweep(sweep.parse_sweep(GRID2), out, progress=False, workers=2)
+    assert damaged.read_bytes() == b"not a checkpoint"
+    assert not list(out.glob("*/results.npz"))
+
+
+@pytest.mark.parametrize("given", ["-1", "two"])
+def test_sweep_main__workers_must_be_a_count(given, tmp_path, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        sweep.main(["sweeps/smoke.toml", "--out", str(tmp_path), "--workers", given])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert "--workers" in err and given in err, err
+    assert not (tmp_path / "sweep.json").exists()
