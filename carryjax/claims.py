@@ -5,8 +5,7 @@ matters, in the claim's own units, fixed here before any data. ``evaluate_claims
 measures both sides (``Side``: per-run values `[S]` or `[S, stage]`, seeds, censored
 runs), bootstraps the difference of their IQMs (paired where the arms share seeds,
 ``carryjax.stats``) and reads it by ``verdict``; Holm's correction across the family
-gives each claim an adjusted verdict beside the raw one. ``VERDICT_RULE`` states the rule
-as REPORT.md quotes it.
+gives each claim an adjusted verdict beside the raw one (rule: ``VERDICT_RULE``).
 """
 
 from __future__ import annotations
