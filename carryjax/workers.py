@@ -219,17 +219,18 @@ def fit_groups(
             raise
         if failures:
             raise failures[0]
-        results: dict[int, list[Any]] = {}
-        for w, (proc, path) in enumerate(procs):
-            if not path.is_file():
+        outs = [pickle.loads(path.read_bytes()) if path.is_file() else None for _, path in procs]
+        errors = [out["error"] for out in outs if out is not None and "error" in out]
+        if errors:  # a worker's own error first: the others were stopped because of it
+            raise errors[0]
+        for w, ((proc, _), out) in enumerate(zip(procs, outs, strict=True)):
+            if out is None:
                 raise RuntimeError(
                     f"sweep worker {w} exited with code {proc.returncode} and no result; "
                     "its checkpoints are kept: rerun the sweep to resume"
                 )
-            out = pickle.loads(path.read_bytes())
-            if "error" in out:
-                _stop(procs)
-                raise out["error"]
+        results: dict[int, list[Any]] = {}
+        for out in outs:
             for part, result in out["parts"]:
                 results.setdefault(part.group, [None] * part.p)[part.k] = result
     return {g: merge(parts) for g, parts in results.items()}

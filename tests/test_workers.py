@@ -167,7 +167,7 @@ def test_run_sweep__interrupted_workers_resume_from_their_parts_checkpoints(
 @pytest.mark.slow
 def test_run_sweep__a_damaged_part_checkpoint_is_named_and_left_as_it_was(tmp_path):
     out = tmp_path / "out"
-    damaged = out / ".checkpoints" / "group-0-part-0-of-2.npz"
+    damaged = out / ".checkpoints" / "group-0-part-1-of-2.npz"  # on worker 1
     damaged.parent.mkdir(parents=True)
     damaged.write_bytes(b"not a checkpoint")
     with pytest.raises(io.CorruptFileError, match=str(damaged)):
