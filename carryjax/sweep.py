@@ -391,7 +391,6 @@ def _run_in_workers(
 ) -> list[dict[str, Any]]:
     """Every group not already done, over one worker process per name in
     ``device_names`` (``carryjax.workers``); the groups' entries of sweep.json, in order."""
-    ckpt_dir = out / ".checkpoints"
     entries: dict[int, dict[str, Any]] = {}
     jobs = []
     for g, arms in enumerate(arm_groups):
@@ -402,7 +401,7 @@ def _run_in_workers(
             continue
         configs, run_seeds = _group_runs(sweep, arms)
         jobs.append(workers.GroupJob(g, tuple(configs), tuple(run_seeds), len(sweep.seeds),
-                                     ckpt_dir, checkpoint_every))  # fmt: skip
+                                     out / ".checkpoints", checkpoint_every))  # fmt: skip
     t0 = time.perf_counter()
     fitted = workers.fit_groups(
         jobs, len(device_names), bar=bar, unit=bar.unit, on_chunk=on_chunk,
@@ -589,7 +588,8 @@ def _utilisation_line(summary: dict[str, Any], bench: Path) -> str:
     steps, lanes = summary["env_steps"], summary["lane_steps"]
     computed = f"{lanes:,} lane-steps computed for {steps:,} environment steps needed"
     if summary["utilisation"] is None:
-        return f"{computed}; utilisation unknown: {bench} is not a `make bench` of this CPU"
+        n = len(summary["devices"])
+        return f"{computed}; utilisation unknown: {bench} has no rate of this CPU on {n} devices"
     return (
         f"utilisation {summary['utilisation']:.0%} (full rate {summary['full_rate']:,.0f} "
         f"steps/s from {bench}); {computed}"

@@ -278,6 +278,15 @@ def test_utilisation__steps_over_wall_seconds_at_the_full_rate():
     assert sweep.utilisation(groups, wall=4.0, full_rate=None)["utilisation"] is None
 
 
+def test_utilisation_line__names_the_device_count_without_a_rate():
+    summary = {"env_steps": 400, "lane_steps": 500, "utilisation": None, "devices": ["a"] * 3}
+    line = sweep._utilisation_line(summary, Path("bench.json"))
+    assert line == (
+        "500 lane-steps computed for 400 environment steps needed; "
+        "utilisation unknown: bench.json has no rate of this CPU on 3 devices"
+    )
+
+
 def test_full_rate_of__this_cpus_best_training_row_on_the_devices(tmp_path):
     rows = [
         {"devices": 2, "env_steps_per_s": 90.0},
