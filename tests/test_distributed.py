@@ -34,6 +34,9 @@ WORKER = textwrap.dedent(
     cfg = config.apply_overrides(config.TrainConfig(schedule="easy"), sys.argv[4:])
     result = fit.fit([cfg] * 2, [0, 1], progress=False, checkpoint=sys.argv[3] + ".ckpt.npz")
     np.save(sys.argv[3], result.metrics["discounted_return"])
+    # Past the result: skip the exit-time shutdown of the coordinator's gRPC service,
+    # which jaxlib 0.10.2 can abort in (a race in ~RealRequestMatcher, SIGABRT).
+    os._exit(0)
     """
 )
 
