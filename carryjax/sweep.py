@@ -32,13 +32,14 @@ if __name__ == "__main__":  # before jax starts: both CPU cores as two devices
     os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=2")
 
 import argparse
-import concurrent.futures as concurrent_futures
 import dataclasses
 import hashlib
 import sys
 import threading
 import time
 import tomllib
+from collections.abc import Callable
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -47,6 +48,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from carryjax import cache, checkpoint, config, curriculum, fit, io, results, runspec, workers
+from carryjax.workers import at_once
 
 SWEEP_KEYS = ("name", "seeds", "first_seed", "base", "ablation")
 ABLATION_KEYS = ("name", "claim", "arms")
@@ -235,35 +237,33 @@ def run_sweep(
     )
     bar = _SharedBar(tqdm(total=total, desc=sweep.name, unit=unit, disable=not progress,
                           file=sys.stderr, smoothing=0.05), unit)  # fmt: skip
-    stop = threading.Event()  # set when a group fails or the sweep is interrupted
 
-    def run(g: int, arms: list[Arm]) -> dict[str, Any]:
+    def run(g: int, arms: list[Arm], check: Callable[[], None]) -> dict[str, Any]:
         def chunk_done(n: int) -> None:
-            if stop.is_set():
-                raise _Stopped
+            check()  # another group failed or the sweep was interrupted: stop here
             if on_chunk is not None:
                 on_chunk(n)
 
-        entry = {"arms": [a.key for a in arms]}
         label = f"group {g + 1}/{len(arm_groups)}"
-        entry.update(
-            _run_group(sweep, out, g, arms, label, device_names, devices=devices,
-                       progress=bar, on_chunk=chunk_done, checkpoint_every=checkpoint_every)
+        return _run_group(
+            sweep, out, g, arms, label, device_names, devices=devices, progress=bar,
+            on_chunk=chunk_done, checkpoint_every=checkpoint_every,
         )  # fmt: skip
-        return entry
 
-    if workers > 0:
-        if jax.process_count() > 1:
-            raise ValueError("workers: worker processes need a single-process sweep")
-        try:
+    try:  # a failed group or Ctrl-C: the others stop after their next checkpoint
+        if workers > 0:
+            if jax.process_count() > 1:
+                raise ValueError("workers: worker processes need a single-process sweep")
             summary_groups = _run_in_workers(
                 sweep, out, arm_groups, device_names, bar=bar, on_chunk=on_chunk,
                 checkpoint_every=checkpoint_every,
             )  # fmt: skip
-        finally:
-            bar.close()
-    else:
-        summary_groups = _run_in_threads(arm_groups, run, concurrent, stop, bar)
+        else:
+            n_threads = len(arm_groups) if concurrent and jax.process_count() == 1 else 1
+            tasks = [partial(run, g, arms) for g, arms in enumerate(arm_groups)]
+            summary_groups = at_once(tasks, n_threads)
+    finally:
+        bar.close()
     wall = time.perf_counter() - t_sweep
     summary = {
         "name": sweep.name,
@@ -281,28 +281,6 @@ def run_sweep(
     if jax.process_index() == 0:
         io.atomic_write_json(out / "sweep.json", summary)
     return summary
-
-
-def _run_in_threads(
-    arm_groups: list[list[Arm]], run: Any, concurrent: bool, stop: threading.Event, bar: Any
-) -> list[dict[str, Any]]:
-    """``run(g, arms)`` for every group, at once (a thread each) or one after another."""
-    n_threads = len(arm_groups) if concurrent and jax.process_count() == 1 else 1
-    pool = concurrent_futures.ThreadPoolExecutor(n_threads, thread_name_prefix="group")
-    futures = [pool.submit(run, g, arms) for g, arms in enumerate(arm_groups)]
-    try:
-        concurrent_futures.wait(futures, return_when=concurrent_futures.FIRST_EXCEPTION)
-    finally:  # a failed group or Ctrl-C: the others stop after their next checkpoint
-        if not all(f.done() and f.exception() is None for f in futures):
-            stop.set()
-        concurrent_futures.wait(futures)
-        pool.shutdown()
-        bar.close()
-    errors = [f.exception() for f in futures if f.exception() is not None]
-    failures = [e for e in errors if not isinstance(e, _Stopped)]
-    if errors:
-        raise (failures or errors)[0]
-    return [f.result() for f in futures]
 
 
 def utilisation(
@@ -334,10 +312,6 @@ def full_rate_of(bench: Path | str, n_devices: int) -> float | None:
         return None
     rates = [r["env_steps_per_s"] for r in report.get("train", []) if r["devices"] == n_devices]
     return max(rates, default=None)
-
-
-class _Stopped(Exception):
-    """A group stopped because another failed or the sweep was interrupted."""
 
 
 class _SharedBar:
@@ -397,22 +371,21 @@ def _run_in_workers(
         label = f"group {g + 1}/{len(arm_groups)}"
         done = _done_entry(sweep, out, arms, label, _checkpoints_of(out, g))
         if done is not None:
-            entries[g] = {"arms": [a.key for a in arms], **done}
+            entries[g] = done
             continue
         configs, run_seeds = _group_runs(sweep, arms)
         jobs.append(workers.GroupJob(g, tuple(configs), tuple(run_seeds), len(sweep.seeds),
                                      out / ".checkpoints", checkpoint_every))  # fmt: skip
     t0 = time.perf_counter()
     fitted = workers.fit_groups(
-        jobs, len(device_names), bar=bar, unit=bar.unit, on_chunk=on_chunk,
+        jobs, len(device_names), bar=bar, on_chunk=on_chunk,
         cache_dir=jax.config.jax_compilation_cache_dir,
     )  # fmt: skip
     wall = time.perf_counter() - t0
     for job in jobs:
         arms, ckpts = arm_groups[job.index], _checkpoints_of(out, job.index)
-        entries[job.index] = {"arms": [a.key for a in arms]}
-        entries[job.index].update(
-            _record_group(sweep, out, job.index, arms, fitted[job.index], wall, device_names, ckpts)
+        entries[job.index] = _record_group(
+            sweep, out, job.index, arms, fitted[job.index], wall, device_names, ckpts
         )
     return [entries[g] for g in range(len(arm_groups))]
 
@@ -431,7 +404,8 @@ def _group_runs(sweep: Sweep, arms: list[Arm]) -> tuple[list[config.TrainConfig]
 def _done_entry(
     sweep: Sweep, out: Path, arms: list[Arm], label: str, checkpoints: list[Path]
 ) -> dict[str, Any] | None:
-    """The group's entry of sweep.json if every arm's results are there, else None."""
+    """The group's entry of sweep.json (its arms and its run.json's "group") if every
+    arm's results are there, else None."""
     if not all(_arm_done(out, a, sweep.seeds) for a in arms):
         return None
     if jax.process_index() == 0:  # killed after its results were written, before the unlink
@@ -439,7 +413,7 @@ def _done_entry(
             path.unlink(missing_ok=True)
     names = ", ".join(a.key.rsplit("-", 1)[0] for a in arms)
     print(f"{label} already done: {names}", file=sys.stderr)
-    return io.load_json(out / arms[0].key / "run.json")["group"]
+    return {"arms": [a.key for a in arms], **io.load_json(out / arms[0].key / "run.json")["group"]}
 
 
 def _record_group(
@@ -453,7 +427,7 @@ def _record_group(
     checkpoints: list[Path],
 ) -> dict[str, Any]:
     """Write each arm's files from the group's result, delete its checkpoints, report
-    failed runs; the group's entry of sweep.json."""
+    failed runs; the group's entry of sweep.json (its arms and the run.json "group")."""
     seeds = sweep.seeds
     group_meta = {
         "index": g,
@@ -476,7 +450,7 @@ def _record_group(
         for path in checkpoints:
             path.unlink(missing_ok=True)
     _report_failures(arms, seeds, result)
-    return group_meta
+    return {"arms": [a.key for a in arms], **group_meta}
 
 
 def _write_arm(

@@ -2,6 +2,7 @@
 
     results = workers.fit_groups(jobs, n_workers=2, bar=bar)  # in the sweep's process
     python -m carryjax.workers JOB_FILE                        # what each worker runs
+    workers.at_once([task, ...])  # fits in threads, the rest stopped when one fails
 
 Why processes: XLA:CPU gives a process at least one pool thread per device, and a
 program whose device cannot fill them keeps them all busy anyway (one run stepped alone
@@ -21,6 +22,7 @@ a killed sweep resumes from them when rerun with the same number of workers.
 
 from __future__ import annotations
 
+import concurrent.futures as concurrent_futures
 import dataclasses
 import os
 import pickle
@@ -29,6 +31,7 @@ import sys
 import tempfile
 import threading
 from collections.abc import Callable, Sequence
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -73,6 +76,37 @@ class _WorkerJob:
     result: Path  # where the worker pickles {group: FitResult} or {"error": exception}
 
 
+class Stopped(Exception):
+    """A task of ``at_once`` stopped because another failed or the caller was interrupted."""
+
+
+def at_once(tasks: Sequence[Callable[[Callable[[], None]], Any]], n_threads: int = 0) -> list:
+    """``task(check)`` for every task, ``n_threads`` at a time (0: all at once), their results
+    in order. Once a task fails or the caller is interrupted, ``check()`` raises
+    ``Stopped``, so the others end at their next call of it (a fit: after its chunk's
+    checkpoint). Raises the first failure that is not a ``Stopped``."""
+    stop = threading.Event()
+
+    def check() -> None:
+        if stop.is_set():
+            raise Stopped
+
+    pool = concurrent_futures.ThreadPoolExecutor(n_threads or len(tasks) or 1, "task")
+    futures = [pool.submit(task, check) for task in tasks]
+    try:
+        concurrent_futures.wait(futures, return_when=concurrent_futures.FIRST_EXCEPTION)
+    finally:
+        if not all(f.done() and f.exception() is None for f in futures):
+            stop.set()
+        concurrent_futures.wait(futures)
+        pool.shutdown()
+    errors = [f.exception() for f in futures if f.exception() is not None]
+    failures = [e for e in errors if not isinstance(e, Stopped)]
+    if errors:
+        raise (failures or errors)[0]
+    return [f.result() for f in futures]
+
+
 def default_workers() -> int:
     """One worker per CPU core this process may run on."""
     return len(os.sched_getaffinity(0))
@@ -87,7 +121,7 @@ def split(jobs: Sequence[GroupJob], n_workers: int) -> list[list[_Part]]:
     parts, part ``k`` of group ``g`` to worker ``(g + k) mod n_workers``."""
     per_worker: list[list[_Part]] = [[] for _ in range(n_workers)]
     for job in jobs:
-        p = max(1, min(n_workers, job.n_arm_seeds, len(job.configs)))
+        p = min(n_workers, job.n_arm_seeds)
         n_stages = runspec.n_stages(job.configs)
         max_episodes = max(c.total_episodes for c in job.configs)
         for k in range(p):
@@ -161,15 +195,14 @@ def fit_groups(
     n_workers: int,
     *,
     bar: Any,
-    unit: str,
     on_chunk: Callable[[int], None] | None = None,
     cache_dir: str | None = None,
 ) -> dict[int, Any]:
     """Fit every job's runs over ``n_workers`` worker processes; ``{group: FitResult}``.
 
     Args:
-      bar: advanced by the workers' progress (anything with ``update(n)``).
-      unit: what ``bar`` counts ("step" or "ep", ``fit.progress_total``).
+      bar: advanced by the workers' progress: anything with ``update(n)`` and a ``unit``,
+        what it counts ("step" or "ep", ``fit.progress_total``).
       on_chunk: called with a part's chunk number after each of its chunks; if it raises,
         every worker is stopped (their checkpoints stay) and the exception is raised here.
 
@@ -200,7 +233,7 @@ def fit_groups(
 
         try:
             for w, parts in enumerate(per_worker):
-                job = _WorkerJob(tuple(parts), unit, cache_dir, Path(tmp) / f"result-{w}.pkl")
+                job = _WorkerJob(tuple(parts), bar.unit, cache_dir, Path(tmp) / f"result-{w}.pkl")
                 job_file = Path(tmp) / f"job-{w}.pkl"
                 job_file.write_bytes(pickle.dumps(job))
                 proc = subprocess.Popen(
@@ -263,43 +296,24 @@ class _PipeBar:
             sys.stdout.flush()
 
 
-class _Stopped(Exception):
-    """A part stopped because another part of this worker failed."""
-
-
 def _run(job: _WorkerJob) -> list[tuple[_Part, Any]]:
     if job.cache_dir:
         cache.enable(job.cache_dir)
     bar = _PipeBar(job.unit)
-    stop = threading.Event()
-    done: dict[int, Any] = {}
-    errors: list[BaseException] = []
 
-    def run(i: int, part: _Part) -> None:
+    def run(part: _Part, check: Callable[[], None]) -> Any:
         def chunk_done(n: int) -> None:
             bar.emit(f"chunk {n}")
-            if stop.is_set():
-                raise _Stopped
+            check()
 
-        try:
-            done[i] = fit.fit(
-                part.configs, part.seeds, checkpoint=part.checkpoint, progress=bar,
-                max_episodes=part.max_episodes, on_chunk=chunk_done,
-                checkpoint_every=part.checkpoint_every, n_stages=part.n_stages,
-            )  # fmt: skip
-        except BaseException as err:  # noqa: BLE001 (sent to the parent)
-            errors.append(err)
-            stop.set()
+        return fit.fit(
+            part.configs, part.seeds, checkpoint=part.checkpoint, progress=bar,
+            max_episodes=part.max_episodes, on_chunk=chunk_done,
+            checkpoint_every=part.checkpoint_every, n_stages=part.n_stages,
+        )  # fmt: skip
 
-    threads = [threading.Thread(target=run, args=(i, p)) for i, p in enumerate(job.parts)]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join()
-    failures = [e for e in errors if not isinstance(e, _Stopped)]
-    if errors:
-        raise (failures or errors)[0]
-    return [(part, done[i]) for i, part in enumerate(job.parts)]
+    fitted = at_once([partial(run, part) for part in job.parts])
+    return list(zip(job.parts, fitted, strict=True))
 
 
 def _exit_with_parent() -> None:
