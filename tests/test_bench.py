@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import pytest
 
-from carryjax import figures, runspec, train
+from carryjax import figures, runspec, sweep, train
 from carryjax.bench import flops, workload
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -67,6 +67,30 @@ def test_bench__quick_run_writes_well_formed_json(tmp_path):
     assert products["updates_per_s"] > 0 and report_flops["fraction_of_products_alone"] > 0
     assert report["memory"]["main_peak_rss_mib"] > 0
     assert "updates/s" in proc.stdout and "matrix products alone" in proc.stdout
+
+
+@pytest.mark.slow
+def test_bench__rate_writes_the_full_rate_a_sweep_reads(tmp_path):
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    env.pop("XLA_FLAGS", None)
+    proc = subprocess.run(
+        [sys.executable, "-m", "carryjax.bench", "--quick", "--rate"],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=180,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    out = tmp_path / "runs" / "rate.json"  # the default: figures/bench.json is left alone
+    assert not (tmp_path / "figures").exists()
+    report = json.loads(out.read_text())
+    assert report["rate_only"] is True and report["quick"] is True
+    rows = report["train"]
+    assert rows and {r["devices"] for r in rows} == {2}
+    best = max(r["env_steps_per_s"] for r in rows)
+    assert sweep.full_rate_of(out, 2) == best > 0
+    assert f"full rate {best:,.0f} environment steps/s" in proc.stdout
 
 
 def _compiled_dot_shapes(fn, *args) -> list[tuple[int, ...]]:

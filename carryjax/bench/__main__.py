@@ -28,7 +28,13 @@ def _parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--quick", action="store_true", help="tiny sizes (smoke test)")
     parser.add_argument("--no-peers", action="store_true", help="measure carryjax only")
-    parser.add_argument("--out", type=Path, default=Path("figures/bench.json"))
+    parser.add_argument(
+        "--rate",
+        action="store_true",
+        help="only the training rows on all devices (a sweep's full rate, for "
+        "`python -m carryjax.sweep --bench`); default --out runs/rate.json",
+    )
+    parser.add_argument("--out", type=Path, help="default: figures/bench.json")
     parser.add_argument(
         "--peer-python", default=sys.executable, help="interpreter with the bench extras"
     )
@@ -52,11 +58,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     from carryjax.bench import suite
 
     sizes = workload.QUICK if args.quick else workload.FULL
-    report = suite.run(
-        sizes, with_peers=not args.no_peers, python=args.peer_python, quick=args.quick
-    )
+    if args.rate:
+        report, out = suite.run_rate(sizes, quick=args.quick), args.out or Path("runs/rate.json")
+    else:
+        report = suite.run(
+            sizes, with_peers=not args.no_peers, python=args.peer_python, quick=args.quick
+        )
+        out = args.out or Path("figures/bench.json")
     report = suite.json_clean(report)
-    io.atomic_write_json(args.out, report)
+    io.atomic_write_json(out, report)
     print(table.format_table(report))
     return 0
 

@@ -3,9 +3,12 @@
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import shutil
 import tempfile
 import time
+from collections.abc import Iterator
 from typing import Any
 
 import jax
@@ -19,10 +22,7 @@ def _measure_carryjax(sizes: workload.Sizes) -> dict[str, Any]:
     """Machine facts, FLOPs, the peak, env steps, fits and the products alone, compiled
     into a fresh persistent cache: the first fit of each program compiles cold (the
     compile time reported); the repeats of the same program load it instead."""
-    cache_dir = tempfile.mkdtemp(prefix="carryjax-bench-cache-")
-    jax.config.update("jax_compilation_cache_dir", cache_dir)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-    try:
+    with _fresh_cache():
         out = {"machine": machine.machine_info(), "flops": flops.update_flops()}
         out["peak"] = flops.measure_peak(sizes.peak_n)
         timing.say(f"peak matmul {out['peak']['peak']:.1f} GFLOP/s")
@@ -34,9 +34,20 @@ def _measure_carryjax(sizes: workload.Sizes) -> dict[str, Any]:
             f"  ({products['us_per_update_per_device']:.2f} us an update on a device)"
         )
         out["products"] = products
+    return out
+
+
+@contextlib.contextmanager
+def _fresh_cache() -> Iterator[None]:
+    """Compiles go to a new, empty persistent cache, removed at the end: the first fit
+    of a program compiles cold, its repeats load it."""
+    cache_dir = tempfile.mkdtemp(prefix="carryjax-bench-cache-")
+    jax.config.update("jax_compilation_cache_dir", cache_dir)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    try:
+        yield
     finally:
         shutil.rmtree(cache_dir, ignore_errors=True)
-    return out
 
 
 def _flops_report(ours: dict[str, Any]) -> dict[str, Any]:
@@ -76,6 +87,25 @@ def run(sizes: workload.Sizes, *, with_peers: bool, python: str, quick: bool) ->
                 k: v["peak_rss_mib"] for k, v in peer_rows.items() if "peak_rss_mib" in v
             },
         },
+        "total_seconds": time.perf_counter() - t_start,
+        "load_average_at_end": machine.load_average(),
+    }
+
+
+def run_rate(sizes: workload.Sizes, *, quick: bool = False) -> dict[str, Any]:
+    """Only the training rows on all of this host's devices (what a sweep's utilisation
+    divides by), about two minutes: a report of the same schema without the env-step,
+    FLOP, peer and memory sections, for ``python -m carryjax.sweep --bench``."""
+    t_start = time.perf_counter()
+    with _fresh_cache():
+        rows = training.bench_train(dataclasses.replace(sizes, devices=(len(jax.devices()),)))
+    return {
+        "schema": workload.SCHEMA,
+        "quick": quick,
+        "rate_only": True,
+        "machine": machine.machine_info(),
+        "settings": workload.settings(sizes),
+        "train": rows,
         "total_seconds": time.perf_counter() - t_start,
         "load_average_at_end": machine.load_average(),
     }

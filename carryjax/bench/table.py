@@ -126,9 +126,29 @@ def _footer(report: dict[str, Any]) -> list[str]:
 
 def format_table(report: dict[str, Any]) -> str:
     """The report as a plain-text table (what ``make bench`` prints)."""
+    if report.get("rate_only"):
+        return format_rate(report)
     lines = [*_header(report["machine"]), "", *_env_lines(report["env_steps"]), ""]
     lines += _train_lines(report["train"], report["flops"]["per_update"]["network"])
     if report["peers"]:
         lines += _peer_lines(report["peers"], report["ratios"])
     lines += ["", *_flops_lines(report["flops"]), *_footer(report)]
+    return "\n".join(lines)
+
+
+def format_rate(report: dict[str, Any]) -> str:
+    """A ``--rate`` report: its training rows and the full rate a sweep divides by."""
+    rows = report["train"]
+    best = max(rows, key=lambda r: r["env_steps_per_s"])
+    lines = [*_header(report["machine"]), "", "carryjax training (fit.fit)"]
+    lines.append("  seeds devices    updates/s  env steps/s  steps/run")
+    for r in rows:
+        lines.append(
+            f"  {r['seeds']:>5} {r['devices']:>7} {r['updates_per_s']:>12,.0f} "
+            f"{r['env_steps_per_s']:>12,.0f} {r['steps_per_run']:>10}"
+        )
+    lines.append(
+        f"full rate {best['env_steps_per_s']:,.0f} environment steps/s ({best['seeds']} seeds "
+        f"on {best['devices']} devices); total {report['total_seconds']:.0f} s"
+    )
     return "\n".join(lines)
