@@ -25,20 +25,26 @@ from carryjax.bench import flops, workload
 ROOT = Path(__file__).resolve().parent.parent
 
 
-@pytest.mark.slow
-def test_bench__quick_run_writes_well_formed_json(tmp_path):
-    out = tmp_path / "bench.json"
+def _bench(cwd: Path, *args: str) -> subprocess.CompletedProcess:
+    """``python -m carryjax.bench ARGS`` in ``cwd``; fails the test if it fails."""
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     env.pop("XLA_FLAGS", None)  # the benchmark sets its own two host devices
     proc = subprocess.run(
-        [sys.executable, "-m", "carryjax.bench", "--quick", "--no-peers", "--out", str(out)],
-        cwd=tmp_path,
+        [sys.executable, "-m", "carryjax.bench", *args],
+        cwd=cwd,
         env=env,
         capture_output=True,
         text=True,
         timeout=180,
     )
     assert proc.returncode == 0, proc.stderr[-2000:]
+    return proc
+
+
+@pytest.mark.slow
+def test_bench__quick_run_writes_well_formed_json(tmp_path):
+    out = tmp_path / "bench.json"
+    proc = _bench(tmp_path, "--quick", "--no-peers", "--out", str(out))
     report = json.loads(out.read_text(), parse_constant=lambda c: pytest.fail(f"{c} in JSON"))
     # The bench writes JSON only; its chart is drawn from that JSON by figures.
     figures.bench_chart(report, tmp_path / "bench.png")
@@ -71,17 +77,7 @@ def test_bench__quick_run_writes_well_formed_json(tmp_path):
 
 @pytest.mark.slow
 def test_bench__rate_writes_the_full_rate_a_sweep_reads(tmp_path):
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    env.pop("XLA_FLAGS", None)
-    proc = subprocess.run(
-        [sys.executable, "-m", "carryjax.bench", "--quick", "--rate"],
-        cwd=tmp_path,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=180,
-    )
-    assert proc.returncode == 0, proc.stderr[-2000:]
+    proc = _bench(tmp_path, "--quick", "--rate")
     out = tmp_path / "runs" / "rate.json"  # the default: figures/bench.json is left alone
     assert not (tmp_path / "figures").exists()
     report = json.loads(out.read_text())

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from carryjax.bench import timing, workload
+from carryjax.bench import flops, timing, workload
 
 
 def _train_rate(train: list[dict], seeds: int, devices: int | None = None) -> float:
@@ -62,7 +62,7 @@ def _env_lines(env_rows: list[dict]) -> list[str]:
     return lines
 
 
-def _train_lines(train: list[dict], flops: int) -> list[str]:
+def _train_lines(train: list[dict], flops_per_update: int) -> list[str]:
     lines = [
         "carryjax training (fit.fit)",
         f"  {'seeds':>5} {'devices':>7} {'updates/s':>12} {'compile s':>10} {'steps/run':>9} "
@@ -72,7 +72,8 @@ def _train_lines(train: list[dict], flops: int) -> list[str]:
         lines.append(
             f"  {r['seeds']:>5} {r['devices']:>7} {r['updates_per_s']:>12,.0f} "
             f"{r['compile_seconds']:>10.1f} {r['steps_per_run']:>9,} "
-            f"{timing.gflops(flops * r['updates_per_s'], 1.0):>8.2f} {r['peak_rss_mib']:>12,.0f}"
+            f"{timing.gflops(flops_per_update * r['updates_per_s'], 1.0):>8.2f} "
+            f"{r['peak_rss_mib']:>12,.0f}"
         )
     return lines
 
@@ -138,15 +139,9 @@ def format_table(report: dict[str, Any]) -> str:
 
 def format_rate(report: dict[str, Any]) -> str:
     """A ``--rate`` report: its training rows and the full rate a sweep divides by."""
-    rows = report["train"]
-    best = max(rows, key=lambda r: r["env_steps_per_s"])
-    lines = [*_header(report["machine"]), "", "carryjax training (fit.fit)"]
-    lines.append("  seeds devices    updates/s  env steps/s  steps/run")
-    for r in rows:
-        lines.append(
-            f"  {r['seeds']:>5} {r['devices']:>7} {r['updates_per_s']:>12,.0f} "
-            f"{r['env_steps_per_s']:>12,.0f} {r['steps_per_run']:>10}"
-        )
+    best = max(report["train"], key=lambda r: r["env_steps_per_s"])
+    lines = [*_header(report["machine"]), ""]
+    lines += _train_lines(report["train"], flops.update_flops()["network"])
     lines.append(
         f"full rate {best['env_steps_per_s']:,.0f} environment steps/s ({best['seeds']} seeds "
         f"on {best['devices']} devices); total {report['total_seconds']:.0f} s"
