@@ -3,13 +3,14 @@
     result = fit(configs, seeds)          # one config and one seed per run
     result.metrics["discounted_return"]   # [run, episode]
 
-``fit`` places the runs in slots over the devices (``layout``), compiles the chunk of
-``train.Trainer.run_chunk`` once, resumes from a checkpoint if there is one, and then
-alternates a jitted chunk with plain Python: greedy evaluation (``carryjax.evaluate``),
-the progress bar, checkpoints (``carryjax.checkpoint``) and choosing the next chunk's
-tiles: as runs finish, the ones still active are stepped in narrower tiles (a tile
-costs about its width whatever its active runs) and moved into fewer tiles when that is
-cheaper. Results do not depend on the tile, the device count or the layout.
+``fit`` places the runs in slots over the devices, cut into tiles (``carryjax.tiles``),
+compiles the chunk of ``train.Trainer.run_chunk`` for the tiles it steps, resumes from a
+checkpoint if there is one, and then alternates a jitted chunk with plain Python: greedy
+evaluation (``carryjax.evaluate``), the progress bar, checkpoints
+(``carryjax.checkpoint``) and choosing the next chunk's tiles: as runs finish, the ones
+still active are moved into the cheapest tiles that hold them (a tile costs about its
+width whatever its active runs) when that makes the chunk cheaper. Results do not depend
+on the tile, the device count or the layout.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ from jax.sharding import NamedSharding
 from jax.sharding import PartitionSpec as P
 from tqdm.auto import tqdm
 
-from carryjax import config, evaluate, records, runspec, train
+from carryjax import config, evaluate, records, runspec, tiles, train
 from carryjax.checkpoint import (
     fingerprint_of,
     read_checkpoint,
@@ -39,7 +40,7 @@ from carryjax.checkpoint import (
     to_host,
 )
 
-TILE = 8  # most runs stepped together in one vmap; see ``fit``'s ``tile``
+TILE = tiles.TILE  # most runs stepped together in one vmap; see ``fit``'s ``tile``
 _EVAL_KEYS = ("greedy_return", "greedy_fraction", "greedy_success", "greedy_steps", "env_steps")
 
 
@@ -60,75 +61,41 @@ class FitResult:
     chunks: int
     moves: int  # times the active runs were moved into fewer tiles between chunks
     lane_steps: int  # run-steps computed, masked and idle lanes of busy tiles included
-    tile_widths: list[int]  # [chunk] width of the tiles each chunk stepped
+    tile_widths: list[int]  # [chunk] the widest tile each chunk stepped
     params: Any  # final network parameters, leaves [run, ...]
     # records.CONSTRAINTS: name -> [run, episode], per-episode counts beside ``metrics``
     constraints: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
     stage_env_steps: np.ndarray | None = None  # [run, stage] env steps spent in each stage
 
 
-# ----------------------------------------------------------------- slots and tiles
+# ------------------------------------------------------------------- slots and chunks
 
 
-def _tiling(n_runs: int, n_dev: int, tile: int | None) -> tuple[int, int]:
-    """(runs per tile, tiles per device): ``tile`` runs a tile, or fewer if a device has
-    fewer; the last tile of a device is filled up with idle pads."""
-    per_dev = -(-n_runs // n_dev)
-    size = min(tile or per_dev, per_dev)  # every program of a sweep steps tiles this wide
-    return size, -(-per_dev // size)
-
-
-def layout(active: np.ndarray, n_dev: int) -> np.ndarray:
-    """The run in each slot: active runs first, dealt round-robin over the devices, so
-    that every device's active runs fill its first slots, hence its first tiles."""
-    runs = np.concatenate([np.flatnonzero(active), np.flatnonzero(~active)])
-    return runs.reshape(-1, n_dev).T.reshape(-1)
-
-
-def _busy_tiles(active_in_slots: np.ndarray, n_dev: int, tile: int) -> int:
-    """The most tiles with an active run on one device: what the next chunk costs."""
-    return int(active_in_slots.reshape(n_dev, -1, tile).any(-1).sum(-1).max())
-
-
-def _tile_sizes(width: int) -> tuple[int, ...]:
-    """The tile widths a chunk may step runs in: the powers of two that divide ``width``
-    (the widest tile), and ``width`` itself, narrowest first."""
-    powers = {1 << i for i in range(width.bit_length()) if width % (1 << i) == 0}
-    return tuple(sorted(powers | {width}))
-
-
-# A tile's step costs about its lanes plus this many lanes' worth of fixed work (a fit
-# of the ``make bench`` rows of 1 and 8 runs on one device: 48 and 280 us a step).
-TILE_OVERHEAD = 0.5
-
-
-def _chunk_cost(active_in_slots: np.ndarray, n_dev: int, tile: int) -> float:
-    """The next chunk's cost, in lanes a step, with tiles ``tile`` wide: a device steps
-    its busy tiles one after another, and the slowest device sets the pace."""
-    return _busy_tiles(active_in_slots, n_dev, tile) * (tile + TILE_OVERHEAD)
+Segment = tuple[int, int, int]  # (tile width, first slot, tiles): ``tiles.Plan.segments``
 
 
 class _Chunks:
-    """The chunk programs of one fit by tile width, each compiled when first needed."""
+    """The chunk programs of one fit by segment of tiles, each compiled when first
+    needed."""
 
-    def __init__(self, program_of: Callable[[int], Callable], n_steps: jax.Array) -> None:
+    def __init__(self, program_of: Callable[[Segment], Callable], n_steps: jax.Array) -> None:
         self._program_of, self._n_steps = program_of, n_steps
-        self._compiled: dict[int, Callable] = {}
+        self._compiled: dict[Segment, Callable] = {}
         self.compile_seconds = 0.0  # of every chunk program
-        self.first_seconds = 0.0  # of the first, compiled before the run loop
 
-    def compiled(self, tile: int, states: Any, specs: Any) -> Callable:
-        if tile not in self._compiled:
+    def compiled(self, segment: Segment, states: Any, specs: Any) -> Callable:
+        if segment not in self._compiled:
             t0 = time.perf_counter()
-            lowered = self._program_of(tile).lower(states, specs, self._n_steps)
-            self._compiled[tile] = lowered.compile()
-            seconds = time.perf_counter() - t0
-            self.compile_seconds += seconds
-            self.first_seconds = self.first_seconds or seconds
-        return self._compiled[tile]
+            lowered = self._program_of(segment).lower(states, specs, self._n_steps)
+            self._compiled[segment] = lowered.compile()
+            self.compile_seconds += time.perf_counter() - t0
+        return self._compiled[segment]
 
-    def __call__(self, tile: int, states: Any, specs: Any) -> Any:
-        return self.compiled(tile, states, specs)(states, specs, self._n_steps)
+    def __call__(self, segments: Sequence[Segment], states: Any, specs: Any) -> Any:
+        """One chunk: the segments' programs one after another."""
+        for segment in segments:
+            states = self.compiled(segment, states, specs)(states, specs, self._n_steps)
+        return states
 
 
 def _to_devices(tree: Any, sharding: jax.sharding.Sharding) -> Any:
@@ -152,19 +119,20 @@ def _device_mesh(devices: Sequence[jax.Device] | None) -> jax.sharding.Mesh:
 
 @dataclasses.dataclass
 class _Slots:
-    """Where the runs sit: ``tile * n_tiles`` slots per device, the runs then idle pads."""
+    """Where the runs sit: ``plan.per_device`` slots per device, the runs then idle pads."""
 
     sharding: NamedSharding
     n_runs: int
-    n_dev: int
-    tile: int  # runs per tile
-    n_tiles: int  # tiles per device
-    sizes: tuple[int, ...] = ()  # the tile widths a chunk may step (``_tile_sizes``)
-    order: np.ndarray | None = None  # the run in each slot (``layout``)
+    plan: tiles.Plan  # each device's tiles
+    order: np.ndarray | None = None  # the run in each slot (``tiles.layout``)
+
+    @property
+    def n_dev(self) -> int:
+        return self.plan.n_dev
 
     @property
     def n_slots(self) -> int:
-        return self.tile * self.n_tiles * self.n_dev
+        return self.plan.n_slots
 
     def place(self, tree: Any) -> Any:
         """Host arrays in run order onto the devices in slot order."""
@@ -184,7 +152,7 @@ class _Programs(NamedTuple):
     """The jitted, sharded functions of one fit, over the slots' leading axis."""
 
     init: Callable  # (keys, specs) -> states
-    chunk: Callable  # tile -> jitted (states, specs, n_steps) -> states, donating states
+    chunk: Callable  # segment -> jitted (states, specs, n_steps) -> states, donating states
     evaluate: Callable  # (params, specs) -> name -> [slot, stage]
     all_starts: Callable  # (params, specs) -> [slot]
 
@@ -200,8 +168,8 @@ class _Loop:
     chunk: int = 0
     elapsed_before: float = 0.0  # seconds of the run loop before a resume
     moves: int = 0
-    tile: int = 0  # width of the tiles the next chunk steps (``_retile``)
-    tile_widths: list[int] = dataclasses.field(default_factory=list)  # [chunk] stepped
+    segments: list[Segment] = dataclasses.field(default_factory=list)  # the next chunk's
+    tile_widths: list[int] = dataclasses.field(default_factory=list)  # [chunk] widest stepped
 
 
 def fit(
@@ -219,13 +187,14 @@ def fit(
 ) -> FitResult:
     """Train ``len(configs)`` runs in lockstep, one compiled program, sharded over devices.
 
-    Each device steps its runs in tiles of at most ``tile`` runs, one tile after another.
-    Between chunks, once runs have finished, the next chunk steps the runs still active
-    in the narrowest tiles that hold them cheaply (widths that divide the widest, each
-    program compiled when first needed), moving them into fewer tiles first where that
-    is cheaper, so a finished run soon stops costing steps. Results do not depend on
-    ``tile`` or on the device count (a run's arithmetic does not depend on its
-    neighbours), only the wall time does.
+    Each device steps its runs in tiles of at most ``tile`` runs, one tile after another,
+    and only the tiles holding an active run (``carryjax.tiles``: tiles of ``tile`` runs
+    and one of each power of two below). Between chunks, once runs have finished, the
+    runs still active are moved into the cheapest tiles that hold them where that makes
+    the next chunk cheaper (each tile width's program compiled when first needed), so a
+    finished run soon stops costing steps. Results do not depend on ``tile`` or on the
+    device count (a run's arithmetic does not depend on its neighbours), only the wall
+    time does.
 
     Args:
       configs: one config per run; all must share a ``runspec.Static`` shape.
@@ -249,9 +218,8 @@ def fit(
     trainer = train.make_train(configs[0], max_episodes=max_episodes)
     mesh = _device_mesh(devices)
     n_dev = mesh.devices.size
-    width, n_tiles = _tiling(len(configs), n_dev, tile)
-    sizes = (width,) if tile is None else _tile_sizes(width)
-    slots = _Slots(NamedSharding(mesh, P("runs")), len(configs), n_dev, width, n_tiles, sizes)
+    plan = tiles.plan(len(configs), n_dev, tile)
+    slots = _Slots(NamedSharding(mesh, P("runs")), len(configs), plan)
     specs_host, keys_host = _run_inputs(configs, seeds, slots.n_slots, n_stages)
     evaluator = evaluate.make_evaluate(configs[0], trainer.network)
     programs = _programs(trainer, evaluator, mesh)
@@ -265,22 +233,28 @@ def fit(
     loop = _start(programs, slots, specs_host, keys_host)
     n_steps = jnp.int32(min(c.chunk_steps for c in configs))
     chunks = _Chunks(programs.chunk, n_steps)
-    chunks.compiled(slots.tile, loop.states, loop.specs)
-    eval_fn = programs.evaluate.lower(loop.states.params, loop.specs).compile()
-    compile_seconds = time.perf_counter() - t0 - chunks.compile_seconds
+    resume_seconds = time.perf_counter()
     if saved is not None:
         _resume(loop, slots, specs_host, path, saved)
         del saved
+    resume_seconds = time.perf_counter() - resume_seconds
+    for segment in loop.segments:  # the first chunk's programs, before the run loop
+        chunks.compiled(segment, loop.states, loop.specs)
+    first_seconds = chunks.compile_seconds
+    eval_fn = programs.evaluate.lower(loop.states.params, loop.specs).compile()
+    compile_seconds = time.perf_counter() - t0 - chunks.compile_seconds - resume_seconds
 
     bar = _progress(progress, configs)
     run_seconds = _run_chunks(
         loop, slots, specs_host, chunks, eval_fn, _Counted(bar, configs),
         path, fingerprint, checkpoint_every, on_chunk,
     )  # fmt: skip
-    # Chunk programs of narrower tiles compile when first needed, inside the run loop.
+    # Chunk programs of other tiles compile when first needed, inside the run loop.
     compile_seconds += chunks.compile_seconds
-    run_seconds -= chunks.compile_seconds - chunks.first_seconds
-    return _gather(loop, slots, eval_fn, programs.all_starts, compile_seconds, run_seconds)
+    run_seconds -= chunks.compile_seconds - first_seconds
+    return _gather(
+        loop, slots, specs_host, eval_fn, programs.all_starts, compile_seconds, run_seconds
+    )
 
 
 def _check(configs: Sequence[config.TrainConfig], seeds: Sequence[int], tile: int | None) -> None:
@@ -327,9 +301,10 @@ def _programs(
         jax.shard_map, mesh=mesh, in_specs=P("runs"), out_specs=P("runs"), check_vma=False
     )
 
-    def chunk(tile: int) -> Callable:
+    def chunk(segment: tuple[int, int, int]) -> Callable:
+        tile, start, count = segment
         stepped = jax.shard_map(
-            partial(trainer.run_chunk, tile=tile),
+            partial(trainer.run_chunk, tile=tile, start=start, count=count),
             mesh=mesh,
             in_specs=(P("runs"), P("runs"), P()),
             out_specs=P("runs"),
@@ -349,10 +324,12 @@ def _start(
     programs: _Programs, slots: _Slots, specs_host: runspec.RunSpec, keys_host: np.ndarray
 ) -> _Loop:
     """Every run's first state, placed with the runs that have a budget first."""
-    slots.order = layout(specs_host.episodes[:, 0] > 0, slots.n_dev)
+    active = specs_host.episodes[:, 0] > 0
+    slots.order = tiles.layout(active, slots.plan)
     specs = slots.place(specs_host)
     states = programs.init(slots.place(keys_host), specs)
-    return _Loop(states, specs, finished_at=np.full(slots.n_runs, np.nan), tile=slots.tile)
+    segments = tiles.stepped(active[slots.order], slots.plan)
+    return _Loop(states, specs, finished_at=np.full(slots.n_runs, np.nan), segments=segments)
 
 
 def _resume(
@@ -370,8 +347,10 @@ def _resume(
     loaded, host = restore_checkpoint(path, saved, runs_like)
     fresh = slots.on_host(loop.states, pads=True)
     loaded = jax.tree.map(lambda x, f: np.concatenate([x, f[n_runs:]]), loaded, fresh)
-    slots.order = layout(np.asarray(loaded.active), slots.n_dev)
+    active = np.asarray(loaded.active)
+    slots.order = tiles.layout(active, slots.plan)
     loop.states, loop.specs = slots.place(loaded), slots.place(specs_host)
+    loop.segments = tiles.stepped(active[slots.order], slots.plan)
     loop.chunk = int(host["chunk"])
     loop.elapsed_before = float(host["elapsed"])
     loop.finished_at = np.asarray(host["finished_at"], np.float64)
@@ -402,8 +381,8 @@ def _run_chunks(
     last_saved = loop.elapsed_before
     active = slots.on_host(loop.states.active, pads=True)
     while active.any():
-        loop.states = chunks(loop.tile, loop.states, loop.specs)
-        loop.tile_widths.append(loop.tile)
+        loop.states = chunks(loop.segments, loop.states, loop.specs)
+        loop.tile_widths.append(max(width for width, _, _ in loop.segments))
         evals = slots.on_host(eval_fn(loop.states.params, loop.specs))
         evals["env_steps"] = slots.on_host(loop.states.env_steps)
         loop.history.append({k: evals[k] for k in _EVAL_KEYS})
@@ -425,7 +404,7 @@ def _run_chunks(
             _save(path, fingerprint, loop, snapshot, now, slots.n_runs)
         if on_chunk is not None:
             on_chunk(loop.chunk)
-        if (slots.n_tiles > 1 or len(slots.sizes) > 1) and active.any():
+        if active.any():
             _retile(loop, slots, specs_host, active, snapshot)
     bar.close()
     return time.perf_counter() - t_start
@@ -445,43 +424,26 @@ def _save(
 def _retile(
     loop: _Loop, slots: _Slots, specs_host: runspec.RunSpec, active: np.ndarray, snapshot: Any
 ) -> None:
-    """The cheapest next chunk: the tile width, and whether to move the active runs into
-    fewer tiles first (only when that makes the chunk cheaper: a move copies every state).
+    """The next chunk's tiles: the active runs moved into the cheapest tiles first where
+    that makes the chunk cheaper (``tiles.next_layout``; a move copies every state).
 
     Args:
       active: `[slot]` bool in run order, pads included.
       snapshot: the state on the host in run order, or None to gather it here.
     """
-    loop.tile, packed = next_tiles(active, slots.order, slots.n_dev, slots.sizes)
+    packed = tiles.next_layout(active, slots.order, slots.plan)
     if packed is not None:
         if snapshot is None:
             snapshot = slots.on_host(loop.states, pads=True)
         slots.order, loop.moves = packed, loop.moves + 1
         loop.states, loop.specs = slots.place(snapshot), slots.place(specs_host)
-
-
-def next_tiles(
-    active: np.ndarray, order: np.ndarray, n_dev: int, sizes: Sequence[int]
-) -> tuple[int, np.ndarray | None]:
-    """The next chunk's tile width, and the layout to move the runs into first (None to
-    leave them where they are): the cheapest of both by ``_chunk_cost``.
-
-    Args:
-      active: `[slot]` bool in run order, pads included.
-      order: the run in each slot now (``layout``).
-      sizes: the tile widths a chunk may step (``_tile_sizes``).
-    """
-    here = min(sizes, key=lambda t: _chunk_cost(active[order], n_dev, t))
-    packed = layout(active, n_dev)
-    there = min(sizes, key=lambda t: _chunk_cost(active[packed], n_dev, t))
-    if _chunk_cost(active[packed], n_dev, there) < _chunk_cost(active[order], n_dev, here):
-        return there, packed
-    return here, None
+    loop.segments = tiles.stepped(active[slots.order], slots.plan)
 
 
 def _gather(
     loop: _Loop,
     slots: _Slots,
+    specs_host: runspec.RunSpec,
     eval_fn: Callable,
     all_starts_fn: Callable,
     compile_seconds: float,
@@ -508,7 +470,7 @@ def _gather(
         metrics=records.metrics_dict(runs["metrics"]),
         evals={k: np.stack([h[k] for h in history], axis=1) for k in _EVAL_KEYS} if history else {},
         final=final,
-        all_starts_success=slots.on_host(all_starts_fn(states.params, specs)),
+        all_starts_success=_all_starts(all_starts_fn, runs["params"], specs_host, slots),
         failed_episode=runs["failed_episode"],
         finished_at=finished_at,
         env_steps=runs["env_steps"],
@@ -523,6 +485,19 @@ def _gather(
         constraints=records.constraints_dict(runs["constraints"]),
         stage_env_steps=runs["stage_env_steps"],
     )
+
+
+def _all_starts(
+    all_starts_fn: Callable, params: Any, specs_host: runspec.RunSpec, slots: _Slots
+) -> np.ndarray:
+    """`[run]` the all-starts success of the runs' final weights, asked of the runs
+    alone (padded to a multiple of the devices), not of every slot."""
+    n_runs = slots.n_runs
+    n = -(-n_runs // slots.n_dev) * slots.n_dev
+    take = np.minimum(np.arange(n), n_runs - 1)  # the last run again as the padding
+    placed = _to_devices(jax.tree.map(lambda x: np.asarray(x)[take], (params, specs_host)),
+                         slots.sharding)  # fmt: skip
+    return to_host(all_starts_fn(*placed))[:n_runs]
 
 
 def progress_total(configs: Sequence[config.TrainConfig]) -> tuple[str, int]:

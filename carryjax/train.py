@@ -505,16 +505,19 @@ def run_chunk(
     specs: RunSpec,
     n_steps: jax.Array,
     tile: int | None = None,
+    start: int = 0,
+    count: int | None = None,
 ) -> TrainState:
     """Up to ``n_steps`` lockstep steps of a stack of runs (leading axis), stopping
     early once no run is active. The vmap is inside the loop, so finished runs cost
     a masked step but never a copy of their buffers.
 
-    With ``tile``, the stack (a multiple of ``tile`` runs) is stepped one tile of
-    ``tile`` runs after another, each tile until its own runs are done, so a tile
-    with no active run costs nothing. ``fit`` packs the active runs into as few
-    tiles as it can between chunks. A run's numbers do not depend on the tiling:
-    its arithmetic is the same at every vmap size (tests/test_reliability.py).
+    With ``tile``, ``count`` tiles of ``tile`` runs from slot ``start`` on (default: the
+    whole stack, a multiple of ``tile`` runs) are stepped one tile after another, each
+    until its own runs are done, so a tile with no active run costs nothing; the other
+    slots are left as they are. ``fit`` places the active runs in the tiles it steps
+    (``carryjax.tiles``). A run's numbers do not depend on the tiling: its arithmetic
+    is the same at every vmap size (tests/test_reliability.py).
     """
     vstep = jax.vmap(partial(step, program, axis_name=_TILE_AXIS), axis_name=_TILE_AXIS)
 
@@ -530,22 +533,25 @@ def run_chunk(
         return jax.lax.while_loop(cond, body, (jnp.int32(0), s))[1]
 
     n_runs = states.active.shape[0]
-    if tile is None or tile >= n_runs:
+    if tile is None or (tile >= n_runs and start == 0):
         return steps(states, specs)
-    if n_runs % tile:
-        raise ValueError(f"tile={tile} does not divide the {n_runs} runs")
+    if count is None:
+        if n_runs % tile:
+            raise ValueError(f"tile={tile} does not divide the {n_runs} runs")
+        count = n_runs // tile
+    if start + tile * count > n_runs:
+        raise ValueError(f"{count} tiles of {tile} from slot {start} exceed the {n_runs} runs")
 
-    def split(x):
-        return x.reshape(n_runs // tile, tile, *x.shape[1:])
+    def one_tile(t, states):
+        first = start + t * tile
+        s = steps(
+            *jax.tree.map(lambda x: jax.lax.dynamic_slice_in_dim(x, first, tile), (states, specs))
+        )
+        return jax.tree.map(
+            lambda x, y: jax.lax.dynamic_update_slice_in_dim(x, y, first, 0), states, s
+        )
 
-    tiled, tiled_specs = jax.tree.map(split, states), jax.tree.map(split, specs)
-
-    def one_tile(t, tiled):
-        s = steps(*jax.tree.map(lambda x: x[t], (tiled, tiled_specs)))
-        return jax.tree.map(lambda x, y: x.at[t].set(y), tiled, s)
-
-    tiled = jax.lax.fori_loop(0, n_runs // tile, one_tile, tiled)
-    return jax.tree.map(lambda x: x.reshape(n_runs, *x.shape[2:]), tiled)
+    return jax.lax.fori_loop(0, count, one_tile, states)
 
 
 def train(program: Program, key: chex.PRNGKey, spec: RunSpec) -> TrainState:

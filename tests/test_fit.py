@@ -415,37 +415,16 @@ def test_validate__checks_each_distinct_config_once_before_the_specs(monkeypatch
     assert calls == [EASY, CURRICULUM]
 
 
-def test_layout__active_runs_first_dealt_round_robin_over_devices():
-    active = np.array([False, True, False, True, True, False])
-    order = fit.layout(active, 2)
-    # Device 0 holds slots 0-2, device 1 slots 3-5; active runs 1, 3, 4 first.
-    np.testing.assert_array_equal(order, [1, 4, 2, 3, 0, 5])
-    assert fit._busy_tiles(active[order], 2, 1) == 2
-
-
-def test_tiling__tiles_of_at_most_tile_runs_filled_with_pads():
-    assert fit._tiling(10, 2, 8) == (5, 1)
-    assert fit._tiling(20, 2, 8) == (8, 2)
-    assert fit._tiling(3, 2, None) == (2, 1)
-
-
-def test_tile_sizes__powers_of_two_that_divide_the_widest_and_the_widest():
-    assert fit._tile_sizes(8) == (1, 2, 4, 8)
-    assert fit._tile_sizes(5) == (1, 5)
-    assert fit._tile_sizes(6) == (1, 2, 6)
-    assert fit._tile_sizes(1) == (1,)
-
-
 @pytest.mark.slow
 def test_fit__narrower_tiles_for_the_last_runs_give_the_untiled_bits():
     # Dealt round-robin, each device holds one short and one long run (a tile of 2); once
-    # the short ones end, each device's one long run is stepped in a tile of one.
+    # the short ones end, each device's one long run is moved to its tile of one.
     short = config.apply_overrides(EASY, ["easy.episodes=2"])
     configs, seeds = [short, short, EASY, EASY], [0, 1, 2, 3]
     narrowed = run_fit(configs, seeds)
     untiled = run_fit(configs, seeds, tile=None)
     assert narrowed.tile_widths[0] == 2 and narrowed.tile_widths[-1] == 1
-    assert narrowed.moves == 0 and set(untiled.tile_widths) == {2}
+    assert narrowed.moves == 1 and set(untiled.tile_widths) == {2}
     assert narrowed.lane_steps < untiled.lane_steps
     for name in narrowed.metrics:
         np.testing.assert_array_equal(narrowed.metrics[name], untiled.metrics[name], err_msg=name)

@@ -10,11 +10,11 @@ from carryjax.bench import schedule
 
 
 def test_replay__two_chunks_in_tiles_of_two_then_the_long_runs_in_tiles_of_one():
-    # Runs 0 and 2 sit on device 0, 1 and 3 on device 1, a tile of two each. After two
-    # chunks of 2 steps the short runs (3 steps) are done; the long ones (10) are stepped
-    # alone, 2 steps a chunk, for 3 more chunks: moving them would cost as much.
+    # Runs 0 and 2 sit on device 0, 1 and 3 on device 1, in a tile of two each (and a
+    # tile of one beside it). After two chunks of 2 steps the short runs (3 steps) are
+    # done; the long ones (10) are moved to the tiles of one, 2 steps a chunk, 3 chunks.
     got = schedule.replay(np.array([3, 3, 10, 10]), chunk_steps=2, n_dev=2)
-    assert got["chunks"] == 5 and got["moves"] == 0
+    assert got["chunks"] == 5 and got["moves"] == 1
     assert got["tile_steps"] == {1: 12, 2: 8}
     assert got["lane_steps"] == 28
     np.testing.assert_array_equal(got["device_lanes"], [[4, 4], [4, 4], [2, 2], [2, 2], [2, 2]])

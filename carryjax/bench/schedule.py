@@ -3,7 +3,7 @@
     python -m carryjax.bench.schedule runs/paper [--overhead 0.74]
 
 Each group of a sweep is replayed chunk by chunk as ``fit`` stepped it: the same slots,
-tile widths and moves (``fit.next_tiles``), from the lockstep steps each run took (its
+tiles and moves (``carryjax.tiles``), from the lockstep steps each run took (its
 environment steps over ``n_envs``). The replay gives every chunk's tile-steps on every
 device, so it reproduces the lane-steps and the chunk count the sweep recorded, and it
 prices them with a tile-step's cost: its lanes plus ``overhead`` lanes of fixed work.
@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from carryjax import fit, io
+from carryjax import fit, io, tiles
 
 # A tile-step costs its lanes plus this many lanes' worth of fixed work: 16 us + 21.6 us
 # a lane, measured on the 2-core AMD EPYC (docs/performance.md, "Fourth round").
@@ -48,22 +48,25 @@ def replay(steps: np.ndarray, chunk_steps: int, n_dev: int, tile: int = fit.TILE
       (`[chunk, device]` lane-steps, each tile priced at its width).
     """
     steps = np.asarray(steps, np.int64)
-    width, n_tiles = fit._tiling(len(steps), n_dev, tile)
-    sizes = fit._tile_sizes(width)
-    left = np.zeros(width * n_tiles * n_dev, np.int64)
+    plan = tiles.plan(len(steps), n_dev, tile)
+    left = np.zeros(plan.n_slots, np.int64)
     left[: len(steps)] = steps  # the pads take no step
-    order, tile_now = fit.layout(left > 0, n_dev), width
+    order = tiles.layout(left > 0, plan)
     tile_steps: Counter[int] = Counter()
     device_lanes, moves = [], 0
     while (left > 0).any():
-        by_tile = left[order].reshape(n_dev, -1, tile_now)
-        stepped = np.minimum(by_tile.max(-1), chunk_steps)  # [device, tile]
-        tile_steps[tile_now] += int(stepped.sum())
-        device_lanes.append(stepped.sum(-1) * tile_now)
-        taken = np.minimum(stepped[..., None], by_tile).reshape(-1)
-        left[order] -= taken
+        in_slots = left[order].reshape(n_dev, -1)
+        lanes, taken = np.zeros(n_dev, np.int64), np.zeros_like(in_slots)
+        for start, width in zip(plan.starts, plan.widths, strict=True):
+            tile_left = in_slots[:, start : start + width]
+            stepped = np.minimum(tile_left.max(-1), chunk_steps)  # [device]
+            tile_steps[width] += int(stepped.sum())
+            lanes += stepped * width
+            taken[:, start : start + width] = np.minimum(stepped[:, None], tile_left)
+        device_lanes.append(lanes)
+        left[order] -= taken.reshape(-1)
         if (left > 0).any():
-            tile_now, packed = fit.next_tiles(left > 0, order, n_dev, sizes)
+            packed = tiles.next_layout(left > 0, order, plan)
             if packed is not None:
                 order, moves = packed, moves + 1
     device_lanes = np.asarray(device_lanes, np.int64).reshape(-1, n_dev)
@@ -71,7 +74,7 @@ def replay(steps: np.ndarray, chunk_steps: int, n_dev: int, tile: int = fit.TILE
         "chunks": len(device_lanes),
         "lane_steps": int(device_lanes.sum()),
         "moves": moves,
-        "tile_steps": dict(sorted(tile_steps.items())),
+        "tile_steps": {w: n for w, n in sorted(tile_steps.items()) if n},
         "device_lanes": device_lanes,
     }
 
