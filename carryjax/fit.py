@@ -31,7 +31,7 @@ from jax.sharding import NamedSharding
 from jax.sharding import PartitionSpec as P
 from tqdm.auto import tqdm
 
-from carryjax import config, evaluate, records, runspec, tiles, train
+from carryjax import cache, config, evaluate, records, runspec, tiles, train
 from carryjax.checkpoint import (
     fingerprint_of,
     read_checkpoint,
@@ -76,18 +76,22 @@ Segment = tuple[int, int, int]  # (tile width, first slot, tiles): ``tiles.Plan.
 
 class _Chunks:
     """The chunk programs of one fit by segment of tiles, each compiled when first
-    needed."""
+    needed (lowered once, ever, with the cache on: ``cache.compiled``); ``key`` names
+    what else decides them."""
 
-    def __init__(self, program_of: Callable[[Segment], Callable], n_steps: jax.Array) -> None:
-        self._program_of, self._n_steps = program_of, n_steps
+    def __init__(
+        self, program_of: Callable[[Segment], Callable], n_steps: jax.Array, key: str
+    ) -> None:
+        self._program_of, self._n_steps, self._key = program_of, n_steps, key
         self._compiled: dict[Segment, Callable] = {}
         self.compile_seconds = 0.0  # of every chunk program
 
     def compiled(self, segment: Segment, states: Any, specs: Any) -> Callable:
         if segment not in self._compiled:
             t0 = time.perf_counter()
-            lowered = self._program_of(segment).lower(states, specs, self._n_steps)
-            self._compiled[segment] = lowered.compile()
+            self._compiled[segment] = cache.compiled(
+                self._program_of(segment), (states, specs, self._n_steps), f"{self._key} {segment}"
+            )
             self.compile_seconds += time.perf_counter() - t0
         return self._compiled[segment]
 
@@ -232,7 +236,7 @@ def fit(
     t0 = time.perf_counter()
     loop = _start(programs, slots, specs_host, keys_host)
     n_steps = jnp.int32(min(c.chunk_steps for c in configs))
-    chunks = _Chunks(programs.chunk, n_steps)
+    chunks = _Chunks(programs.chunk, n_steps, key=repr((configs[0], max_episodes)))
     resume_seconds = time.perf_counter()
     if saved is not None:
         _resume(loop, slots, specs_host, path, saved)

@@ -1,12 +1,14 @@
-"""Tests for ``carryjax.cache``: every compiled program lands in the project's folder."""
+"""Tests for ``carryjax.cache``: every compiled program lands in the project's folder, and
+a chunk program lowered once runs from its exported form with the same bits."""
 
 from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax.experimental.compilation_cache import compilation_cache
 
-from carryjax import cache
+from carryjax import cache, config, fit
 
 
 def test_enable__a_tiny_quick_program_is_written_to_the_folder(tmp_path, compile_cache):
@@ -25,6 +27,58 @@ def test_enable__the_environment_variable_picks_the_folder(tmp_path, monkeypatch
     monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", str(tmp_path / "elsewhere"))
     try:
         assert cache.enable() == (tmp_path / "elsewhere").resolve()
+    finally:
+        cache.enable(compile_cache)
+        compilation_cache.reset_cache()
+
+
+def _fit():
+    cfg = config.apply_overrides(
+        config.TrainConfig(schedule="easy"),
+        ["dqn.capacity=500", "dqn.learning_starts=20", "chunk_steps=100", "easy.max_steps=50",
+         "easy.episodes=6"],
+    )  # fmt: skip
+    return fit.fit([cfg, cfg], [0, 1], max_episodes=8, progress=False)
+
+
+def test_compiled__chunks_from_their_exported_form_give_the_bits_of_a_direct_lowering(
+    tmp_path, monkeypatch, compile_cache
+):
+    folder = tmp_path / "cache"
+    try:
+        cache.enable(folder)
+        compilation_cache.reset_cache()
+        first = _fit()  # lowers its chunk programs and keeps them under lowered/
+        assert list((folder / "lowered").glob("*.jaxexport")), "no lowered program kept"
+
+        def no_lowering(*args, **kwargs):
+            raise AssertionError("a chunk program was lowered again")
+
+        monkeypatch.setattr(jax.export, "export", no_lowering)
+        second = _fit()
+        monkeypatch.undo()
+        jax.config.update("jax_compilation_cache_dir", None)  # the cache off: lowered directly
+        direct = _fit()
+    finally:
+        cache.enable(compile_cache)  # the session's cache again
+        compilation_cache.reset_cache()
+    for other in (second, direct):
+        for name in first.metrics:
+            np.testing.assert_array_equal(first.metrics[name], other.metrics[name], name)
+        for a, b in zip(jax.tree.leaves(first.params), jax.tree.leaves(other.params), strict=True):
+            np.testing.assert_array_equal(a, b)
+
+
+def test_compiled__another_key_is_another_program(tmp_path, compile_cache):
+    folder = tmp_path / "cache"
+    try:
+        cache.enable(folder)
+        double = jax.jit(lambda x, k: x * k, donate_argnums=0)
+        args = (jnp.ones(3), jnp.float32(2.0))
+        np.testing.assert_array_equal(cache.compiled(double, args, key="a")(*args), 2.0)
+        cache.compiled(double, args, key="b")
+        cache.compiled(double, args, key="a")
+        assert len(list((folder / "lowered").glob("*.jaxexport"))) == 2
     finally:
         cache.enable(compile_cache)
         compilation_cache.reset_cache()
