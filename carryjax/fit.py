@@ -499,9 +499,8 @@ def _all_starts(
     n_runs = slots.n_runs
     n = -(-n_runs // slots.n_dev) * slots.n_dev
     take = np.minimum(np.arange(n), n_runs - 1)  # the last run again as the padding
-    placed = _to_devices(jax.tree.map(lambda x: np.asarray(x)[take], (params, specs_host)),
-                         slots.sharding)  # fmt: skip
-    return to_host(all_starts_fn(*placed))[:n_runs]
+    host = jax.tree.map(lambda x: np.asarray(x)[take], (params, specs_host))
+    return to_host(all_starts_fn(*_to_devices(host, slots.sharding)))[:n_runs]
 
 
 def progress_total(configs: Sequence[config.TrainConfig]) -> tuple[str, int]:
