@@ -93,7 +93,12 @@ def compiled(jitted: Callable, args: tuple, key: str) -> Callable:
         exported = jax.export.export(jax.jit(flat, donate_argnums=donated))(*leaves)
         path.parent.mkdir(parents=True, exist_ok=True)
         io.atomic_write_bytes(path, bytes(exported.serialize()))
-    program = jax.jit(exported.call, donate_argnums=donated).lower(*leaves).compile()
+
+    def run(*xs):  # named as ``jitted``, as its compiles and profiles are
+        return exported.call(*xs)
+
+    run.__name__ = run.__qualname__ = getattr(jitted, "__name__", "program")
+    program = jax.jit(run, donate_argnums=donated).lower(*leaves).compile()
 
     def call(*xs):
         return jax.tree.unflatten(out_def, program(*jax.tree.leaves(xs)))
