@@ -138,6 +138,10 @@ class _Slots:
     def n_slots(self) -> int:
         return self.plan.n_slots
 
+    def stepped(self, active: np.ndarray) -> list[Segment]:
+        """The segments the next chunk steps, given `[slot]` active in run order."""
+        return tiles.stepped(active[self.order], self.plan)
+
     def place(self, tree: Any) -> Any:
         """Host arrays in run order onto the devices in slot order."""
         return _to_devices(jax.tree.map(lambda x: np.asarray(x)[self.order], tree), self.sharding)
@@ -237,11 +241,11 @@ def fit(
     loop = _start(programs, slots, specs_host, keys_host)
     n_steps = jnp.int32(min(c.chunk_steps for c in configs))
     chunks = _Chunks(programs.chunk, n_steps, key=repr((configs[0], max_episodes)))
-    resume_seconds = time.perf_counter()
-    if saved is not None:
+    t_resume = time.perf_counter()
+    if saved is not None:  # before the first chunk's programs: they depend on its tiles
         _resume(loop, slots, specs_host, path, saved)
         del saved
-    resume_seconds = time.perf_counter() - resume_seconds
+    resume_seconds = time.perf_counter() - t_resume
     for segment in loop.segments:  # the first chunk's programs, before the run loop
         chunks.compiled(segment, loop.states, loop.specs)
     first_seconds = chunks.compile_seconds
@@ -332,8 +336,9 @@ def _start(
     slots.order = tiles.layout(active, slots.plan)
     specs = slots.place(specs_host)
     states = programs.init(slots.place(keys_host), specs)
-    segments = tiles.stepped(active[slots.order], slots.plan)
-    return _Loop(states, specs, finished_at=np.full(slots.n_runs, np.nan), segments=segments)
+    return _Loop(
+        states, specs, finished_at=np.full(slots.n_runs, np.nan), segments=slots.stepped(active)
+    )
 
 
 def _resume(
@@ -354,7 +359,7 @@ def _resume(
     active = np.asarray(loaded.active)
     slots.order = tiles.layout(active, slots.plan)
     loop.states, loop.specs = slots.place(loaded), slots.place(specs_host)
-    loop.segments = tiles.stepped(active[slots.order], slots.plan)
+    loop.segments = slots.stepped(active)
     loop.chunk = int(host["chunk"])
     loop.elapsed_before = float(host["elapsed"])
     loop.finished_at = np.asarray(host["finished_at"], np.float64)
@@ -441,7 +446,7 @@ def _retile(
             snapshot = slots.on_host(loop.states, pads=True)
         slots.order, loop.moves = packed, loop.moves + 1
         loop.states, loop.specs = slots.place(snapshot), slots.place(specs_host)
-    loop.segments = tiles.stepped(active[slots.order], slots.plan)
+    loop.segments = slots.stepped(active)
 
 
 def _gather(

@@ -96,13 +96,8 @@ def cost(active_in_slots: np.ndarray, plan: Plan) -> float:
 def stepped(active_in_slots: np.ndarray, plan: Plan) -> list[tuple[int, int, int]]:
     """The segments (``Plan.segments``) with a busy tile on some device: what the next
     chunk runs, one program each."""
-    busy = _busy(active_in_slots, plan).any(0)
-    out, i = [], 0
-    for seg in plan.segments:
-        if busy[i : i + seg[2]].any():
-            out.append(seg)
-        i += seg[2]
-    return out
+    busy = np.asarray(active_in_slots).reshape(plan.n_dev, -1).any(0)  # [slot of a device]
+    return [(w, s, n) for w, s, n in plan.segments if busy[s : s + w * n].any()]
 
 
 def _cover(n: int, widths: tuple[int, ...]) -> list[int]:
@@ -129,15 +124,16 @@ def layout(active: np.ndarray, plan: Plan) -> np.ndarray:
     Args:
       active: `[slot]` bool in run order, pads included (``plan.n_slots`` of them).
     """
+    active = np.asarray(active)
     runs = np.concatenate([np.flatnonzero(active), np.flatnonzero(~active)])
     dealt = runs.reshape(-1, plan.n_dev).T  # [device, its runs], active ones first
     order = np.empty_like(dealt)
     for d, mine in enumerate(dealt):
-        n_active = int(np.asarray(active)[mine].sum())
+        n_active = int(active[mine].sum())
         chosen = sorted(_cover(n_active, plan.widths)) if n_active else []
         first = [s for i in chosen for s in range(plan.starts[i], plan.starts[i] + plan.widths[i])]
-        rest = [s for s in range(plan.per_device) if s not in set(first)]
-        order[d, first + rest] = mine
+        taken = set(first)
+        order[d, first + [s for s in range(plan.per_device) if s not in taken]] = mine
     return order.reshape(-1)
 
 
