@@ -287,22 +287,33 @@ def utilisation(
     group_entries: list[dict[str, Any]], wall: float, full_rate: float | None
 ) -> dict[str, Any]:
     """How busy a sweep kept the machine: the environment steps it needed over wall
-    seconds x ``full_rate`` (None without a rate), and the lane-steps it computed (idle
-    lanes of busy tiles included) against the steps needed. Groups done before this
-    sweep started count with the steps they recorded."""
+    seconds x ``full_rate`` (None without a rate), the same past its compile (the slowest
+    group's: the groups compile at once), and the lane-steps it computed (idle lanes of
+    busy tiles included) against the steps needed. Groups done before this sweep started
+    count with the steps they recorded."""
     env_steps = sum(int(g.get("env_steps", 0)) for g in group_entries)
+    compile_seconds = max(
+        (float(g.get("compile_seconds", 0.0)) for g in group_entries), default=0.0
+    )
     ideal = env_steps / full_rate if full_rate else None
+
+    def share(seconds: float) -> float | None:
+        return ideal / seconds if ideal is not None and seconds > 0 else None
+
     return {
         "env_steps": env_steps,
         "lane_steps": sum(int(g.get("lane_steps", 0)) for g in group_entries),
         "full_rate": full_rate,
-        "utilisation": ideal / wall if ideal is not None and wall > 0 else None,
+        "compile_seconds": compile_seconds,
+        "utilisation": share(wall),
+        "utilisation_past_compile": share(wall - compile_seconds),
     }
 
 
 def full_rate_of(bench: Path | str, n_devices: int) -> float | None:
-    """The best environment steps per second of a ``make bench`` report's training rows
-    on ``n_devices`` devices, or None when the report is missing or was measured on
+    """The full rate (``bench.training.bench_rate``: env steps per second, every lane busy
+    and learning) of a ``make bench`` or ``--rate`` report on ``n_devices`` devices, or
+    None when the report is missing, has none (schema 1 reports) or was measured on
     another CPU model (rates differ several times between machines)."""
     path = Path(bench)
     if not path.is_file():
@@ -310,8 +321,8 @@ def full_rate_of(bench: Path | str, n_devices: int) -> float | None:
     report = io.load_json(path)
     if report.get("machine", {}).get("cpu_model") != results.cpu_model():
         return None
-    rates = [r["env_steps_per_s"] for r in report.get("train", []) if r["devices"] == n_devices]
-    return max(rates, default=None)
+    rate = report.get("rate") or {}
+    return rate.get("env_steps_per_s") if rate.get("devices") == n_devices else None
 
 
 class _SharedBar:
@@ -563,10 +574,14 @@ def _utilisation_line(summary: dict[str, Any], bench: Path) -> str:
     computed = f"{lanes:,} lane-steps computed for {steps:,} environment steps needed"
     if summary["utilisation"] is None:
         n = len(summary["devices"])
-        return f"{computed}; utilisation unknown: {bench} has no rate of this CPU on {n} devices"
+        return (
+            f"{computed}; utilisation unknown: {bench} has no full rate of this CPU on {n} "
+            "devices (python -m carryjax.bench --rate measures one)"
+        )
     return (
-        f"utilisation {summary['utilisation']:.0%} (full rate {summary['full_rate']:,.0f} "
-        f"steps/s from {bench}); {computed}"
+        f"utilisation {summary['utilisation']:.0%}, {summary['utilisation_past_compile']:.0%} "
+        f"past the {summary['compile_seconds']:.1f} s compile (full rate "
+        f"{summary['full_rate']:,.0f} steps/s from {bench}); {computed}"
     )
 
 

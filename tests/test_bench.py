@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import pytest
 
-from carryjax import figures, runspec, sweep, train
+from carryjax import figures, fit, runspec, sweep, train
 from carryjax.bench import flops, workload
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -49,7 +49,7 @@ def test_bench__quick_run_writes_well_formed_json(tmp_path):
     # The bench writes JSON only; its chart is drawn from that JSON by figures.
     figures.bench_chart(report, tmp_path / "bench.png")
     assert (tmp_path / "bench.png").stat().st_size > 0
-    for key in ("schema", "machine", "settings", "env_steps", "train", "peers", "ratios"):
+    for key in ("schema", "machine", "settings", "env_steps", "train", "rate", "peers", "ratios"):
         assert key in report
     for key in ("flops", "memory", "total_seconds"):
         assert key in report
@@ -73,6 +73,7 @@ def test_bench__quick_run_writes_well_formed_json(tmp_path):
     assert products["updates_per_s"] > 0 and report_flops["fraction_of_products_alone"] > 0
     assert report["memory"]["main_peak_rss_mib"] > 0
     assert "updates/s" in proc.stdout and "matrix products alone" in proc.stdout
+    assert report["rate"]["env_steps_per_s"] > 0 and "full rate" in proc.stdout
 
 
 @pytest.mark.slow
@@ -81,12 +82,13 @@ def test_bench__rate_writes_the_full_rate_a_sweep_reads(tmp_path):
     out = tmp_path / "runs" / "rate.json"  # the default: figures/bench.json is left alone
     assert not (tmp_path / "figures").exists()
     report = json.loads(out.read_text())
-    assert report["rate_only"] is True and report["quick"] is True
-    rows = report["train"]
-    assert rows and {r["devices"] for r in rows} == {2}
-    best = max(r["env_steps_per_s"] for r in rows)
-    assert sweep.full_rate_of(out, 2) == best > 0
-    assert f"full rate {best:,.0f} environment steps/s" in proc.stdout
+    assert report["rate_only"] is True and report["quick"] is True and "train" not in report
+    rate = report["rate"]
+    assert rate["devices"] == 2 and rate["seeds"] == 2 * fit.TILE * 2  # two tiles a device
+    assert rate["steps_per_run"] == workload.QUICK.rate_steps
+    assert 0 < rate["updates_share"] < 1  # the first learning_starts steps skip the update
+    assert sweep.full_rate_of(out, 2) == rate["env_steps_per_s"] > 0
+    assert f"full rate {rate['env_steps_per_s']:,.0f} environment steps/s" in proc.stdout
 
 
 def _compiled_dot_shapes(fn, *args) -> list[tuple[int, ...]]:

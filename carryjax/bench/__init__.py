@@ -11,6 +11,9 @@ environment step, one env per run, hard task):
   over 1 / 1,024 / 16,384 episodes, on one and on two host devices (``env_steps``);
 - training updates per second of ``fit.fit`` for 1, 8 and 32 seeds on one and two
   host devices, with the compile time apart from the run time (``training``);
+- the full rate a sweep's utilisation divides by (``training.bench_rate``, alone with
+  ``--rate``): two tiles of runs a device, each 40,000 steps long so that nearly every
+  step updates, as in a sweep's runs;
 - the same training workload in rejax (DQN, through ``carryjax.compat.gymnax``), in
   Stable-Baselines3 (DQN, through ``carryjax.compat.gymnasium``, one process per core)
   and in a plain sequential numpy DQN loop (``numpy_dqn``), each peer in its own

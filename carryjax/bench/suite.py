@@ -4,7 +4,6 @@
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import shutil
 import tempfile
 import time
@@ -28,6 +27,7 @@ def _measure_carryjax(sizes: workload.Sizes) -> dict[str, Any]:
         timing.say(f"peak matmul {out['peak']['peak']:.1f} GFLOP/s")
         out["env_steps"] = env_steps.bench_env_steps(sizes, sizes.repeats)
         out["train"] = training.bench_train(sizes)
+        out["rate"] = training.bench_rate(sizes, len(jax.devices()))
         products = flops.measure_products(TILE, sizes.floor_steps, sizes.floor_repeats)
         timing.say(
             f"matrix products alone  {products['updates_per_s']:>10,.0f} updates/s"
@@ -78,6 +78,7 @@ def run(sizes: workload.Sizes, *, with_peers: bool, python: str, quick: bool) ->
         "settings": workload.settings(sizes),
         "env_steps": ours["env_steps"],
         "train": ours["train"],
+        "rate": ours["rate"],
         "peers": peer_rows,
         "ratios": table.ratios(ours["train"], peer_rows) if with_peers else {},
         "flops": _flops_report(ours),
@@ -93,19 +94,19 @@ def run(sizes: workload.Sizes, *, with_peers: bool, python: str, quick: bool) ->
 
 
 def run_rate(sizes: workload.Sizes, *, quick: bool = False) -> dict[str, Any]:
-    """Only the training rows on all of this host's devices (what a sweep's utilisation
-    divides by), about two minutes: a report of the same schema without the env-step,
-    FLOP, peer and memory sections, for ``python -m carryjax.sweep --bench``."""
+    """Only the full rate on all of this host's devices (``training.bench_rate``, what a
+    sweep's utilisation divides by), about two minutes: a report of the same schema with
+    its ``rate`` row alone, for ``python -m carryjax.sweep --bench``."""
     t_start = time.perf_counter()
     with _fresh_cache():
-        rows = training.bench_train(dataclasses.replace(sizes, devices=(len(jax.devices()),)))
+        rate = training.bench_rate(sizes, len(jax.devices()))
     return {
         "schema": workload.SCHEMA,
         "quick": quick,
         "rate_only": True,
         "machine": machine.machine_info(),
         "settings": workload.settings(sizes),
-        "train": rows,
+        "rate": rate,
         "total_seconds": time.perf_counter() - t_start,
         "load_average_at_end": machine.load_average(),
     }

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from carryjax.bench import flops, timing, workload
+from carryjax.bench import timing, workload
 
 
 def _train_rate(train: list[dict], seeds: int, devices: int | None = None) -> float:
@@ -131,6 +131,8 @@ def format_table(report: dict[str, Any]) -> str:
         return format_rate(report)
     lines = [*_header(report["machine"]), "", *_env_lines(report["env_steps"]), ""]
     lines += _train_lines(report["train"], report["flops"]["per_update"]["network"])
+    if report.get("rate"):  # reports of schema 1 have none
+        lines.append(_rate_line(report["rate"]))
     if report["peers"]:
         lines += _peer_lines(report["peers"], report["ratios"])
     lines += ["", *_flops_lines(report["flops"]), *_footer(report)]
@@ -138,12 +140,15 @@ def format_table(report: dict[str, Any]) -> str:
 
 
 def format_rate(report: dict[str, Any]) -> str:
-    """A ``--rate`` report: its training rows and the full rate a sweep divides by."""
-    best = max(report["train"], key=lambda r: r["env_steps_per_s"])
-    lines = [*_header(report["machine"]), ""]
-    lines += _train_lines(report["train"], flops.update_flops()["network"])
-    lines.append(
-        f"full rate {best['env_steps_per_s']:,.0f} environment steps/s ({best['seeds']} seeds "
-        f"on {best['devices']} devices); total {report['total_seconds']:.0f} s"
-    )
+    """A ``--rate`` report: the full rate a sweep divides by."""
+    lines = [*_header(report["machine"]), "", _rate_line(report["rate"])]
+    lines.append(f"total {report['total_seconds']:.0f} s")
     return "\n".join(lines)
+
+
+def _rate_line(rate: dict[str, Any]) -> str:
+    return (
+        f"full rate {rate['env_steps_per_s']:,.0f} environment steps/s ({rate['seeds']} runs "
+        f"on {rate['devices']} devices, {rate['steps_per_run']:,} steps a run, updates in "
+        f"{rate['updates_share']:.0%} of them)"
+    )

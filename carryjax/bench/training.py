@@ -8,7 +8,7 @@ import jax
 import numpy as np
 
 from carryjax.bench import machine, timing, workload
-from carryjax.fit import fit
+from carryjax.fit import TILE, fit
 
 
 def _fit_once(n_seeds: int, n_dev: int, steps: int, max_episodes: int) -> dict[str, Any]:
@@ -87,3 +87,40 @@ def bench_train(sizes: workload.Sizes) -> list[dict[str, Any]]:
                 f"  (compile {row['compile_seconds']:.1f} s, {row['steps_per_run']} steps/run)"
             )
     return rows
+
+
+def bench_rate(sizes: workload.Sizes, n_dev: int) -> dict[str, Any]:
+    """The full rate a sweep's utilisation divides by: ``fit`` with every lane busy and
+    learning, as a sweep's runs are.
+
+    Two tiles of ``TILE`` runs a device, each run ``sizes.rate_steps`` env steps long, so
+    that the update runs in nearly every step: a stage's first ``learning_starts`` steps
+    skip it and cost a fraction of the others, and in ``bench_train``'s shortest fits
+    they are a fifth of the steps (its rows run faster than a sweep can). The median of
+    ``sizes.repeats`` timed fits after one short fit that compiles (that one alone when
+    ``repeats`` is 0).
+    """
+    n_seeds = 2 * TILE * n_dev
+    max_episodes = sizes.max_steps // workload.EPISODE_STEPS + 1  # bench_train's program
+    first_steps = sizes.calibration_steps if sizes.repeats else sizes.rate_steps
+    cold = _fit_once(n_seeds, n_dev, first_steps, max_episodes)
+    timed = [
+        _fit_once(n_seeds, n_dev, sizes.rate_steps, max_episodes) for _ in range(sizes.repeats)
+    ]
+    measured = timed or [cold]
+    row = {
+        "seeds": n_seeds,
+        "devices": n_dev,
+        "steps_per_run": measured[0]["steps_per_run"],
+        "env_steps_per_s": timing.median([m["env_steps_per_s"] for m in measured]),
+        "updates_share": measured[0]["updates"] / measured[0]["env_steps"],
+        "repeats": [m["env_steps_per_s"] for m in measured],
+        "run_seconds": [m["run_seconds"] for m in measured],
+        "compile_seconds": cold["compile_seconds"],
+    }
+    timing.say(
+        f"full rate {row['env_steps_per_s']:,.0f} env steps/s  ({n_seeds} runs on {n_dev} "
+        f"devices, {row['steps_per_run']:,} steps a run, updates in "
+        f"{row['updates_share']:.0%} of them)"
+    )
+    return row

@@ -19,7 +19,7 @@ TARGET_PERIOD = config.HARD.target_period
 LR = _DQN.lr
 GAMMA = _ENV.discount
 EPS_START, EPS_END, EPS_FRACTION = _DQN.eps_start, _DQN.eps_end, _DQN.eps_fraction
-SCHEMA = 1  # of bench.json
+SCHEMA = 2  # of bench.json (2: the full rate's own "rate" row)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -37,6 +37,9 @@ class Sizes:
     min_steps: int = 5_000  # per run: updates are >= 80% of the steps
     max_steps: int = 100_000  # per run
     repeats: int = 3  # timed fits after the calibration fit (0: report the calibration)
+    # per run of the full-rate fits (``training.bench_rate``): the update then runs in
+    # >= 97% of the steps, as in a sweep's runs (a stage's first learning_starts skip it)
+    rate_steps: int = 40_000
     peak_n: int = 4_096  # square matmul for the machine's peak
     floor_steps: int = 5_000  # per timed call of the matrix products alone
     floor_repeats: int = 5
@@ -60,6 +63,7 @@ QUICK = Sizes(
     min_steps=1_500,
     max_steps=1_500,
     repeats=0,
+    rate_steps=2_000,
     peak_n=256,
     floor_steps=20,
     floor_repeats=1,
