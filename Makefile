@@ -48,10 +48,12 @@ lint: $(STAMP)
 	$(BIN)/ruff format --check .
 
 # Both grids: the paper's seeds 0-9 and the replication's 10-19 (same arms), then the
-# figures and REPORT.md with each claim's verdict in both side by side.
+# figures and REPORT.md with each claim's verdict in both side by side. The full rate is
+# measured first (about two minutes): each sweep's utilisation divides by it.
 sweep: $(STAMP)
-	$(BIN)/python -m carryjax.sweep sweeps/paper.toml
-	$(BIN)/python -m carryjax.sweep sweeps/replication.toml
+	$(BIN)/python -m carryjax.bench --rate --out runs/rate.json
+	$(BIN)/python -m carryjax.sweep sweeps/paper.toml --bench runs/rate.json
+	$(BIN)/python -m carryjax.sweep sweeps/replication.toml --bench runs/rate.json
 	$(BIN)/python -m carryjax.figures runs/paper --replication runs/replication
 
 quick: $(STAMP)
