@@ -578,9 +578,12 @@ def _utilisation_line(summary: dict[str, Any], bench: Path) -> str:
             f"{computed}; utilisation unknown: {bench} has no full rate of this CPU on {n} "
             "devices (python -m carryjax.bench --rate measures one)"
         )
+    past = summary["utilisation_past_compile"]  # None if the compile took the whole wall
+    past_text = (
+        "" if past is None else f", {past:.0%} past the {summary['compile_seconds']:.1f} s compile"
+    )
     return (
-        f"utilisation {summary['utilisation']:.0%}, {summary['utilisation_past_compile']:.0%} "
-        f"past the {summary['compile_seconds']:.1f} s compile (full rate "
+        f"utilisation {summary['utilisation']:.0%}{past_text} (full rate "
         f"{summary['full_rate']:,.0f} steps/s from {bench}); {computed}"
     )
 

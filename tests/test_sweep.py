@@ -301,6 +301,9 @@ def test_utilisation_line__with_a_rate_gives_both_figures():
     )
     line = sweep._utilisation_line(u, Path("bench.json"))
     assert line.startswith("utilisation 50%, 100% past the 2.0 s compile (full rate 200 steps/s")
+    resumed = sweep.utilisation([{"env_steps": 400, "compile_seconds": 9.0}], 4.0, 200.0)
+    line = sweep._utilisation_line(resumed, Path("bench.json"))  # compile recorded earlier
+    assert line.startswith("utilisation 50% (full rate 200 steps/s")
 
 
 def test_full_rate_of__the_reports_rate_row_of_this_cpu_on_the_devices(tmp_path):
