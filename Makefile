@@ -34,9 +34,10 @@ TEST_WORKERS ?= 2
 test: $(STAMP)
 	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile -m "not slow"
 
-# The whole suite, the slow end-to-end tests and the adapter tests (extras) included.
+# The whole suite, the slow end-to-end tests and the adapter tests (extras) included,
+# spread over processes as the fast tier is.
 test-all: $(EXTRAS_STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile
 
 # The adapters against the third-party checks (PettingZoo's parallel_api_test, Gymnasium's
 # check_env, JaxMARL's wrappers), each test named as it passes.

@@ -6,6 +6,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from jax.experimental.compilation_cache import compilation_cache
 
 from carryjax import cache, config, fit
@@ -41,6 +42,7 @@ def _fit():
     return fit.fit([cfg, cfg], [0, 1], max_episodes=8, progress=False)
 
 
+@pytest.mark.slow
 def test_compiled__chunks_from_their_exported_form_give_the_bits_of_a_direct_lowering(
     tmp_path, monkeypatch, compile_cache
 ):

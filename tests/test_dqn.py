@@ -263,9 +263,9 @@ def _flax_mlp(n_actions: int):
     [
         (),
         (1,),
-        (3,),
+        pytest.param((3,), marks=pytest.mark.slow),
         pytest.param((50,), marks=pytest.mark.slow),
-        (64,),
+        pytest.param((64,), marks=pytest.mark.slow),
         pytest.param((4, 5), marks=pytest.mark.slow),
     ],
 )
@@ -319,6 +319,7 @@ def test_q_network__taken_actions_have_the_indexed_values_and_their_gradient_bit
     chex.assert_trees_all_equal(grads, ref_grads)
 
 
+@pytest.mark.slow
 def test_opaque_relu__has_relus_values_and_gradient_and_the_same_network_bits():
     x = jnp.array([-2.0, -0.0, 0.0, 1e-30, 3.5], jnp.float32)
     np.testing.assert_array_equal(opaque_relu(x), jax.nn.relu(x))

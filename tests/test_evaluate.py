@@ -48,7 +48,7 @@ def test_evaluate__vmaps_over_the_runs_of_a_stack():
         chex.assert_shape(value, (2, runspec.N_STAGES))
 
 
-@pytest.mark.parametrize("bounds", ["clamp", "penalty"])
+@pytest.mark.parametrize("bounds", ["clamp", pytest.param("penalty", marks=pytest.mark.slow)])
 def test_evaluate_all_starts__a_rate_between_zero_and_one(bounds):
     cfg = config.apply_overrides(EASY, [f"env.bounds={bounds}"])
     trainer, spec, params = first_params(cfg)
@@ -59,7 +59,11 @@ def test_evaluate_all_starts__a_rate_between_zero_and_one(bounds):
 
 @pytest.mark.parametrize(
     "overrides",
-    [["env.bounds=clamp"], ["env.bounds=penalty"], ["env.bounds=penalty", "dqn.learner=iql"]],
+    [
+        ["env.bounds=clamp"],
+        pytest.param(["env.bounds=penalty"], marks=pytest.mark.slow),
+        pytest.param(["env.bounds=penalty", "dqn.learner=iql"], marks=pytest.mark.slow),
+    ],
 )
 def test_evaluate_all_starts__the_rate_of_each_start_rolled_out_alone_with_the_network(overrides):
     cfg = config.apply_overrides(EASY, overrides)
