@@ -132,7 +132,7 @@ def format_table(report: dict[str, Any]) -> str:
     lines = [*_header(report["machine"]), "", *_env_lines(report["env_steps"]), ""]
     lines += _train_lines(report["train"], report["flops"]["per_update"]["network"])
     if report.get("rate"):  # reports of schema 1 have none
-        lines.append(_rate_line(report["rate"]))
+        lines.append(rate_line(report["rate"]))
     if report["peers"]:
         lines += _peer_lines(report["peers"], report["ratios"])
     lines += ["", *_flops_lines(report["flops"]), *_footer(report)]
@@ -141,12 +141,13 @@ def format_table(report: dict[str, Any]) -> str:
 
 def format_rate(report: dict[str, Any]) -> str:
     """A ``--rate`` report: the full rate a sweep divides by."""
-    lines = [*_header(report["machine"]), "", _rate_line(report["rate"])]
+    lines = [*_header(report["machine"]), "", rate_line(report["rate"])]
     lines.append(f"total {report['total_seconds']:.0f} s")
     return "\n".join(lines)
 
 
-def _rate_line(rate: dict[str, Any]) -> str:
+def rate_line(rate: dict[str, Any]) -> str:
+    """The full rate of a ``training.bench_rate`` row, in one line."""
     return (
         f"full rate {rate['env_steps_per_s']:,.0f} environment steps/s ({rate['seeds']} runs "
         f"on {rate['devices']} devices, {rate['steps_per_run']:,} steps a run, updates in "

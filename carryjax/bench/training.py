@@ -7,7 +7,7 @@ from typing import Any
 import jax
 import numpy as np
 
-from carryjax.bench import machine, timing, workload
+from carryjax.bench import machine, table, timing, workload
 from carryjax.fit import TILE, fit
 
 
@@ -63,6 +63,11 @@ def _row(n_seeds: int, n_dev: int, cold: dict, timed: list[dict]) -> dict[str, A
     }
 
 
+def _max_episodes(sizes: workload.Sizes) -> int:
+    """The metric arrays' length of every fit here: one program (and cache entry) a shape."""
+    return sizes.max_steps // workload.EPISODE_STEPS + 1
+
+
 def bench_train(sizes: workload.Sizes) -> list[dict[str, Any]]:
     """``fit`` updates per second for each seed count on one and on two devices.
 
@@ -71,7 +76,7 @@ def bench_train(sizes: workload.Sizes) -> list[dict[str, Any]]:
     whose programs come from the persistent compilation cache. Every fit keeps the
     same ``max_episodes`` so the program, and hence the cache entry, is the same.
     """
-    max_episodes = sizes.max_steps // workload.EPISODE_STEPS + 1
+    max_episodes = _max_episodes(sizes)
     rows = []
     for n_dev in sizes.devices:
         if len(jax.devices()) < n_dev:
@@ -101,26 +106,14 @@ def bench_rate(sizes: workload.Sizes, n_dev: int) -> dict[str, Any]:
     ``repeats`` is 0).
     """
     n_seeds = 2 * TILE * n_dev
-    max_episodes = sizes.max_steps // workload.EPISODE_STEPS + 1  # bench_train's program
     first_steps = sizes.calibration_steps if sizes.repeats else sizes.rate_steps
-    cold = _fit_once(n_seeds, n_dev, first_steps, max_episodes)
+    cold = _fit_once(n_seeds, n_dev, first_steps, _max_episodes(sizes))
     timed = [
-        _fit_once(n_seeds, n_dev, sizes.rate_steps, max_episodes) for _ in range(sizes.repeats)
+        _fit_once(n_seeds, n_dev, sizes.rate_steps, _max_episodes(sizes))
+        for _ in range(sizes.repeats)
     ]
-    measured = timed or [cold]
-    row = {
-        "seeds": n_seeds,
-        "devices": n_dev,
-        "steps_per_run": measured[0]["steps_per_run"],
-        "env_steps_per_s": timing.median([m["env_steps_per_s"] for m in measured]),
-        "updates_share": measured[0]["updates"] / measured[0]["env_steps"],
-        "repeats": [m["env_steps_per_s"] for m in measured],
-        "run_seconds": [m["run_seconds"] for m in measured],
-        "compile_seconds": cold["compile_seconds"],
-    }
-    timing.say(
-        f"full rate {row['env_steps_per_s']:,.0f} env steps/s  ({n_seeds} runs on {n_dev} "
-        f"devices, {row['steps_per_run']:,} steps a run, updates in "
-        f"{row['updates_share']:.0%} of them)"
-    )
+    row = _row(n_seeds, n_dev, cold, timed)
+    first = timed[0] if timed else cold
+    row["updates_share"] = first["updates"] / first["env_steps"]
+    timing.say(table.rate_line(row))
     return row
