@@ -34,6 +34,7 @@ if __name__ == "__main__":  # before jax starts: both CPU cores as two devices
 import argparse
 import dataclasses
 import hashlib
+import subprocess
 import sys
 import threading
 import time
@@ -48,6 +49,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from carryjax import cache, checkpoint, config, curriculum, fit, io, results, runspec, workers
+from carryjax import utilisation as busy
 from carryjax.workers import at_once
 
 SWEEP_KEYS = ("name", "seeds", "first_seed", "base", "ablation")
@@ -216,8 +218,8 @@ def run_sweep(
         and always under ``jax.distributed``, where every process must make its
         collectives in one order).
       full_rate: environment steps per second of this code with every lane busy on
-        these devices (``full_rate_of`` a ``make bench`` report); with it the summary
-        holds the sweep's utilisation.
+        these devices (``utilisation.full_rate_of`` a ``--rate`` report); with it the
+        summary holds the sweep's utilisation (``utilisation.of``).
       workers: if above 0, the runs are fitted in this many worker processes of one CPU
         device each (``carryjax.workers``; ``devices`` and ``concurrent`` then play no
         part), with the same bits; 0 fits them in this process.
@@ -231,7 +233,7 @@ def run_sweep(
     arm_groups = groups(sweep)
     if jax.process_index() == 0:
         io.remove_stale_temps(out)  # left by a writer killed mid-write; never read
-    t_sweep = time.perf_counter()
+    t_sweep, cpu_start = time.perf_counter(), busy.cpu_seconds()
     unit, total = fit.progress_total(
         [a.config for arms in arm_groups for a in arms for _ in sweep.seeds]
     )
@@ -273,7 +275,8 @@ def run_sweep(
         "arms": {k: [list(x) for x in a.labels] for k, a in sweep.arms.items()},
         "groups": summary_groups,
         "wall_seconds": wall,
-        **utilisation(summary_groups, wall, full_rate),
+        **busy.of(summary_groups, wall, full_rate),
+        **busy.cpu_busy(busy.cpu_seconds() - cpu_start, wall, busy.cores()),
         "versions": results.versions(),
         "devices": device_names,
         "machine": results.machine(),
@@ -281,48 +284,6 @@ def run_sweep(
     if jax.process_index() == 0:
         io.atomic_write_json(out / "sweep.json", summary)
     return summary
-
-
-def utilisation(
-    group_entries: list[dict[str, Any]], wall: float, full_rate: float | None
-) -> dict[str, Any]:
-    """How busy a sweep kept the machine: the environment steps it needed over wall
-    seconds x ``full_rate`` (None without a rate), the same past its compile (the slowest
-    group's: the groups compile at once), and the lane-steps it computed (idle lanes of
-    busy tiles included) against the steps needed. Groups done before this sweep started
-    count with the steps they recorded."""
-    env_steps = sum(int(g.get("env_steps", 0)) for g in group_entries)
-    compile_seconds = max(
-        (float(g.get("compile_seconds", 0.0)) for g in group_entries), default=0.0
-    )
-    ideal = env_steps / full_rate if full_rate else None
-
-    def share(seconds: float) -> float | None:
-        return ideal / seconds if ideal is not None and seconds > 0 else None
-
-    return {
-        "env_steps": env_steps,
-        "lane_steps": sum(int(g.get("lane_steps", 0)) for g in group_entries),
-        "full_rate": full_rate,
-        "compile_seconds": compile_seconds,
-        "utilisation": share(wall),
-        "utilisation_past_compile": share(wall - compile_seconds),
-    }
-
-
-def full_rate_of(bench: Path | str, n_devices: int) -> float | None:
-    """The full rate (``bench.training.bench_rate``: env steps per second, every lane busy
-    and learning) of a ``make bench`` or ``--rate`` report on ``n_devices`` devices, or
-    None when the report is missing, has none (schema 1 reports) or was measured on
-    another CPU model (rates differ several times between machines)."""
-    path = Path(bench)
-    if not path.is_file():
-        return None
-    report = io.load_json(path)
-    if report.get("machine", {}).get("cpu_model") != results.cpu_model():
-        return None
-    rate = report.get("rate") or {}
-    return rate.get("env_steps_per_s") if rate.get("devices") == n_devices else None
 
 
 class _SharedBar:
@@ -527,6 +488,14 @@ def main(argv: list[str] | None = None) -> int:
         help="a `make bench` report of this machine: its full step rate gives the utilisation",
     )
     parser.add_argument(
+        "--rate-after",
+        type=Path,
+        default=None,
+        metavar="REPORT",
+        help="measure the full rate again when the sweep ends (python -m carryjax.bench --rate "
+        "--out REPORT): the utilisation then divides by the mean of the two rates",
+    )
+    parser.add_argument(
         "--checkpoint-every",
         type=float,
         default=30.0,
@@ -536,6 +505,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.workers is not None and args.workers < 0:
         parser.error(f"--workers must be 0 or more, not {args.workers}")
+    if args.rate_after is not None and args.distributed:
+        parser.error("--rate-after measures this host alone: not with --distributed")
     cache.enable()  # a repeated sweep loads its programs instead of compiling them
     try:
         sweep = load_sweep(args.sweep)
@@ -555,37 +526,48 @@ def main(argv: list[str] | None = None) -> int:
         f"{n_groups} programs -> {out}",
         file=sys.stderr,
     )
+    n_devices = n_workers or jax.device_count()
     try:
         summary = run_sweep(
             sweep, out, progress=not args.no_progress, checkpoint_every=args.checkpoint_every,
             concurrent=not args.sequential, workers=n_workers,
-            full_rate=full_rate_of(args.bench, n_workers or jax.device_count()),
+            full_rate=busy.full_rate_of(args.bench, n_devices),
         )  # fmt: skip
     except io.CorruptFileError as err:
         print(f"error: {err}; delete it to recompute it from the start", file=sys.stderr)
         return 2
     print(f"sweep {sweep.name} done in {summary['wall_seconds']:.1f} s -> {out}")
-    print(_utilisation_line(summary, args.bench))
+    if args.rate_after is not None:
+        summary = rate_after(summary, out, args.rate_after, n_devices)
+        if summary is None:
+            return 1
+    print(busy.line(summary, args.bench))
     return 0
 
 
-def _utilisation_line(summary: dict[str, Any], bench: Path) -> str:
-    steps, lanes = summary["env_steps"], summary["lane_steps"]
-    computed = f"{lanes:,} lane-steps computed for {steps:,} environment steps needed"
-    if summary["utilisation"] is None:
-        n = len(summary["devices"])
-        return (
-            f"{computed}; utilisation unknown: {bench} has no full rate of this CPU on {n} "
-            "devices (python -m carryjax.bench --rate measures one)"
+def rate_after(
+    summary: dict[str, Any], out: Path, report: Path, n_devices: int
+) -> dict[str, Any] | None:
+    """The full rate measured again right after the sweep (``python -m carryjax.bench
+    --rate --out report``) and the sweep's summary against both rates, rewritten to
+    ``out/sweep.json``; None, with the reason on stderr, if the bench failed (the
+    sweep's results and its sweep.json of the rate before stay as written)."""
+    print(f"sweep {summary['name']}: the full rate again -> {report}", file=sys.stderr)
+    command = [sys.executable, "-m", "carryjax.bench", "--rate", "--out", str(report)]
+    code = subprocess.run(command).returncode
+    after = busy.full_rate_of(report, n_devices) if code == 0 else None
+    if after is None:
+        print(
+            f"error: the full rate after the sweep ({' '.join(command[1:])}) "
+            f"{f'exited with code {code}' if code else 'measured no rate of these devices'}; "
+            "the sweep's results are written",
+            file=sys.stderr,
         )
-    past = summary["utilisation_past_compile"]  # None if the compile took the whole wall
-    past_text = (
-        "" if past is None else f", {past:.0%} past the {summary['compile_seconds']:.1f} s compile"
-    )
-    return (
-        f"utilisation {summary['utilisation']:.0%}{past_text} (full rate "
-        f"{summary['full_rate']:,.0f} steps/s from {bench}); {computed}"
-    )
+        return None
+    groups_, wall = summary["groups"], summary["wall_seconds"]
+    summary = {**summary, **busy.of(groups_, wall, summary["full_rate_before"], after)}
+    io.atomic_write_json(out / "sweep.json", summary)
+    return summary
 
 
 if __name__ == "__main__":

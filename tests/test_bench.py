@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import pytest
 
-from carryjax import figures, fit, runspec, sweep, train
+from carryjax import figures, fit, runspec, train, utilisation
 from carryjax.bench import flops, workload
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -87,7 +87,7 @@ def test_bench__rate_writes_the_full_rate_a_sweep_reads(tmp_path):
     assert rate["devices"] == 2 and rate["seeds"] == 2 * fit.TILE * 2  # two tiles a device
     assert rate["steps_per_run"] == workload.QUICK.rate_steps
     assert 0 < rate["updates_share"] < 1  # the first learning_starts steps skip the update
-    assert sweep.full_rate_of(out, 2) == rate["env_steps_per_s"] > 0
+    assert utilisation.full_rate_of(out, 2) == rate["env_steps_per_s"] > 0
     assert f"full rate {rate['env_steps_per_s']:,.0f} environment steps/s" in proc.stdout
 
 

@@ -19,7 +19,7 @@ import jax
 import numpy as np
 import pytest
 
-from carryjax import config, fit, io, records, results, runspec, sweep
+from carryjax import config, fit, io, records, runspec, sweep
 
 SWEEPS = Path(__file__).resolve().parents[1] / "sweeps"
 CHUNK_EVENT = "/jax/core/compile/backend_compile_duration"
@@ -187,6 +187,7 @@ def test_run_sweep__writes_per_arm_results_seed_by_episode(grid):
     summary = io.load_json(grid.out / "sweep.json")
     assert summary["name"] == "grid" and len(summary["groups"]) == 2
     assert set(summary["arms"]) == set(parsed.arms)
+    assert summary["cpu_seconds"] > 0 and 0 < summary["cpu_busy"] <= 1.0
     for key, arm in parsed.arms.items():
         results = io.load_npz(grid.out / key / "results.npz")
         n_seeds, n_episodes = len(parsed.seeds), arm.config.total_episodes
@@ -269,56 +270,6 @@ def test_run_sweep__groups_at_once_or_one_by_one_give_every_run_the_same_bits(
             assert a.keys() == b.keys()
             for array in sorted(set(a) - set(TIMINGS)):
                 np.testing.assert_array_equal(a[array], b[array], err_msg=f"{name}:{array}")
-
-
-def test_utilisation__steps_over_wall_seconds_at_the_full_rate():
-    groups = [
-        {"env_steps": 300, "lane_steps": 400, "compile_seconds": 1.0},
-        {"env_steps": 100, "lane_steps": 100, "compile_seconds": 2.0},
-    ]
-    u = sweep.utilisation(groups, wall=4.0, full_rate=200.0)
-    assert u == {
-        "env_steps": 400, "lane_steps": 500, "full_rate": 200.0, "compile_seconds": 2.0,
-        "utilisation": 0.5, "utilisation_past_compile": 1.0,
-    }  # fmt: skip
-    none = sweep.utilisation(groups, wall=4.0, full_rate=None)
-    assert none["utilisation"] is None and none["utilisation_past_compile"] is None
-
-
-def test_utilisation_line__names_the_device_count_without_a_rate():
-    summary = {"env_steps": 400, "lane_steps": 500, "utilisation": None, "devices": ["a"] * 3}
-    line = sweep._utilisation_line(summary, Path("bench.json"))
-    assert line == (
-        "500 lane-steps computed for 400 environment steps needed; utilisation unknown: "
-        "bench.json has no full rate of this CPU on 3 devices "
-        "(python -m carryjax.bench --rate measures one)"
-    )
-
-
-def test_utilisation_line__with_a_rate_gives_both_figures():
-    u = sweep.utilisation(
-        [{"env_steps": 400, "lane_steps": 500, "compile_seconds": 2.0}], 4.0, 200.0
-    )
-    line = sweep._utilisation_line(u, Path("bench.json"))
-    assert line.startswith("utilisation 50%, 100% past the 2.0 s compile (full rate 200 steps/s")
-    resumed = sweep.utilisation([{"env_steps": 400, "compile_seconds": 9.0}], 4.0, 200.0)
-    line = sweep._utilisation_line(resumed, Path("bench.json"))  # compile recorded earlier
-    assert line.startswith("utilisation 50% (full rate 200 steps/s")
-
-
-def test_full_rate_of__the_reports_rate_row_of_this_cpu_on_the_devices(tmp_path):
-    machine = {"cpu_model": results.cpu_model()}
-    rate = {"devices": 2, "env_steps_per_s": 120.0}
-    train = [{"devices": 2, "env_steps_per_s": 500.0}]  # short fits: not the full rate
-    path = tmp_path / "bench.json"
-    io.atomic_write_json(path, {"machine": machine, "train": train, "rate": rate})
-    assert sweep.full_rate_of(path, 2) == 120.0
-    assert sweep.full_rate_of(path, 4) is None
-    io.atomic_write_json(path, {"machine": machine, "train": train})  # schema 1: no rate
-    assert sweep.full_rate_of(path, 2) is None
-    io.atomic_write_json(path, {"machine": {"cpu_model": "another CPU"}, "rate": rate})
-    assert sweep.full_rate_of(path, 2) is None
-    assert sweep.full_rate_of(tmp_path / "missing.json", 2) is None
 
 
 def test_parse_sweep__first_seed_shifts_the_seeds_and_defaults_to_zero():

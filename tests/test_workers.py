@@ -9,6 +9,7 @@ one-device programs from the session's compilation cache after their first compi
 
 from __future__ import annotations
 
+import resource
 from pathlib import Path
 
 import jax
@@ -45,10 +46,13 @@ def in_process(tmp_path_factory) -> Path:
 def in_workers(tmp_path_factory) -> tuple[Path, dict, list[int]]:
     out = tmp_path_factory.mktemp("in_workers") / "out"
     chunks: list[int] = []
+    own = resource.getrusage(resource.RUSAGE_SELF)
     summary = sweep.run_sweep(
         sweep.parse_sweep(GRID2), out, progress=False, workers=2, on_chunk=chunks.append
     )
+    after = resource.getrusage(resource.RUSAGE_SELF)
     assert chunks, "the workers reported their chunks"
+    summary["own_cpu_seconds"] = (after.ru_utime - own.ru_utime) + (after.ru_stime - own.ru_stime)
     return out, summary, chunks
 
 
@@ -137,6 +141,9 @@ def test_run_sweep__workers_give_every_run_the_bits_of_one_process(in_process, i
     devices = io.load_json(out / next(iter(sweep.parse_sweep(GRID2).arms)) / "run.json")["devices"]
     assert len(devices) == 2 and all("worker" in d for d in devices)
     assert summary["env_steps"] == io.load_json(in_process / "sweep.json")["env_steps"]
+    # The workers' CPU counts: two processes that each start Python and import JAX.
+    assert summary["cpu_seconds"] - summary["own_cpu_seconds"] > 1.0
+    assert 0 < summary["cpu_busy"] <= 1.0
     assert list((out / ".checkpoints").iterdir()) == [], "the parts' checkpoints are gone"
 
 
