@@ -51,6 +51,7 @@ class GroupJob:
     n_arm_seeds: int  # seeds per arm: the most parts the group is split into
     checkpoint_dir: Path | None
     checkpoint_every: float
+    max_episodes: int | None = None  # the metric arrays' length (None: the largest budget)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -123,7 +124,7 @@ def split(jobs: Sequence[GroupJob], n_workers: int) -> list[list[_Part]]:
     for job in jobs:
         p = min(n_workers, job.n_arm_seeds)
         n_stages = runspec.n_stages(job.configs)
-        max_episodes = max(c.total_episodes for c in job.configs)
+        max_episodes = job.max_episodes or max(c.total_episodes for c in job.configs)
         for k in range(p):
             ckpt = job.checkpoint_dir and checkpoint_path(job.checkpoint_dir, job.index, k, p)
             part = _Part(

@@ -85,6 +85,7 @@ def test_bench__rate_writes_the_full_rate_a_sweep_reads(tmp_path):
     assert report["rate_only"] is True and report["quick"] is True and "train" not in report
     rate = report["rate"]
     assert rate["devices"] == 2 and rate["seeds"] == 2 * fit.TILE * 2  # two tiles a device
+    assert rate["workers"] == 2, "on a CPU host measured as a sweep runs: a worker a device"
     assert rate["steps_per_run"] == workload.QUICK.rate_steps
     assert 0 < rate["updates_share"] < 1  # the first learning_starts steps skip the update
     assert utilisation.full_rate_of(out, 2) == rate["env_steps_per_s"] > 0

@@ -7,6 +7,7 @@ from typing import Any
 import jax
 import numpy as np
 
+from carryjax import workers
 from carryjax.bench import machine, table, timing, workload
 from carryjax.fit import TILE, fit
 
@@ -21,6 +22,31 @@ def _fit_once(n_seeds: int, n_dev: int, steps: int, max_episodes: int) -> dict[s
         progress=False,
         max_episodes=max_episodes,
     )
+    return _fitted(steps, result)
+
+
+class _NoBar:
+    unit = "ep"
+
+    def update(self, n: int) -> None:
+        pass
+
+
+def _fit_in_workers(n_seeds: int, n_workers: int, steps: int, max_episodes: int) -> dict:
+    """One fit as a sweep on a CPU host runs one: runs ``k::n_workers`` in worker
+    process ``k`` of one device and one XLA thread (``carryjax.workers``), all at once;
+    its run seconds are the slowest worker's run loop."""
+    config = workload.workload_config(steps)
+    job = workers.GroupJob(
+        0, (config,) * n_seeds, tuple(range(n_seeds)), n_seeds, None, 0.0, max_episodes
+    )
+    cache_dir = jax.config.jax_compilation_cache_dir
+    fitted = workers.fit_groups([job], n_workers, bar=_NoBar(), cache_dir=cache_dir)
+    return _fitted(steps, fitted[0])
+
+
+def _fitted(steps: int, result: Any) -> dict[str, Any]:
+    """A fit's figures: its steps, updates, run and compile seconds, rates."""
     updates = int(np.sum(result.updates))
     env_steps = int(np.sum(result.env_steps))
     return {
@@ -96,7 +122,8 @@ def bench_train(sizes: workload.Sizes) -> list[dict[str, Any]]:
 
 def bench_rate(sizes: workload.Sizes, n_dev: int) -> dict[str, Any]:
     """The full rate a sweep's utilisation divides by: ``fit`` with every lane busy and
-    learning, as a sweep's runs are.
+    learning, run as a sweep runs its runs: on a CPU host in one worker process a device
+    (``_fit_in_workers``; a sweep's default there), elsewhere in this process.
 
     Two tiles of ``TILE`` runs a device, each run ``sizes.rate_steps`` env steps long, so
     that the update runs in nearly every step: a stage's first ``learning_starts`` steps
@@ -106,13 +133,16 @@ def bench_rate(sizes: workload.Sizes, n_dev: int) -> dict[str, Any]:
     ``repeats`` is 0).
     """
     n_seeds = 2 * TILE * n_dev
+    in_workers = jax.default_backend() == "cpu"
+    fit_once = _fit_in_workers if in_workers else _fit_once
     first_steps = sizes.calibration_steps if sizes.repeats else sizes.rate_steps
-    cold = _fit_once(n_seeds, n_dev, first_steps, _max_episodes(sizes))
+    cold = fit_once(n_seeds, n_dev, first_steps, _max_episodes(sizes))
     timed = [
-        _fit_once(n_seeds, n_dev, sizes.rate_steps, _max_episodes(sizes))
+        fit_once(n_seeds, n_dev, sizes.rate_steps, _max_episodes(sizes))
         for _ in range(sizes.repeats)
     ]
     row = _row(n_seeds, n_dev, cold, timed)
+    row["workers"] = n_dev if in_workers else 0
     first = timed[0] if timed else cold
     row["updates_share"] = first["updates"] / first["env_steps"]
     timing.say(table.rate_line(row))
