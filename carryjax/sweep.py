@@ -458,7 +458,7 @@ def _report_failures(arms: list[Arm], seeds: tuple[int, ...], result: fit.FitRes
                 )
 
 
-def main(argv: list[str] | None = None) -> int:
+def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="python -m carryjax.sweep", description="Run a sweep file (see sweeps/)."
     )
@@ -502,6 +502,11 @@ def main(argv: list[str] | None = None) -> int:
         metavar="SECONDS",
         help="checkpoint after the first chunk, then at most this often (0: every chunk)",
     )
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = _parser()
     args = parser.parse_args(argv)
     if args.workers is not None and args.workers < 0:
         parser.error(f"--workers must be 0 or more, not {args.workers}")
