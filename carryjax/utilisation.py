@@ -6,12 +6,12 @@
 
 The utilisation is the environment steps a sweep needed over its wall seconds times the
 full rate: ``bench.training.bench_rate``, the same code stepping every lane and learning,
-measured on the same devices. This machine's speed drifts by more than a tenth within
-minutes, so a rate measured once before a sweep can be off by as much as the gap to the
-goal: a sweep given a second rate, measured right after it (``sweep --rate-after``),
-divides by the mean of the two and also records the figure against each. The share of
-the cores' time the sweep's processes ran (``cpu_busy``) needs no rate: it shows idle
-cores whatever the drift.
+measured on the same devices (on a CPU host in worker processes, as a sweep runs). This
+machine's speed drifts by more than a tenth within minutes, so a rate measured once
+before a sweep can be off by as much as the gap to the goal: a sweep given a second
+rate, measured right after it (``sweep --rate-after``), divides by the mean of the two
+and also records the figure against each. The share of the cores' time the sweep's
+processes ran (``cpu_busy``) needs no rate: it shows idle cores whatever the drift.
 """
 
 from __future__ import annotations
@@ -112,13 +112,15 @@ def line(summary: dict[str, Any], bench: Path | str) -> str:
     past_text = (
         "" if past is None else f", {past:.0%} past the {summary['compile_seconds']:.1f} s compile"
     )
-    rate = f"full rate {summary['full_rate']:,.0f} steps/s from {bench}"
+    before = summary.get("full_rate_before", summary["full_rate"])  # None: after alone
     after = summary.get("full_rate_after")
-    if after and summary.get("full_rate_before"):
+    source = f"from {bench}" if before else "measured after the sweep"
+    rate = f"full rate {summary['full_rate']:,.0f} steps/s {source}"
+    if after and before:
         each = " and ".join(f"{u:.0%}" for u in summary["utilisation_past_compile_each"] if u)
         each = f": {each} past the compile" if past is not None and each else ""
         rate = (
             f"full rate {summary['full_rate']:,.0f} steps/s, the mean of "
-            f"{summary['full_rate_before']:,.0f} from {bench} and {after:,.0f} after{each}"
+            f"{before:,.0f} from {bench} and {after:,.0f} after{each}"
         )
     return f"utilisation {summary['utilisation']:.0%}{past_text} ({rate}); {computed}"

@@ -84,6 +84,14 @@ def test_line__with_a_rate_after_names_both_rates_and_the_figure_against_each():
     )
 
 
+def test_line__a_rate_measured_only_after_the_sweep_is_named_so():
+    u = utilisation.of(GROUPS, wall=6.0, rate_before=None, rate_after=100.0)
+    assert utilisation.line(u, "missing.json").startswith(
+        "utilisation 67%, 100% past the 2.0 s compile (full rate 100 steps/s measured after "
+        "the sweep); "
+    )
+
+
 def test_full_rate_of__the_reports_rate_row_of_this_cpu_on_the_devices(tmp_path):
     machine = {"cpu_model": results.cpu_model()}
     rate = {"devices": 2, "env_steps_per_s": 120.0}
