@@ -50,7 +50,7 @@ from tqdm.auto import tqdm
 
 from carryjax import cache, checkpoint, config, curriculum, fit, io, results, runspec, workers
 from carryjax import utilisation as busy
-from carryjax.workers import at_once
+from carryjax.workers import at_once, default_workers
 
 SWEEP_KEYS = ("name", "seeds", "first_seed", "base", "ablation")
 ABLATION_KEYS = ("name", "claim", "arms")
@@ -276,7 +276,7 @@ def run_sweep(
         "groups": summary_groups,
         "wall_seconds": wall,
         **busy.of(summary_groups, wall, full_rate),
-        **busy.cpu_busy(busy.cpu_seconds() - cpu_start, wall, busy.cores()),
+        **busy.cpu_busy(busy.cpu_seconds() - cpu_start, wall, default_workers()),
         "versions": results.versions(),
         "devices": device_names,
         "machine": results.machine(),
@@ -523,7 +523,7 @@ def main(argv: list[str] | None = None) -> int:
     n_workers = args.workers
     if n_workers is None:  # worker processes pay off on a CPU host alone
         on_cpu = jax.default_backend() == "cpu" and jax.process_count() == 1
-        n_workers = workers.default_workers() if on_cpu and not args.sequential else 0
+        n_workers = default_workers() if on_cpu and not args.sequential else 0
     out = args.out or Path("runs") / sweep.name
     n_groups = len(groups(sweep))
     print(
@@ -569,8 +569,8 @@ def rate_after(
             file=sys.stderr,
         )
         return None
-    groups_, wall = summary["groups"], summary["wall_seconds"]
-    summary = {**summary, **busy.of(groups_, wall, summary["full_rate_before"], after)}
+    again = busy.of(summary["groups"], summary["wall_seconds"], summary["full_rate_before"], after)
+    summary = {**summary, **again}
     io.atomic_write_json(out / "sweep.json", summary)
     return summary
 

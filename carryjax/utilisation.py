@@ -16,7 +16,6 @@ processes ran (``cpu_busy``) needs no rate: it shows idle cores whatever the dri
 
 from __future__ import annotations
 
-import os
 import resource
 from pathlib import Path
 from typing import Any
@@ -29,11 +28,6 @@ def cpu_seconds() -> float:
     own = resource.getrusage(resource.RUSAGE_SELF)
     children = resource.getrusage(resource.RUSAGE_CHILDREN)
     return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
-
-
-def cores() -> int:
-    """The CPU cores this process may run on."""
-    return len(os.sched_getaffinity(0))
 
 
 def of(
@@ -112,8 +106,7 @@ def line(summary: dict[str, Any], bench: Path | str) -> str:
     past_text = (
         "" if past is None else f", {past:.0%} past the {summary['compile_seconds']:.1f} s compile"
     )
-    before = summary.get("full_rate_before", summary["full_rate"])  # None: after alone
-    after = summary.get("full_rate_after")
+    before, after = summary["full_rate_before"], summary["full_rate_after"]
     source = f"from {bench}" if before else "measured after the sweep"
     rate = f"full rate {summary['full_rate']:,.0f} steps/s {source}"
     if after and before:

@@ -195,7 +195,7 @@ def fit_groups(
     jobs: Sequence[GroupJob],
     n_workers: int,
     *,
-    bar: Any,
+    bar: Any = None,
     on_chunk: Callable[[int], None] | None = None,
     cache_dir: str | None = None,
 ) -> dict[int, Any]:
@@ -203,7 +203,7 @@ def fit_groups(
 
     Args:
       bar: advanced by the workers' progress: anything with ``update(n)`` and a ``unit``,
-        what it counts ("step" or "ep", ``fit.progress_total``).
+        what it counts ("step" or "ep", ``fit.progress_total``); None: no progress.
       on_chunk: called with a part's chunk number after each of its chunks; if it raises,
         every worker is stopped (their checkpoints stay) and the exception is raised here.
 
@@ -212,6 +212,7 @@ def fit_groups(
       RuntimeError naming a worker that died without a result.
     """
     per_worker = split(jobs, n_workers)
+    unit = bar.unit if bar is not None else "ep"  # what the workers count, if anyone reads it
     with tempfile.TemporaryDirectory(prefix="carryjax-workers-") as tmp:
         procs, readers, failures = [], [], []
         lock = threading.Lock()
@@ -220,7 +221,7 @@ def fit_groups(
             for line in proc.stdout:
                 kind, _, value = line.strip().partition(" ")
                 try:
-                    if kind == "progress":
+                    if kind == "progress" and bar is not None:
                         with lock:
                             bar.update(int(value))
                     elif kind == "chunk" and on_chunk is not None:
@@ -234,7 +235,7 @@ def fit_groups(
 
         try:
             for w, parts in enumerate(per_worker):
-                job = _WorkerJob(tuple(parts), bar.unit, cache_dir, Path(tmp) / f"result-{w}.pkl")
+                job = _WorkerJob(tuple(parts), unit, cache_dir, Path(tmp) / f"result-{w}.pkl")
                 job_file = Path(tmp) / f"job-{w}.pkl"
                 job_file.write_bytes(pickle.dumps(job))
                 proc = subprocess.Popen(

@@ -25,13 +25,6 @@ def _fit_once(n_seeds: int, n_dev: int, steps: int, max_episodes: int) -> dict[s
     return _fitted(steps, result)
 
 
-class _NoBar:
-    unit = "ep"
-
-    def update(self, n: int) -> None:
-        pass
-
-
 def _fit_in_workers(n_seeds: int, n_workers: int, steps: int, max_episodes: int) -> dict:
     """One fit as a sweep on a CPU host runs one: runs ``k::n_workers`` in worker
     process ``k`` of one device and one XLA thread (``carryjax.workers``), all at once;
@@ -41,7 +34,7 @@ def _fit_in_workers(n_seeds: int, n_workers: int, steps: int, max_episodes: int)
         0, (config,) * n_seeds, tuple(range(n_seeds)), n_seeds, None, 0.0, max_episodes
     )
     cache_dir = jax.config.jax_compilation_cache_dir
-    fitted = workers.fit_groups([job], n_workers, bar=_NoBar(), cache_dir=cache_dir)
+    fitted = workers.fit_groups([job], n_workers, cache_dir=cache_dir)
     return _fitted(steps, fitted[0])
 
 
@@ -135,12 +128,10 @@ def bench_rate(sizes: workload.Sizes, n_dev: int) -> dict[str, Any]:
     n_seeds = 2 * TILE * n_dev
     in_workers = jax.default_backend() == "cpu"
     fit_once = _fit_in_workers if in_workers else _fit_once
+    max_episodes = _max_episodes(sizes)  # bench_train's program
     first_steps = sizes.calibration_steps if sizes.repeats else sizes.rate_steps
-    cold = fit_once(n_seeds, n_dev, first_steps, _max_episodes(sizes))
-    timed = [
-        fit_once(n_seeds, n_dev, sizes.rate_steps, _max_episodes(sizes))
-        for _ in range(sizes.repeats)
-    ]
+    cold = fit_once(n_seeds, n_dev, first_steps, max_episodes)
+    timed = [fit_once(n_seeds, n_dev, sizes.rate_steps, max_episodes) for _ in range(sizes.repeats)]
     row = _row(n_seeds, n_dev, cold, timed)
     row["workers"] = n_dev if in_workers else 0
     first = timed[0] if timed else cold
