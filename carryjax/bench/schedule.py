@@ -1,6 +1,6 @@
 """What the best schedule could make of a finished sweep: its tiles replayed on the host.
 
-    python -m carryjax.bench.schedule runs/paper [--overhead 0.74]
+    python -m carryjax.bench.schedule runs/paper [--overhead 1.16]
 
 Each group of a sweep is replayed chunk by chunk as ``fit`` stepped it: the same slots,
 tiles and moves (``carryjax.tiles``), from the lockstep steps each run took (its
@@ -28,9 +28,11 @@ import numpy as np
 
 from carryjax import fit, io, tiles
 
-# A tile-step costs its lanes plus this many lanes' worth of fixed work: 16 us + 21.6 us
-# a lane, measured on the 2-core AMD EPYC (docs/performance.md, "Fourth round").
-OVERHEAD = 0.74
+# A tile-step costs its lanes plus this many lanes' worth of fixed work: the cost model
+# ``fit`` moves runs by, measured on one XLA thread as a sweep's workers step
+# (``tiles.OVERHEAD``; two devices in one process measured 0.74, docs/performance.md,
+# "Fourth round").
+OVERHEAD = tiles.OVERHEAD
 FULL_WIDTH = fit.TILE
 
 
