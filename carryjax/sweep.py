@@ -48,9 +48,19 @@ import jax
 import numpy as np
 from tqdm.auto import tqdm
 
-from carryjax import cache, checkpoint, config, curriculum, fit, io, results, runspec, workers
-from carryjax import utilisation as busy
-from carryjax.workers import at_once, default_workers
+from carryjax import (
+    cache,
+    checkpoint,
+    config,
+    curriculum,
+    fit,
+    io,
+    results,
+    runspec,
+    utilisation,
+    workers,
+)
+from carryjax.workers import at_once, default_workers, pays_off
 
 SWEEP_KEYS = ("name", "seeds", "first_seed", "base", "ablation")
 ABLATION_KEYS = ("name", "claim", "arms")
@@ -233,7 +243,7 @@ def run_sweep(
     arm_groups = groups(sweep)
     if jax.process_index() == 0:
         io.remove_stale_temps(out)  # left by a writer killed mid-write; never read
-    t_sweep, cpu_start = time.perf_counter(), busy.cpu_seconds()
+    t_sweep, cpu_start = time.perf_counter(), utilisation.cpu_seconds()
     unit, total = fit.progress_total(
         [a.config for arms in arm_groups for a in arms for _ in sweep.seeds]
     )
@@ -275,8 +285,8 @@ def run_sweep(
         "arms": {k: [list(x) for x in a.labels] for k, a in sweep.arms.items()},
         "groups": summary_groups,
         "wall_seconds": wall,
-        **busy.of(summary_groups, wall, full_rate),
-        **busy.cpu_busy(busy.cpu_seconds() - cpu_start, wall, default_workers()),
+        **utilisation.of(summary_groups, wall, full_rate),
+        **utilisation.cpu_busy(utilisation.cpu_seconds() - cpu_start, wall, default_workers()),
         "versions": results.versions(),
         "devices": device_names,
         "machine": results.machine(),
@@ -521,9 +531,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.distributed:
         jax.distributed.initialize()
     n_workers = args.workers
-    if n_workers is None:  # worker processes pay off on a CPU host alone
-        on_cpu = jax.default_backend() == "cpu" and jax.process_count() == 1
-        n_workers = default_workers() if on_cpu and not args.sequential else 0
+    if n_workers is None:
+        n_workers = default_workers() if pays_off() and not args.sequential else 0
     out = args.out or Path("runs") / sweep.name
     n_groups = len(groups(sweep))
     print(
@@ -536,7 +545,7 @@ def main(argv: list[str] | None = None) -> int:
         summary = run_sweep(
             sweep, out, progress=not args.no_progress, checkpoint_every=args.checkpoint_every,
             concurrent=not args.sequential, workers=n_workers,
-            full_rate=busy.full_rate_of(args.bench, n_devices),
+            full_rate=utilisation.full_rate_of(args.bench, n_devices),
         )  # fmt: skip
     except io.CorruptFileError as err:
         print(f"error: {err}; delete it to recompute it from the start", file=sys.stderr)
@@ -546,7 +555,7 @@ def main(argv: list[str] | None = None) -> int:
         summary = rate_after(summary, out, args.rate_after, n_devices)
         if summary is None:
             return 1
-    print(busy.line(summary, args.bench))
+    print(utilisation.line(summary, args.bench))
     return 0
 
 
@@ -560,7 +569,7 @@ def rate_after(
     print(f"sweep {summary['name']}: the full rate again -> {report}", file=sys.stderr)
     command = [sys.executable, "-m", "carryjax.bench", "--rate", "--out", str(report)]
     code = subprocess.run(command).returncode
-    after = busy.full_rate_of(report, n_devices) if code == 0 else None
+    after = utilisation.full_rate_of(report, n_devices) if code == 0 else None
     if after is None:
         print(
             f"error: the full rate after the sweep ({' '.join(command[1:])}) "
@@ -569,7 +578,9 @@ def rate_after(
             file=sys.stderr,
         )
         return None
-    again = busy.of(summary["groups"], summary["wall_seconds"], summary["full_rate_before"], after)
+    again = utilisation.of(
+        summary["groups"], summary["wall_seconds"], summary["full_rate_before"], after
+    )
     summary = {**summary, **again}
     io.atomic_write_json(out / "sweep.json", summary)
     return summary

@@ -107,13 +107,11 @@ def line(summary: dict[str, Any], bench: Path | str) -> str:
         "" if past is None else f", {past:.0%} past the {summary['compile_seconds']:.1f} s compile"
     )
     before, after = summary["full_rate_before"], summary["full_rate_after"]
-    source = f"from {bench}" if before else "measured after the sweep"
-    rate = f"full rate {summary['full_rate']:,.0f} steps/s {source}"
-    if after and before:
+    if before and after:
         each = " and ".join(f"{u:.0%}" for u in summary["utilisation_past_compile_each"] if u)
         each = f": {each} past the compile" if past is not None and each else ""
-        rate = (
-            f"full rate {summary['full_rate']:,.0f} steps/s, the mean of "
-            f"{before:,.0f} from {bench} and {after:,.0f} after{each}"
-        )
+        source = f", the mean of {before:,.0f} from {bench} and {after:,.0f} after{each}"
+    else:
+        source = f" from {bench}" if before else " measured after the sweep"
+    rate = f"full rate {summary['full_rate']:,.0f} steps/s{source}"
     return f"utilisation {summary['utilisation']:.0%}{past_text} ({rate}); {computed}"

@@ -113,6 +113,12 @@ def default_workers() -> int:
     return len(os.sched_getaffinity(0))
 
 
+def pays_off() -> bool:
+    """Whether runs are fitted in worker processes here by default: on a CPU host alone
+    (not on a GPU host, not under ``jax.distributed``)."""
+    return jax.default_backend() == "cpu" and jax.process_count() == 1
+
+
 def checkpoint_path(directory: Path, group: int, k: int, p: int) -> Path:
     return directory / f"group-{group}-part-{k}-of-{p}.npz"
 

@@ -1,12 +1,13 @@
 """What the best schedule could make of a finished sweep: its tiles replayed on the host.
 
-    python -m carryjax.bench.schedule runs/paper [--overhead 1.16]
+    python -m carryjax.bench.schedule runs/paper [--overhead LANES]
 
 Each group of a sweep is replayed chunk by chunk as ``fit`` stepped it: the same slots,
 tiles and moves (``carryjax.tiles``), from the lockstep steps each run took (its
 environment steps over ``n_envs``). The replay gives every chunk's tile-steps on every
 device, so it reproduces the lane-steps and the chunk count the sweep recorded, and it
-prices them with a tile-step's cost: its lanes plus ``overhead`` lanes of fixed work.
+prices them with a tile-step's cost: its lanes plus ``overhead`` lanes of fixed work
+(default ``tiles.OVERHEAD``, the cost model ``fit`` moves runs by).
 
 The printed bound is the runs' lockstep steps priced at full width (every lane of
 8-run tiles busy) over the lane-steps the replay priced: the utilisation a sweep would
@@ -28,11 +29,6 @@ import numpy as np
 
 from carryjax import fit, io, tiles
 
-# A tile-step costs its lanes plus this many lanes' worth of fixed work: the cost model
-# ``fit`` moves runs by, measured on one XLA thread as a sweep's workers step
-# (``tiles.OVERHEAD``; two devices in one process measured 0.74, docs/performance.md,
-# "Fourth round").
-OVERHEAD = tiles.OVERHEAD
 FULL_WIDTH = fit.TILE
 
 
@@ -81,12 +77,12 @@ def replay(steps: np.ndarray, chunk_steps: int, n_dev: int, tile: int = fit.TILE
     }
 
 
-def priced(tile_steps: dict[int, int], overhead: float = OVERHEAD) -> float:
+def priced(tile_steps: dict[int, int], overhead: float = tiles.OVERHEAD) -> float:
     """Tile-steps priced in lane-steps: each its width plus ``overhead``."""
     return float(sum(n * (w + overhead) for w, n in tile_steps.items()))
 
 
-def sweep_schedule(run_dir: Path | str, overhead: float = OVERHEAD) -> dict[str, Any]:
+def sweep_schedule(run_dir: Path | str, overhead: float = tiles.OVERHEAD) -> dict[str, Any]:
     """Every group of a finished sweep replayed, and the sweep's bound.
 
     Raises:
@@ -170,8 +166,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--overhead",
         type=float,
-        default=OVERHEAD,
-        help=f"a tile-step's fixed work, in lanes (default {OVERHEAD})",
+        default=tiles.OVERHEAD,
+        help=f"a tile-step's fixed work, in lanes (default {tiles.OVERHEAD})",
     )
     args = parser.parse_args(argv)
     if args.overhead < 0:

@@ -126,7 +126,7 @@ def bench_rate(sizes: workload.Sizes, n_dev: int) -> dict[str, Any]:
     ``repeats`` is 0).
     """
     n_seeds = 2 * TILE * n_dev
-    in_workers = jax.default_backend() == "cpu"
+    in_workers = workers.pays_off()
     fit_once = _fit_in_workers if in_workers else _fit_once
     max_episodes = _max_episodes(sizes)  # bench_train's program
     first_steps = sizes.calibration_steps if sizes.repeats else sizes.rate_steps
