@@ -79,27 +79,31 @@ def evaluate(network: QNetwork, horizon: int, params: Any, spec: runspec.RunSpec
 
 
 def evaluate_all_starts(
-    network: QNetwork, bounds: str, horizon: int, params: Any, spec: runspec.RunSpec
+    network: QNetwork,
+    bounds: str,
+    horizon: int,
+    params: Any,
+    spec: runspec.RunSpec,
+    axis_name: str | None = None,
 ) -> jax.Array:
     """`[]` greedy success rate over every valid start of the clamped lattice: on the
     map, no robot on an obstacle, within the separation limit, not already a success.
-    The greedy policy is tabulated once over every state a rollout can reach
-    (``optimal.box_cells``): in clamp mode the lattice, in one batched forward pass; in
-    penalty mode the world box, one block of states at a time. All starts are then
-    rolled out at once from the table (``optimal.reaches_all``), the same successes
-    as ``optimal.reaches`` from each start."""
+    In clamp mode the greedy policy is tabulated over the lattice (every state a rollout
+    can reach) in one batched forward pass and every start rolled out at once from the
+    table (``optimal.reaches_all``); in penalty mode, whose rollouts can leave the map
+    for a box of 43^4 states, the policy is asked only at the states the rollouts visit
+    (``optimal.reaches_visited``; vmapped over runs, pass the vmap's ``axis_name``).
+    Either gives the successes of ``optimal.reaches`` from each start."""
     env_params = spec.env
     cells = optimal.all_cells(env_params)  # (S, 2, 2)
     valid = jax.vmap(env.valid_start, (0, None))(cells, env_params)
     if bounds == "clamp":
         obs = jax.vmap(env.observation, (0, None))(cells, env_params)
         table = networks.greedy(network.apply(params, obs), network.heads)
-    else:  # blocks of one first cell each: the whole box's Q-values would not fit
-        box = optimal.box_cells(env_params)
-        blocks = box.reshape(optimal.box_shape(env_params)[1][0], -1, 2, 2)
+        success = optimal.reaches_all(table, cells, env_params, horizon)
+    else:
         policy = jax.vmap(lambda c: greedy_action(network, params, c, env_params))
-        table = jax.lax.map(policy, blocks).reshape(-1)
-    success = optimal.reaches_all(table, cells, env_params, horizon)
+        success = optimal.reaches_visited(policy, cells, env_params, horizon, axis_name=axis_name)
     return jnp.sum(success & valid) / jnp.sum(valid)
 
 

@@ -40,6 +40,7 @@ from carryjax.checkpoint import (
     to_host,
 )
 
+_RUN_AXIS = "run"  # the vmap over a device's runs in the all-starts rate (the mesh's is "runs")
 TILE = tiles.TILE  # most runs stepped together in one vmap; see ``fit``'s ``tile``
 _EVAL_KEYS = ("greedy_return", "greedy_fraction", "greedy_success", "greedy_steps", "env_steps")
 
@@ -320,11 +321,12 @@ def _programs(
         )
         return jax.jit(stepped, donate_argnums=0)
 
+    all_starts = partial(evaluator.evaluate_all_starts, axis_name=_RUN_AXIS)  # its search's loop
     return _Programs(
         init=jax.jit(shard(jax.vmap(trainer.init))),
         chunk=chunk,
         evaluate=jax.jit(shard(jax.vmap(evaluator.evaluate))),
-        all_starts=jax.jit(shard(jax.vmap(evaluator.evaluate_all_starts))),
+        all_starts=jax.jit(shard(jax.vmap(all_starts, axis_name=_RUN_AXIS))),
     )
 
 

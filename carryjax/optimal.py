@@ -320,33 +320,42 @@ def box_index(cells: jax.Array, params: env.EnvParams) -> jax.Array:
     return index
 
 
+def box_cells_of(index: jax.Array, params: env.EnvParams) -> jax.Array:
+    """`[..., 2, 2]` int32 cells of flat ``box_index`` indices `[...]` (its inverse)."""
+    lo, size = box_shape(params)
+    coords = jnp.unravel_index(jnp.asarray(index, jnp.int32), size)
+    cells = jnp.stack([c + o for c, o in zip(coords, lo, strict=True)], -1)
+    return cells.reshape(*cells.shape[:-1], 2, 2).astype(jnp.int32)
+
+
+def _successor(cells: jax.Array, action: jax.Array, params: env.EnvParams) -> jax.Array:
+    """`[]` int32 the ``box_index`` of the state after ``action`` at ``cells`` `[2, 2]`,
+    or one of the two absorbing states past the box once the episode ends: ``B`` (a
+    success) or ``B + 1`` (a failure), ``B`` the box's state count."""
+    n_box = int(np.prod(box_shape(params)[1]))
+    next_cells, _, terminated = env.transition(cells, action, params)
+    hit = terminated & ~env.is_failure(next_cells, params) if params.fail else terminated
+    ended = jnp.where(hit, n_box, n_box + 1)
+    return jnp.where(terminated, ended, box_index(next_cells, params))
+
+
 def reaches_all(
     actions: jax.Array, starts: jax.Array, params: env.EnvParams, horizon: int
 ) -> jax.Array:
     """`[N]` bool: ``reaches`` from each of ``starts`` `[N, 2, 2]` at once, for the
     policy given as a table ``actions`` `[B]` over ``box_cells``.
 
-    A deterministic policy makes each state's next state a table too, with two
-    absorbing states past the box: ended in a success, or in a failure. The success
-    within ``horizon`` steps is whether the table applied ``horizon`` times leads there,
-    and that power takes about ``2 log2(horizon)`` gathers (squaring), not ``horizon``
-    steps of every start. The same bits as ``reaches``: only integers and the same
-    ``env.transition``.
+    A deterministic policy makes each state's next state a table too (``_successor``,
+    with its two absorbing states past the box). The success within ``horizon`` steps
+    is whether the table applied ``horizon`` times leads there, and that power takes
+    about ``2 log2(horizon)`` gathers (squaring), not ``horizon`` steps of every start.
+    The same bits as ``reaches``: only integers and the same ``env.transition``.
     """
     cells = box_cells(params)
     n_box = cells.shape[0]
-    success_state, failure_state = n_box, n_box + 1
-
-    def next_state(c, a):
-        next_cells, _, terminated = env.transition(c, a, params)
-        hit = terminated & ~env.is_failure(next_cells, params) if params.fail else terminated
-        ended = jnp.where(hit, success_state, failure_state)
-        return jnp.where(terminated, ended, box_index(next_cells, params))
-
-    table = jnp.concatenate(
-        [jax.vmap(next_state)(cells, actions), jnp.array([success_state, failure_state])]
-    )
-    power, state = table, jnp.arange(n_box + 2, dtype=table.dtype)
+    successors = jax.vmap(partial(_successor, params=params))(cells, actions)
+    table = jnp.concatenate([successors, jnp.array([n_box, n_box + 1], successors.dtype)])
+    power, state = table, box_index(starts, params)
     h = horizon
     while h:  # binary powers of the table; they commute, so the order does not matter
         if h & 1:
@@ -354,8 +363,80 @@ def reaches_all(
         h >>= 1
         if h:
             power = power[power]
-    after = state[box_index(starts, params)]
-    return jax.vmap(env.is_success, (0, None))(starts, params) | (after == success_state)
+    return jax.vmap(env.is_success, (0, None))(starts, params) | (state == n_box)
+
+
+def reaches_visited(
+    policy: Callable[[jax.Array], jax.Array],
+    starts: jax.Array,
+    params: env.EnvParams,
+    horizon: int,
+    lanes: int = 2048,
+    axis_name: str | None = None,
+) -> jax.Array:
+    """`[N]` bool: ``reaches`` from each of ``starts`` `[N, 2, 2]` at once, asking
+    ``policy`` (`[L, 2, 2]` cells -> `[L]` actions) only at the states the starts'
+    rollouts visit, not at every state of the box.
+
+    Breadth first from the starts, ``lanes`` states at a time: each level's states are
+    asked the policy, their successors (``_successor``) noted in a table over the box,
+    and the successors not seen before make the next level (no larger than the level:
+    one successor a state), until a level is empty or ``horizon`` levels are done (a
+    state a rollout reaches by step ``t`` is first seen by level ``t``). Then every
+    start follows the table ``horizon`` steps. Penalty mode's box holds 43^4 states for
+    the lattice's 15^4; the greedy rollouts of trained weights visit about 9,000 of
+    them, in under 20 levels. The same bits as ``reaches``: the same actions and
+    ``env.transition``.
+
+    Vmapped over runs, pass the vmap's ``axis_name``: the search then goes on while any
+    run's does (a run done expands nothing), so that the loop's tables of the box are
+    not selected between old and new every round, as a loop whose runs end apart is.
+    """
+    n_box = int(np.prod(box_shape(params)[1]))
+    n = starts.shape[0]
+    width = min(lanes, n)
+    lane = jnp.arange(width, dtype=jnp.int32)
+    successor = jax.vmap(partial(_successor, params=params))
+    idx0 = box_index(starts, params)
+    level_states = jnp.zeros(n + width, jnp.int32)  # a level's states, then room for `width`
+    start = (
+        jnp.int32(0), level_states.at[:n].set(idx0), jnp.int32(n), jnp.int32(0),
+        level_states, jnp.int32(0),
+        jnp.full(n_box + 2, n_box + 1, jnp.int32).at[n_box].set(n_box),  # successor table
+        jnp.zeros(n_box, bool).at[idx0].set(True),  # seen
+        jnp.zeros(n_box, jnp.int32),  # the lane that first saw a state in its round
+    )  # fmt: skip
+
+    def unexpanded(carry):
+        level, _, count, done, *_ = carry
+        going = (level < horizon) & (done < count)
+        return going if axis_name is None else jax.lax.psum(going.astype(jnp.int32), axis_name) > 0
+
+    def expand(carry):  # the next `width` states of the level
+        level, states, count, done, new_states, n_new, table, seen, owner = carry
+        idx = jax.lax.dynamic_slice(states, (done,), (width,))
+        live = (level < horizon) & (done + lane < count)
+        cells = box_cells_of(idx, params)
+        nxt = successor(cells, policy(cells))
+        table = table.at[jnp.where(live, idx, n_box + 2)].set(nxt, mode="drop")
+        target = jnp.where(nxt < n_box, nxt, 0)
+        new = live & (nxt < n_box) & ~seen[target]
+        owner = owner.at[jnp.where(new, target, n_box)].set(lane, mode="drop")
+        first = new & (owner[target] == lane)  # one lane of each new state
+        seen = seen.at[jnp.where(first, target, n_box)].set(True, mode="drop")
+        (pos,) = jnp.nonzero(first, size=width, fill_value=0)
+        new_states = jax.lax.dynamic_update_slice(new_states, target[pos], (n_new,))
+        n_new, done = n_new + jnp.sum(first, dtype=jnp.int32), done + width
+        over = done >= count  # the level is done: the new states are the next one
+        return (
+            level + over, jnp.where(over, new_states, states), jnp.where(over, n_new, count),
+            jnp.where(over, 0, done), jnp.where(over, states, new_states),
+            jnp.where(over, 0, n_new), table, seen, owner,
+        )  # fmt: skip
+
+    table = jax.lax.while_loop(unexpanded, expand, start)[6]
+    after = jax.lax.fori_loop(0, horizon, lambda _, state: table[state], idx0)
+    return jax.vmap(env.is_success, (0, None))(starts, params) | (after == n_box)
 
 
 # ------------------------------------------------------------- starts and constraints

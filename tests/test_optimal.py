@@ -583,6 +583,59 @@ def test_reaches_all__the_successes_of_each_start_rolled_out_alone(fields, horiz
     assert 0 < int(each.sum()) < starts.shape[0]  # both outcomes occur
 
 
+@pytest.mark.parametrize(
+    "fields",
+    [dict(bounds="penalty"), dict(bounds="penalty", fail=True), dict(bounds="clamp")],
+    ids=["penalty", "penalty-fail", "clamp"],
+)
+@pytest.mark.parametrize("horizon,lanes", [(1, 2048), (37, 2048), (200, 2048), (37, 7)])
+def test_reaches_visited__the_successes_of_each_start_rolled_out_alone(fields, horizon, lanes):
+    params = env.EnvParams.create(**SMALL_MAP, **fields)
+    n_actions = env.num_actions(params.action_set)
+    n_box = optimal.box_cells(params).shape[0]
+    actions = jax.random.randint(jax.random.PRNGKey(horizon), (n_box,), 0, n_actions)
+    policy = lambda c: actions[optimal.box_index(c, params)]
+    starts = optimal.all_cells(params)
+    visited = jax.jit(optimal.reaches_visited, static_argnums=(0, 3, 4))(
+        policy, starts, params, horizon, lanes
+    )
+    each = jax.jit(jax.vmap(lambda s: optimal.reaches(policy, s, params, horizon)))(starts)
+    chex.assert_shape(visited, (starts.shape[0],))
+    np.testing.assert_array_equal(np.asarray(visited), np.asarray(each))
+    assert 0 < int(each.sum()) < starts.shape[0]  # both outcomes occur
+
+
+def test_reaches_visited__vmapped_runs_that_end_apart_each_as_alone():
+    """Two policies whose searches end apart (one level against the horizon's 37),
+    vmapped with the vmap's axis name: the one done first stays as it was while the
+    other goes on to the end."""
+    params = env.EnvParams.create(**SMALL_MAP, bounds="penalty")
+    n_box, horizon = optimal.box_cells(params).shape[0], 37
+    stay_move = env.N_MOVES - 1  # both robots stay: no state is new after the starts
+    stay = jnp.full(n_box, stay_move * env.N_MOVES + stay_move, jnp.int32)
+    roam = jax.random.randint(jax.random.PRNGKey(3), (n_box,), 0, env.num_actions("joint"))
+    starts = optimal.all_cells(params)
+
+    def one(actions):
+        policy = lambda c: actions[optimal.box_index(c, params)]
+        return optimal.reaches_visited(policy, starts, params, horizon, 16, axis_name="r")
+
+    both = jax.jit(jax.vmap(one, axis_name="r"))(jnp.stack([stay, roam]))
+    for actions, got in zip((stay, roam), both, strict=True):
+        policy = lambda c, a=actions: a[optimal.box_index(c, params)]
+        each = jax.vmap(lambda s, p=policy: optimal.reaches(p, s, params, horizon))(starts)
+        np.testing.assert_array_equal(np.asarray(got), np.asarray(each))
+
+
+def test_box_cells_of__the_inverse_of_box_index():
+    for bounds in ("clamp", "penalty"):
+        params = env.EnvParams.create(**SMALL_MAP, bounds=bounds)
+        cells = optimal.box_cells(params)
+        index = optimal.box_index(cells, params)
+        np.testing.assert_array_equal(optimal.box_cells_of(index, params), cells)
+        chex.assert_shape(optimal.box_cells_of(index[:6].reshape(2, 3), params), (2, 3, 2, 2))
+
+
 def test_box_cells__indexed_in_order_and_the_lattice_in_clamp_mode():
     for bounds, states in (("clamp", 5 * 7 * 5 * 7), ("penalty", 13 * 19 * 13 * 19)):
         params = env.EnvParams.create(**SMALL_MAP, bounds=bounds)
