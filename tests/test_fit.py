@@ -18,7 +18,7 @@ import jax
 import numpy as np
 import pytest
 
-from carryjax import config, fit, io, records, runspec, train
+from carryjax import config, evaluate, fit, io, records, runspec, train
 
 M = 60  # length of every fit's per-episode metric arrays
 SMALL = [
@@ -507,3 +507,17 @@ def test_fit__a_step_budget_bar_ends_at_the_runs_step_budgets():
     episodes = _Bar("ep")
     result = fit.fit([cfg, cfg], [0, 1], max_episodes=M, progress=episodes)
     assert sum(episodes.counts) == int(np.isfinite(result.metrics["episode_return"]).sum())
+
+
+@pytest.mark.slow
+def test_fit__penalty_all_starts_rates_as_each_runs_alone():
+    """The all-starts program vmaps penalty mode's search over the runs with a shared
+    loop (``optimal.reaches_visited``'s axis name): each run's rate as asked alone."""
+    cfg = small("easy", "env.bounds=penalty", f"easy.episodes={M}")
+    result = run_fit([cfg] * 3, [0, 1, 2])
+    trainer = train.make_train(cfg, max_episodes=M)
+    rate = jax.jit(evaluate.make_evaluate(cfg, trainer.network).evaluate_all_starts)
+    spec = runspec.make_spec(cfg)
+    alone = [float(rate(jax.tree.map(lambda x, i=i: x[i], result.params), spec)) for i in range(3)]
+    np.testing.assert_array_equal(result.all_starts_success, np.asarray(alone, np.float32))
+    assert len(set(alone)) > 1  # the runs' policies differ
