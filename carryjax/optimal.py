@@ -384,9 +384,9 @@ def reaches_visited(
     one successor a state), until a level is empty or ``horizon`` levels are done (a
     state a rollout reaches by step ``t`` is first seen by level ``t``). Then every
     start follows the table ``horizon`` steps. Penalty mode's box holds 43^4 states for
-    the lattice's 15^4; the greedy rollouts of trained weights visit about 9,000 of
-    them, in under 20 levels. The same bits as ``reaches``: the same actions and
-    ``env.transition``.
+    the lattice's 15^4, of which a greedy policy's rollouts visit few (docs/performance.md);
+    one that visits them all takes about 43^4 / ``lanes`` rounds. The same bits as
+    ``reaches``: the same actions and ``env.transition``.
 
     Vmapped over runs, pass the vmap's ``axis_name``: the search then goes on while any
     run's does (a run done expands nothing), so that the loop's tables of the box are
