@@ -35,7 +35,7 @@ def _bench(cwd: Path, *args: str) -> subprocess.CompletedProcess:
         env=env,
         capture_output=True,
         text=True,
-        timeout=180,
+        timeout=900,  # a hang's guard, not a speed check: cold compiles took > 180 s on a slow EPYC
     )
     assert proc.returncode == 0, proc.stderr[-2000:]
     return proc
