@@ -301,13 +301,15 @@ def box_shape(params: env.EnvParams) -> tuple[tuple[int, ...], tuple[int, ...]]:
     return lo + lo, size + size
 
 
+def box_size(params: env.EnvParams) -> int:
+    """``B``: the states of ``box_shape``, as a Python int."""
+    return int(np.prod(box_shape(params)[1]))
+
+
 def box_cells(params: env.EnvParams) -> jax.Array:
     """`[B, 2, 2]` int32 cells of every state of ``box_shape``, in ``box_index`` order
     (in clamp mode ``all_cells``)."""
-    lo, size = box_shape(params)
-    axes = [jnp.arange(n, dtype=jnp.int32) + o for o, n in zip(lo, size, strict=True)]
-    grid = jnp.stack(jnp.meshgrid(*axes, indexing="ij"), axis=-1)
-    return grid.reshape(-1, 2, 2)
+    return box_cells_of(jnp.arange(box_size(params), dtype=jnp.int32), params)
 
 
 def box_index(cells: jax.Array, params: env.EnvParams) -> jax.Array:
@@ -332,7 +334,7 @@ def _successor(cells: jax.Array, action: jax.Array, params: env.EnvParams) -> ja
     """`[]` int32 the ``box_index`` of the state after ``action`` at ``cells`` `[2, 2]`,
     or one of the two absorbing states past the box once the episode ends: ``B`` (a
     success) or ``B + 1`` (a failure), ``B`` the box's state count."""
-    n_box = int(np.prod(box_shape(params)[1]))
+    n_box = box_size(params)
     next_cells, _, terminated = env.transition(cells, action, params)
     hit = terminated & ~env.is_failure(next_cells, params) if params.fail else terminated
     ended = jnp.where(hit, n_box, n_box + 1)
@@ -392,7 +394,7 @@ def reaches_visited(
     run's does (a run done expands nothing), so that the loop's tables of the box are
     not selected between old and new every round, as a loop whose runs end apart is.
     """
-    n_box = int(np.prod(box_shape(params)[1]))
+    n_box = box_size(params)
     n = starts.shape[0]
     width = min(lanes, n)
     lane = jnp.arange(width, dtype=jnp.int32)
