@@ -123,12 +123,23 @@ def checkpoint_path(directory: Path, group: int, k: int, p: int) -> Path:
     return directory / f"group-{group}-part-{k}-of-{p}.npz"
 
 
+def n_parts(n_workers: int, n_arm_seeds: int) -> int:
+    """How many parts a group is split into: one a worker, at most one an arm's seed."""
+    return min(n_workers, n_arm_seeds)
+
+
+def worker_of(group: int, k: int, n_workers: int) -> int:
+    """The worker that fits part ``k`` of group ``group``: the groups' first parts spread
+    over the workers."""
+    return (group + k) % n_workers
+
+
 def split(jobs: Sequence[GroupJob], n_workers: int) -> list[list[_Part]]:
-    """Each worker's parts: every group's runs dealt to ``p = min(n_workers, seeds)``
-    parts, part ``k`` of group ``g`` to worker ``(g + k) mod n_workers``."""
+    """Each worker's parts: every group's runs dealt to ``p = n_parts(...)`` parts (runs
+    ``k::p``), part ``k`` of group ``g`` to worker ``worker_of(g, k, n_workers)``."""
     per_worker: list[list[_Part]] = [[] for _ in range(n_workers)]
     for job in jobs:
-        p = min(n_workers, job.n_arm_seeds)
+        p = n_parts(n_workers, job.n_arm_seeds)
         n_stages = runspec.n_stages(job.configs)
         max_episodes = job.max_episodes or max(c.total_episodes for c in job.configs)
         for k in range(p):
@@ -137,7 +148,7 @@ def split(jobs: Sequence[GroupJob], n_workers: int) -> list[list[_Part]]:
                 job.index, k, p, tuple(job.configs[k::p]), tuple(job.seeds[k::p]),
                 n_stages, max_episodes, ckpt, job.checkpoint_every,
             )  # fmt: skip
-            per_worker[(job.index + k) % n_workers].append(part)
+            per_worker[worker_of(job.index, k, n_workers)].append(part)
     return [parts for parts in per_worker if parts]
 
 

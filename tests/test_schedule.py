@@ -29,6 +29,27 @@ def test_replay__runs_on_one_device_are_moved_to_the_idle_one():
     np.testing.assert_array_equal(got["device_lanes"][1:], [[3, 3], [3, 3]])
 
 
+def test_replay_parts__each_part_on_its_workers_one_device_and_merged_as_the_sweep_records():
+    # Group 1, two workers, two seeds an arm: part 0 (runs 0, 2: 3 and 3 steps) on worker
+    # (1 + 0) mod 2 = 1, part 1 (runs 1, 3: 10 and 3 steps) on worker 0; chunks of 2.
+    # Part 0: its tile of two for 2 + 1 steps, 2 chunks. Part 1: the tile of two for two
+    # chunks (run 3 done), the long run moved to the tile of one, 3 chunks of 2 more.
+    got = schedule.replay_parts(np.array([3, 10, 3, 3]), 2, n_workers=2, n_arm_seeds=2, group=1)
+    assert got["chunks"] == 5, "the group's chunks are its longest part's"
+    assert (got["lane_steps"], got["moves"]) == (6 + 14, 1)
+    assert got["tile_steps"] == {1: 6, 2: 7}
+    assert got["worker_tile_steps"] == {0: {1: 6, 2: 4}, 1: {2: 3}}
+    # One seed an arm: the group is one part, on worker (group + 0) mod 2.
+    one = schedule.replay_parts(np.array([3, 10]), 2, n_workers=2, n_arm_seeds=1, group=1)
+    assert list(one["worker_tile_steps"]) == [1] and one["chunks"] == 5
+
+
+def test_n_workers_of__workers_from_the_device_names_a_sweep_records():
+    assert schedule.n_workers_of(["TFRT_CPU_0 of worker 0", "TFRT_CPU_0 of worker 1"]) == 2
+    assert schedule.n_workers_of(["TFRT_CPU_0", "TFRT_CPU_1"]) == 0
+    assert schedule.n_workers_of([]) == 0
+
+
 @pytest.mark.slow
 def test_sweep_schedule__replays_the_chunks_lane_steps_and_moves_the_sweep_recorded(smoke_runs):
     report = schedule.sweep_schedule(smoke_runs)
@@ -42,6 +63,7 @@ def test_sweep_schedule__replays_the_chunks_lane_steps_and_moves_the_sweep_recor
         )
     assert report["env_steps"] == sum(g["env_steps"] for g in summary["groups"])
     assert 0 < report["bound"] <= 1
+    assert report["balance"] is None and report["bound_workers"] is None, "one process"
 
 
 def test_cli__a_directory_without_a_sweep_exits_2_with_one_line(tmp_path, capsys):

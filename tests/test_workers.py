@@ -18,6 +18,7 @@ import pytest
 from test_sweep import GRID, TIMINGS
 
 from carryjax import config, fit, io, records, runspec, sweep, workers
+from carryjax.bench import schedule
 
 GRID2 = GRID.replace("seeds = 1", "seeds = 2")  # two seeds: every group split in two parts
 
@@ -145,6 +146,23 @@ def test_run_sweep__workers_give_every_run_the_bits_of_one_process(in_process, i
     assert summary["cpu_seconds"] - summary["own_cpu_seconds"] > 1.0
     assert 0 < summary["cpu_busy"] <= 1.0
     assert list((out / ".checkpoints").iterdir()) == [], "the parts' checkpoints are gone"
+
+
+@pytest.mark.slow
+def test_schedule__replays_each_groups_parts_as_the_workers_fitted_them(in_workers):
+    out, summary, _ = in_workers
+    report = schedule.sweep_schedule(out)
+    for got, entry in zip(report["groups"], summary["groups"], strict=True):
+        assert (got["chunks"], got["lane_steps"], got["moves"]) == (
+            entry["chunks"],
+            entry["lane_steps"],
+            entry["moves"],
+        ), f"group {entry['index']}"
+    # Every group of GRID2 is split in two parts, one on each worker.
+    assert all(sorted(g["worker_tile_steps"]) == [0, 1] for g in report["groups"])
+    assert len(report["worker_priced"]) == 2 and min(report["worker_priced"]) > 0
+    assert 0 < report["balance"] <= 1
+    assert report["bound_workers"] == pytest.approx(report["bound"] * report["balance"])
 
 
 @pytest.mark.slow

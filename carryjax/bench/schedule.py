@@ -9,17 +9,26 @@ device, so it reproduces the lane-steps and the chunk count the sweep recorded, 
 prices them with a tile-step's cost: its lanes plus ``overhead`` lanes of fixed work
 (default ``tiles.OVERHEAD``, the cost model ``fit`` moves runs by).
 
+A sweep run in worker processes (``carryjax.workers``, the default on a CPU host; its
+devices are named "... of worker W") is replayed as it ran: each group's runs ``k::p``
+a part, each part a fit on its worker's one device, and the part's tile-steps counted
+on that worker.
+
 The printed bound is the runs' lockstep steps priced at full width (every lane of
 8-run tiles busy) over the lane-steps the replay priced: the utilisation a sweep would
 reach with these tiles if its devices never waited and every lane-step cost what it
-costs in a program running alone. A measured utilisation below the bound is lost to the
-schedule (a device waiting) or to programs slowing each other down; the bound itself
-moves only with the tiles, that is with how differently long the runs of a group are.
+costs in a program running alone. With workers, the split's bound is that bound times
+the workers' balance (their mean priced load over the largest): the utilisation if no
+worker ever waited for another but the last one ran alone to its end. A measured
+utilisation below these is lost to programs slowing each other down or to work outside
+the run loop; the bounds move only with the tiles and the split, that is with how
+differently long the runs are. Both are counts, not timings: the same on any machine.
 """
 
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 from collections import Counter
 from pathlib import Path
@@ -27,9 +36,10 @@ from typing import Any
 
 import numpy as np
 
-from carryjax import fit, io, tiles
+from carryjax import fit, io, tiles, workers
 
 FULL_WIDTH = fit.TILE
+_WORKER_DEVICE = re.compile(r" of worker \d+$")  # sweep.run_sweep's names with workers
 
 
 def replay(steps: np.ndarray, chunk_steps: int, n_dev: int, tile: int = fit.TILE) -> dict:
@@ -77,13 +87,52 @@ def replay(steps: np.ndarray, chunk_steps: int, n_dev: int, tile: int = fit.TILE
     }
 
 
+def replay_parts(
+    steps: np.ndarray, chunk_steps: int, n_workers: int, n_arm_seeds: int, group: int
+) -> dict:
+    """A group fitted in ``n_workers`` worker processes (``carryjax.workers.split``): runs
+    ``k::p`` a part, each part ``replay``-ed on one device.
+
+    Returns:
+      The group's ``chunks`` (the most of any part), ``lane_steps``, ``moves`` and
+      ``tile_steps`` (their sums), as ``workers.merge`` records them, and
+      ``worker_tile_steps``: worker -> width -> tile-steps of the parts it fitted.
+    """
+    p = workers.n_parts(n_workers, n_arm_seeds)
+    parts = [replay(np.asarray(steps)[k::p], chunk_steps, n_dev=1) for k in range(p)]
+    total: Counter[int] = Counter()
+    per_worker: dict[int, Counter[int]] = {}
+    for k, part in enumerate(parts):
+        total.update(part["tile_steps"])
+        per_worker.setdefault(workers.worker_of(group, k, n_workers), Counter()).update(
+            part["tile_steps"]
+        )
+    return {
+        "chunks": max(part["chunks"] for part in parts),
+        "lane_steps": sum(part["lane_steps"] for part in parts),
+        "moves": sum(part["moves"] for part in parts),
+        "tile_steps": dict(sorted(total.items())),
+        "worker_tile_steps": {w: dict(sorted(c.items())) for w, c in sorted(per_worker.items())},
+    }
+
+
+def n_workers_of(devices: list[str]) -> int:
+    """The worker processes a sweep ran in, from its devices' names; 0: one process."""
+    if devices and all(_WORKER_DEVICE.search(d) for d in devices):
+        return len(devices)
+    return 0
+
+
 def priced(tile_steps: dict[int, int], overhead: float = tiles.OVERHEAD) -> float:
     """Tile-steps priced in lane-steps: each its width plus ``overhead``."""
     return float(sum(n * (w + overhead) for w, n in tile_steps.items()))
 
 
 def sweep_schedule(run_dir: Path | str, overhead: float = tiles.OVERHEAD) -> dict[str, Any]:
-    """Every group of a finished sweep replayed, and the sweep's bound.
+    """Every group of a finished sweep replayed, and the sweep's bounds: the tiles'
+    (``bound``) and, for a sweep run in worker processes, the split's
+    (``bound_workers``: ``bound`` x ``balance``, from each worker's priced lane-steps
+    ``worker_priced``; None for a sweep in one process).
 
     Raises:
       io.CorruptFileError: sweep.json or an arm's files are unreadable.
@@ -93,7 +142,9 @@ def sweep_schedule(run_dir: Path | str, overhead: float = tiles.OVERHEAD) -> dic
     if not (run_dir / "sweep.json").is_file():
         raise FileNotFoundError(f"{run_dir}: no sweep.json (run the sweep first)")
     summary = io.load_json(run_dir / "sweep.json")
+    n_workers = n_workers_of(summary.get("devices", []))
     groups, lockstep = [], 0
+    loads: Counter[int] = Counter()  # worker -> priced lane-steps
     # The arms' files as written: ``results.load_results`` leaves failed seeds out, and
     # every run took its steps.
     for entry in summary["groups"]:
@@ -104,7 +155,14 @@ def sweep_schedule(run_dir: Path | str, overhead: float = tiles.OVERHEAD) -> dic
         steps = np.concatenate(runs).astype(np.int64)
         run_steps = steps // n_envs
         lockstep += int(run_steps.sum())
-        result = replay(run_steps, chunk_steps, len(metas[0]["devices"]))
+        if n_workers:
+            result = replay_parts(
+                run_steps, chunk_steps, n_workers, len(summary["seeds"]), entry["index"]
+            )
+            for w, tile_steps in result["worker_tile_steps"].items():
+                loads[w] += priced(tile_steps, overhead)
+        else:
+            result = replay(run_steps, chunk_steps, len(metas[0]["devices"]))
         result.update(
             index=entry["index"],
             runs=len(steps),
@@ -116,12 +174,20 @@ def sweep_schedule(run_dir: Path | str, overhead: float = tiles.OVERHEAD) -> dic
         groups.append(result)
     cost = sum(g["priced"] for g in groups)
     full = lockstep * (FULL_WIDTH + overhead) / FULL_WIDTH  # a lane-step per lockstep step
+    bound = full / cost if cost else None
+    worker_priced = [loads[w] for w in range(n_workers)]
+    balance = None
+    if n_workers and max(worker_priced) > 0:
+        balance = sum(worker_priced) / n_workers / max(worker_priced)
     return {
         "groups": groups,
         "env_steps": sum(g["env_steps"] for g in groups),
         "lockstep_steps": lockstep,
         "priced": cost,
-        "bound": full / cost if cost else None,
+        "bound": bound,
+        "worker_priced": worker_priced,
+        "balance": balance,
+        "bound_workers": None if balance is None or bound is None else bound * balance,
         "measured": summary.get("utilisation"),
         "overhead": overhead,
     }
@@ -154,6 +220,12 @@ def format_schedule(report: dict[str, Any]) -> str:
         f"over {report['priced']:,.0f} priced lane-steps (overhead {report['overhead']} lanes "
         "a tile-step)" + (f"; the sweep measured {measured:.0%}" if measured is not None else "")
     )
+    if report["balance"] is not None:
+        loads = ", ".join(f"{w}: {x:,.0f}" for w, x in enumerate(report["worker_priced"]))
+        lines.append(
+            f"workers' priced lane-steps {loads}: balance {report['balance']:.3f}, the "
+            f"split's bound {report['bound_workers']:.0%} (no worker waiting for another)"
+        )
     return "\n".join(lines)
 
 
