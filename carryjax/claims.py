@@ -552,15 +552,15 @@ def measure_step_seconds(
 
 def step_timing(res: results.Results, path) -> dict[str, list[float]] | None:
     """The actions arms' per-run-step timings: read from ``path`` (JSON) when it holds
-    both arms' configs measured on this CPU model, else measured (``measure_step_seconds``)
-    and written there."""
+    both arms' configs measured on this CPU (``results.cpu_id``), else measured
+    (``measure_step_seconds``) and written there."""
     arms = {label: res.arm("actions", label) for label in ("joint", "reduced")}
     if any(a is None for a in arms.values()):
         return None
     keys = {label: a.key for label, a in arms.items()}
     try:
         saved = io.load_json(path)
-        if saved.get("arms") == keys and saved["machine"]["cpu"] == results.cpu_model():
+        if saved.get("arms") == keys and saved["machine"].get("cpu_id") == results.cpu_id():
             return saved["seconds_per_run_step"]
     except (FileNotFoundError, io.CorruptFileError):
         pass

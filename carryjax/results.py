@@ -44,10 +44,13 @@ def versions(names: Sequence[str] = VERSIONS) -> dict[str, str]:
     return out
 
 
-def cpu_model() -> str:
+CPUINFO = Path("/proc/cpuinfo")
+
+
+def cpu_model(cpuinfo: Path = CPUINFO) -> str:
     """The CPU's model name (Linux), else what ``platform`` knows."""
     try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
+        for line in Path(cpuinfo).read_text().splitlines():
             if line.startswith("model name"):
                 return line.split(":", 1)[1].strip()
     except OSError:
@@ -55,9 +58,31 @@ def cpu_model() -> str:
     return platform.processor() or "unknown"
 
 
+# /proc/cpuinfo's fields that tell apart CPUs sold under one model name: a cloud host's
+# "AMD EPYC" has been CPUs of several generations, up to four times apart on our code.
+_CPU_ID_FIELDS = ("cpu family", "model", "stepping", "cache size")
+
+
+def cpu_id(cpuinfo: Path = CPUINFO) -> str:
+    """The CPU's model name with its family, model, stepping and cache size (Linux), so
+    that a rate or timing measured on one CPU is not reused on another of the same
+    name; elsewhere ``cpu_model()``."""
+    fields: dict[str, str] = {}
+    try:
+        for line in Path(cpuinfo).read_text().splitlines():
+            name, _, value = line.partition(":")
+            if name.strip() in _CPU_ID_FIELDS:  # the first processor's
+                fields.setdefault(name.strip(), value.strip())
+    except OSError:
+        pass
+    extra = ", ".join(f"{k} {fields[k]}" for k in _CPU_ID_FIELDS if k in fields)
+    return f"{cpu_model(cpuinfo)} ({extra})" if extra else cpu_model(cpuinfo)
+
+
 def machine() -> dict[str, Any]:
-    """The CPU model, the core count and the platform string."""
-    return {"cpu": cpu_model(), "cores": os.cpu_count(), "platform": platform.platform()}
+    """The CPU model and its ``cpu_id``, the core count and the platform string."""
+    return {"cpu": cpu_model(), "cpu_id": cpu_id(), "cores": os.cpu_count(),
+            "platform": platform.platform()}  # fmt: skip
 
 
 def run_metadata(

@@ -78,12 +78,13 @@ def full_rate_of(bench: Path | str, n_devices: int) -> float | None:
     """The full rate (``bench.training.bench_rate``: env steps per second, every lane busy
     and learning) of a ``make bench`` or ``--rate`` report on ``n_devices`` devices, or
     None when the report is missing, has none (schema 1 reports) or was measured on
-    another CPU model (rates differ several times between machines)."""
+    another CPU (``results.cpu_id``: rates differ several times between CPUs, even
+    under one model name), or says not which (reports from before ``cpu_id``)."""
     path = Path(bench)
     if not path.is_file():
         return None
     report = io.load_json(path)
-    if report.get("machine", {}).get("cpu_model") != results.cpu_model():
+    if report.get("machine", {}).get("cpu_id") != results.cpu_id():
         return None
     rate = report.get("rate") or {}
     return rate.get("env_steps_per_s") if rate.get("devices") == n_devices else None

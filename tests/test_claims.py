@@ -139,13 +139,15 @@ def test_step_timing__reused_on_this_cpu_and_measured_again_elsewhere(tmp_path, 
     measured = {"joint": [2.0], "reduced": [1.0]}
     monkeypatch.setattr(claims, "measure_step_seconds", lambda configs: measured)
     saved = {"joint": [9.0], "reduced": [9.0]}
-    io.atomic_write_json(path, {"arms": keys, "machine": {"cpu": results.cpu_model()},
+    io.atomic_write_json(path, {"arms": keys, "machine": results.machine(),
                                 "seconds_per_run_step": saved})  # fmt: skip
     assert claims.step_timing(res, path) == saved
-    io.atomic_write_json(path, {"arms": keys, "machine": {"cpu": "another CPU"},
+    same_name = {"cpu": results.cpu_model(), "cpu_id": "another CPU of the same name"}
+    io.atomic_write_json(path, {"arms": keys, "machine": same_name,
                                 "seconds_per_run_step": saved})  # fmt: skip
     assert claims.step_timing(res, path) == measured
     assert io.load_json(path)["seconds_per_run_step"] == measured
+    assert io.load_json(path)["machine"]["cpu_id"] == results.cpu_id()
 
 
 def test_stage_steps__under_step_budgets_are_the_recorded_env_steps_of_each_stage():

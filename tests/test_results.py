@@ -69,7 +69,7 @@ def test_run_metadata__rebuilds_the_config_and_names_versions_and_machine():
     assert meta["seeds"] == [0, 1] and meta["devices"] == ["cpu:0"]
     assert meta["processes"] == jax.process_count()
     assert meta["versions"]["jax"] == jax.__version__
-    assert set(meta["machine"]) == {"cpu", "cores", "platform"}
+    assert set(meta["machine"]) == {"cpu", "cpu_id", "cores", "platform"}
 
 
 def test_versions__given_names_and_python_and_absent_packages_say_so():
@@ -81,6 +81,31 @@ def test_versions__given_names_and_python_and_absent_packages_say_so():
     }
     assert set(results.versions()) == {"python", *results.VERSIONS}
     assert results.cpu_model()
+
+
+_CPUINFO = """\
+processor\t: {n}
+vendor_id\t: AuthenticAMD
+cpu family\t: {family}
+model\t\t: 2
+model name\t: AMD EPYC
+stepping\t: 1
+cache size\t: 1024 KB
+
+"""
+
+
+def test_cpu_id__tells_apart_cpus_of_one_model_name_by_the_first_processors_fields(tmp_path):
+    zen5, other = tmp_path / "zen5", tmp_path / "other"
+    zen5.write_text(_CPUINFO.format(n=0, family=26) + _CPUINFO.format(n=1, family=99))
+    other.write_text(_CPUINFO.format(n=0, family=23))
+    assert results.cpu_model(zen5) == results.cpu_model(other) == "AMD EPYC"
+    assert results.cpu_id(zen5) == (
+        "AMD EPYC (cpu family 26, model 2, stepping 1, cache size 1024 KB)"
+    )
+    assert results.cpu_id(other) != results.cpu_id(zen5)
+    missing = tmp_path / "missing"  # not Linux: the model name alone
+    assert results.cpu_id(missing) == results.cpu_model(missing)
 
 
 @pytest.mark.slow

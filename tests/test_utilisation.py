@@ -93,7 +93,7 @@ def test_line__a_rate_measured_only_after_the_sweep_is_named_so():
 
 
 def test_full_rate_of__the_reports_rate_row_of_this_cpu_on_the_devices(tmp_path):
-    machine = {"cpu_model": results.cpu_model()}
+    machine = {"cpu_model": results.cpu_model(), "cpu_id": results.cpu_id()}
     rate = {"devices": 2, "env_steps_per_s": 120.0}
     train = [{"devices": 2, "env_steps_per_s": 500.0}]  # short fits: not the full rate
     path = tmp_path / "bench.json"
@@ -104,6 +104,11 @@ def test_full_rate_of__the_reports_rate_row_of_this_cpu_on_the_devices(tmp_path)
     assert utilisation.full_rate_of(path, 2) is None
     io.atomic_write_json(path, {"machine": {"cpu_model": "another CPU"}, "rate": rate})
     assert utilisation.full_rate_of(path, 2) is None
+    same_name = {"cpu_model": results.cpu_model(), "cpu_id": "another CPU of the same name"}
+    io.atomic_write_json(path, {"machine": same_name, "rate": rate})
+    assert utilisation.full_rate_of(path, 2) is None
+    io.atomic_write_json(path, {"machine": {"cpu_model": results.cpu_model()}, "rate": rate})
+    assert utilisation.full_rate_of(path, 2) is None  # from before cpu_id: which CPU is unknown
     assert utilisation.full_rate_of(tmp_path / "missing.json", 2) is None
 
 
@@ -124,7 +129,7 @@ def _bench_writing(rate: dict | None, code: int = 0):
 
     def run(command, **kwargs):
         assert command[1:4] == ["-m", "carryjax.bench", "--rate"], command
-        report = {"machine": {"cpu_model": results.cpu_model()}, "rate": rate}
+        report = {"machine": {"cpu_id": results.cpu_id()}, "rate": rate}
         io.atomic_write_json(Path(command[command.index("--out") + 1]), report)
         return subprocess.CompletedProcess(command, code)
 

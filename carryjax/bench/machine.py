@@ -73,6 +73,7 @@ def machine_info() -> dict[str, Any]:
     """CPU model, cores, memory, Python, package versions, JAX devices, git commit."""
     return {
         "cpu_model": results.cpu_model(),
+        "cpu_id": results.cpu_id(),  # a rate here is reused on this CPU only
         "cores": os.cpu_count(),
         "memory_gib": round(_memory_gib(), 1),
         "python": platform.python_version(),
