@@ -51,12 +51,14 @@ lint: $(STAMP)
 # Both grids: the paper's seeds 0-9 and the replication's 10-19 (same arms), then the
 # figures and REPORT.md with each claim's verdict in both side by side. The full rate is
 # measured before the paper grid and again after it (about two minutes each): the paper
-# grid's utilisation divides by their mean, the replication grid's by the second.
+# grid's utilisation divides by their mean, the replication grid's by the second. The
+# figures are `make figures`' (a sub-make, so that it sees the runs this recipe made): an
+# agents or difficulty sweep already in runs/ keeps its section in REPORT.md.
 sweep: $(STAMP)
 	$(BIN)/python -m carryjax.bench --rate --out runs/rate.json
 	$(BIN)/python -m carryjax.sweep sweeps/paper.toml --bench runs/rate.json --rate-after runs/rate-after.json
 	$(BIN)/python -m carryjax.sweep sweeps/replication.toml --bench runs/rate-after.json
-	$(BIN)/python -m carryjax.figures runs/paper --replication runs/replication
+	$(MAKE) --no-print-directory figures
 
 quick: $(STAMP)
 	$(BIN)/python -m carryjax.sweep sweeps/quick.toml
