@@ -7,12 +7,13 @@ overrides plus its own, applied to ``TrainConfig()`` (keys as in ``--set``). Arm
 come out identical (e.g. "hard, random sampling" is both the sampling ablation's
 baseline and the curriculum ablation's "normal") run once. Arms whose programs have the
 same static shape (``runspec.Static``) form a group and run as one program vmapped over
-arms x seeds. On a CPU host every group's runs are dealt to worker processes, one per
-core, each with one device and one XLA thread (``carryjax.workers``, ``--workers``);
-with ``--workers 0`` (and on other backends) the groups run in this process at once, a
-thread each, sharded over every JAX device, and with ``--distributed`` over every
-process of a ``jax.distributed`` cluster, one group after another. Either way each
-group compiles while the others run and fills the cores another's last slow runs leave.
+arms x seeds. On a CPU host every group's runs are cut in parts that worker processes,
+one per core, each with one device and one XLA thread, take from one queue as they
+become free (``carryjax.workers``, ``--workers``): a worker compiles its next part while
+the others run, and no core idles while a part waits. With ``--workers 0`` (and on other
+backends) the groups run in this process at once, a thread each, sharded over every JAX
+device, and with ``--distributed`` over every process of a ``jax.distributed`` cluster,
+one group after another.
 The schedule changes the wall time only; every run's numbers are the same bits as in a
 sweep run group by group (``--sequential``).
 
@@ -367,8 +368,9 @@ def _run_in_workers(
     for job in jobs:
         arms, ckpts = arm_groups[job.index], _checkpoints_of(out, job.index)
         entries[job.index] = _record_group(
-            sweep, out, job.index, arms, fitted[job.index], wall, device_names, ckpts
-        )
+            sweep, out, job.index, arms, fitted.results[job.index], wall, device_names, ckpts,
+            part_workers=fitted.part_workers[job.index],
+        )  # fmt: skip
     return [entries[g] for g in range(len(arm_groups))]
 
 
@@ -407,9 +409,11 @@ def _record_group(
     wall: float,
     device_names: list[str],
     checkpoints: list[Path],
+    part_workers: list[int] | None = None,
 ) -> dict[str, Any]:
     """Write each arm's files from the group's result, delete its checkpoints, report
-    failed runs; the group's entry of sweep.json (its arms and the run.json "group")."""
+    failed runs; the group's entry of sweep.json (its arms and the run.json "group"),
+    with ``part_workers``, the worker that fitted each part, for a sweep in workers."""
     seeds = sweep.seeds
     group_meta = {
         "index": g,
@@ -425,6 +429,8 @@ def _record_group(
         "env_steps": int(np.sum(result.env_steps, dtype=np.int64)),
         "moves": result.moves,
     }
+    if part_workers is not None:
+        group_meta["part_workers"] = part_workers
     if jax.process_index() == 0:
         for i, arm in enumerate(arms):
             rows = slice(i * len(seeds), (i + 1) * len(seeds))

@@ -1,6 +1,7 @@
 """A sweep's runs over worker processes of one CPU device and one XLA thread each.
 
-    results = workers.fit_groups(jobs, n_workers=2, bar=bar)  # in the sweep's process
+    fitted = workers.fit_groups(jobs, n_workers=2, bar=bar)  # in the sweep's process
+    fitted.results[g], fitted.part_workers[g]                 # {group: FitResult}, who ran
     python -m carryjax.workers JOB_FILE                        # what each worker runs
     workers.at_once([task, ...])  # fits in threads, the rest stopped when one fails
 
@@ -8,16 +9,20 @@ Why processes: XLA:CPU gives a process at least one pool thread per device, and 
 program whose device cannot fill them keeps them all busy anyway (one run stepped alone
 on one of two devices held 1.9 cores for one core's work). A sweep's groups end in tails
 of a few slow runs, so in one process those tails take the cores from the groups still
-running. A worker started here has one CPU device and ``PJRT_NPROC=1``: one pool thread,
-on which its programs take turns.
+running. A worker started here has one CPU device and ``PJRT_NPROC=1``: one pool thread.
 
-Each group's runs are dealt to the workers in turn (run ``i`` to part ``i mod p``, ``p``
-the fewer of the workers and the group's seeds, so every part holds some of each arm);
-a worker fits its part of every group, a thread each, with the group's stage count and
-episode length, and ``merge`` puts the parts back in run order. A run's numbers do not
-depend on its neighbours, tile or device (``carryjax.fit``), so they are the bits of the
-one-process sweep. Each part checkpoints on its own (``group-<g>-part-<k>-of-<p>.npz``);
-a killed sweep resumes from them when rerun with the same number of workers.
+Each group's runs are dealt to parts in turn (run ``i`` to part ``i mod p``, ``p`` the
+fewer of the workers and the group's seeds, so every part holds some of each arm), and
+every group's parts wait in one queue, the largest first (``queue``). A worker asks for
+the next part when it has none, fits it (``fit.fit``, with the group's stage count and
+episode length) and asks again, so no worker idles while a part waits, and the parts
+that run long leave the short ones to the other workers. A worker fits one part at a
+time: as threads on its one pool thread, its parts took more CPU for the same chunks
+(in the paper grid twice the system time, 2 to 7% more CPU seconds). ``merge`` puts a
+group's parts back in run order. A run's numbers do not depend on its neighbours, tile,
+device or worker (``carryjax.fit``), so they are the bits of the one-process sweep. Each
+part checkpoints on its own (``group-<g>-part-<k>-of-<p>.npz``), whichever worker fits
+it; a killed sweep resumes from them when rerun with the same number of workers.
 """
 
 from __future__ import annotations
@@ -26,14 +31,14 @@ import concurrent.futures as concurrent_futures
 import dataclasses
 import os
 import pickle
+import queue as queue_module
 import subprocess
 import sys
 import tempfile
 import threading
 from collections.abc import Callable, Sequence
-from functools import partial
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import numpy as np
@@ -128,28 +133,40 @@ def n_parts(n_workers: int, n_arm_seeds: int) -> int:
     return min(n_workers, n_arm_seeds)
 
 
-def worker_of(group: int, k: int, n_workers: int) -> int:
-    """The worker that fits part ``k`` of group ``group``: the groups' first parts spread
-    over the workers."""
-    return (group + k) % n_workers
-
-
-def split(jobs: Sequence[GroupJob], n_workers: int) -> list[list[_Part]]:
-    """Each worker's parts: every group's runs dealt to ``p = n_parts(...)`` parts (runs
-    ``k::p``), part ``k`` of group ``g`` to worker ``worker_of(g, k, n_workers)``."""
-    per_worker: list[list[_Part]] = [[] for _ in range(n_workers)]
+def queue(jobs: Sequence[GroupJob], n_workers: int) -> list[_Part]:
+    """Every group's parts (its runs dealt to ``p = n_parts(...)`` parts, runs ``k::p``),
+    in the order the workers take them: the most runs first (the longest, before any run
+    has stepped), ties in group and part order. Taken in this order by whichever worker
+    is free, the short parts fill in at the end (longest processing time first)."""
+    parts = []
     for job in jobs:
         p = n_parts(n_workers, job.n_arm_seeds)
         n_stages = runspec.n_stages(job.configs)
         max_episodes = job.max_episodes or max(c.total_episodes for c in job.configs)
         for k in range(p):
             ckpt = job.checkpoint_dir and checkpoint_path(job.checkpoint_dir, job.index, k, p)
-            part = _Part(
+            parts.append(_Part(
                 job.index, k, p, tuple(job.configs[k::p]), tuple(job.seeds[k::p]),
                 n_stages, max_episodes, ckpt, job.checkpoint_every,
-            )  # fmt: skip
-            per_worker[worker_of(job.index, k, n_workers)].append(part)
-    return [parts for parts in per_worker if parts]
+            ))  # fmt: skip
+    return sorted(parts, key=lambda part: -len(part.seeds))  # stable: ties keep their order
+
+
+class _Dispenser:
+    """The queue's parts handed out one at a time, to whichever worker asks first."""
+
+    def __init__(self, parts: Sequence[_Part]) -> None:
+        self._parts, self._next, self._lock = list(parts), 0, threading.Lock()
+        self.workers: dict[tuple[int, int], int] = {}  # (group, k) -> the worker fitting it
+
+    def take(self, worker: int) -> int | None:
+        """The index in the queue of ``worker``'s next part, or None once all are taken."""
+        with self._lock:
+            if self._next == len(self._parts):
+                return None
+            i, self._next = self._next, self._next + 1
+            self.workers[self._parts[i].group, self._parts[i].k] = worker
+            return i
 
 
 def merge(parts: Sequence[Any]) -> Any:
@@ -208,6 +225,13 @@ def worker_env(base: dict[str, str] | None = None) -> dict[str, str]:
     return env
 
 
+class Fitted(NamedTuple):
+    """What ``fit_groups`` returns."""
+
+    results: dict[int, Any]  # group -> its fit.FitResult, the parts merged
+    part_workers: dict[int, list[int]]  # group -> [k] the worker that fitted part k
+
+
 def fit_groups(
     jobs: Sequence[GroupJob],
     n_workers: int,
@@ -215,8 +239,9 @@ def fit_groups(
     bar: Any = None,
     on_chunk: Callable[[int], None] | None = None,
     cache_dir: str | None = None,
-) -> dict[int, Any]:
-    """Fit every job's runs over ``n_workers`` worker processes; ``{group: FitResult}``.
+) -> Fitted:
+    """Fit every job's runs over ``n_workers`` worker processes, the parts of ``queue``
+    handed to whichever worker asks first.
 
     Args:
       bar: advanced by the workers' progress: anything with ``update(n)`` and a ``unit``,
@@ -228,21 +253,28 @@ def fit_groups(
       The first exception a worker's fit raised (the others are stopped), or
       RuntimeError naming a worker that died without a result.
     """
-    per_worker = split(jobs, n_workers)
+    parts = queue(jobs, n_workers)
+    dispenser = _Dispenser(parts)
     unit = bar.unit if bar is not None else "ep"  # what the workers count, if anyone reads it
     with tempfile.TemporaryDirectory(prefix="carryjax-workers-") as tmp:
         procs, readers, failures = [], [], []
         lock = threading.Lock()
 
-        def read(proc: subprocess.Popen) -> None:
+        def read(w: int, proc: subprocess.Popen) -> None:
             for line in proc.stdout:
                 kind, _, value = line.strip().partition(" ")
                 try:
-                    if kind == "progress" and bar is not None:
+                    if kind == "next":  # the worker is free: its next part, or the end
+                        i = dispenser.take(w)
+                        proc.stdin.write("end\n" if i is None else f"part {i}\n")
+                        proc.stdin.flush()
+                    elif kind == "progress" and bar is not None:
                         with lock:
                             bar.update(int(value))
                     elif kind == "chunk" and on_chunk is not None:
                         on_chunk(int(value))
+                except OSError:  # the worker died as it asked: its exit code tells
+                    break
                 except BaseException as err:  # noqa: BLE001 (re-raised by fit_groups)
                     failures.append(err)
                     _stop(procs)
@@ -251,7 +283,7 @@ def fit_groups(
                 _stop(procs)
 
         try:
-            for w, parts in enumerate(per_worker):
+            for w in range(min(n_workers, len(parts))):
                 job = _WorkerJob(tuple(parts), unit, cache_dir, Path(tmp) / f"result-{w}.pkl")
                 job_file = Path(tmp) / f"job-{w}.pkl"
                 job_file.write_bytes(pickle.dumps(job))
@@ -260,7 +292,7 @@ def fit_groups(
                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=worker_env(),
                 )  # fmt: skip
                 procs.append((proc, job.result))
-                readers.append(threading.Thread(target=read, args=(proc,), daemon=True))
+                readers.append(threading.Thread(target=read, args=(w, proc), daemon=True))
                 readers[-1].start()
             for t in readers:
                 t.join()
@@ -285,7 +317,10 @@ def fit_groups(
         for out in outs:
             for part, result in out["parts"]:
                 results.setdefault(part.group, [None] * part.p)[part.k] = result
-    return {g: merge(parts) for g, parts in results.items()}
+    part_workers = {
+        g: [dispenser.workers[g, k] for k in range(len(rs))] for g, rs in results.items()
+    }
+    return Fitted({g: merge(rs) for g, rs in results.items()}, part_workers)
 
 
 def _stop(procs: list) -> None:
@@ -315,38 +350,49 @@ class _PipeBar:
             sys.stdout.flush()
 
 
-def _run(job: _WorkerJob) -> list[tuple[_Part, Any]]:
+def _run(job: _WorkerJob, take: Callable[[], int | None], bar: _PipeBar) -> list[tuple[_Part, Any]]:
+    """Fit the parts ``take()`` names (indices into ``job.parts``), one at a time, until
+    it says None."""
     if job.cache_dir:
         cache.enable(job.cache_dir)
-    bar = _PipeBar(job.unit)
-
-    def run(part: _Part, check: Callable[[], None]) -> Any:
-        def chunk_done(n: int) -> None:
-            bar.emit(f"chunk {n}")
-            check()
-
-        return fit.fit(
+    fitted = []
+    while (i := take()) is not None:
+        part = job.parts[i]
+        fitted.append((part, fit.fit(
             part.configs, part.seeds, checkpoint=part.checkpoint, progress=bar,
-            max_episodes=part.max_episodes, on_chunk=chunk_done,
+            max_episodes=part.max_episodes, on_chunk=lambda n: bar.emit(f"chunk {n}"),
             checkpoint_every=part.checkpoint_every, n_stages=part.n_stages,
-        )  # fmt: skip
-
-    fitted = at_once([partial(run, part) for part in job.parts])
-    return list(zip(job.parts, fitted, strict=True))
+        )))  # fmt: skip
+    return fitted
 
 
-def _exit_with_parent() -> None:
-    """End this worker when the sweep's process ends, however it ends: its end closes
-    the pipe on stdin (the parts' last checkpoints stay for a resume)."""
-    sys.stdin.read()
-    os._exit(3)
+def _parent_lines() -> queue_module.Queue:
+    """The parent's answers on stdin, line by line. Its end (the pipe closed: the sweep's
+    process ended, however it ended) ends this worker (the parts' last checkpoints stay
+    for a resume)."""
+    lines: queue_module.Queue = queue_module.Queue()
+
+    def read() -> None:
+        for line in sys.stdin:
+            lines.put(line.strip())
+        os._exit(3)
+
+    threading.Thread(target=read, daemon=True).start()
+    return lines
 
 
 def main(argv: list[str]) -> int:
-    threading.Thread(target=_exit_with_parent, daemon=True).start()
+    lines = _parent_lines()
     job: _WorkerJob = pickle.loads(Path(argv[0]).read_bytes())
+    bar = _PipeBar(job.unit)
+
+    def take() -> int | None:
+        bar.emit("next")
+        kind, _, value = lines.get().partition(" ")
+        return int(value) if kind == "part" else None
+
     try:
-        out = {"parts": _run(job)}
+        out = {"parts": _run(job, take, bar)}
         code = 0
     except Exception as err:  # noqa: BLE001 (raised again in the parent)
         out, code = {"error": err}, 1

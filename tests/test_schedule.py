@@ -30,8 +30,9 @@ def test_replay__runs_on_one_device_are_moved_to_the_idle_one():
 
 
 def test_replay_parts__each_part_on_its_workers_one_device_and_merged_as_the_sweep_records():
-    # Group 1, two workers, two seeds an arm: part 0 (runs 0, 2: 3 and 3 steps) on worker
-    # (1 + 0) mod 2 = 1, part 1 (runs 1, 3: 10 and 3 steps) on worker 0; chunks of 2.
+    # Group 1, two workers, two seeds an arm, recorded without part_workers: part 0 (runs
+    # 0, 2: 3 and 3 steps) on worker (1 + 0) mod 2 = 1, part 1 (runs 1, 3: 10 and 3 steps)
+    # on worker 0; chunks of 2.
     # Part 0: its tile of two for 2 + 1 steps, 2 chunks. Part 1: the tile of two for two
     # chunks (run 3 done), the long run moved to the tile of one, 3 chunks of 2 more.
     got = schedule.replay_parts(np.array([3, 10, 3, 3]), 2, n_workers=2, n_arm_seeds=2, group=1)
@@ -42,6 +43,15 @@ def test_replay_parts__each_part_on_its_workers_one_device_and_merged_as_the_swe
     # One seed an arm: the group is one part, on worker (group + 0) mod 2.
     one = schedule.replay_parts(np.array([3, 10]), 2, n_workers=2, n_arm_seeds=1, group=1)
     assert list(one["worker_tile_steps"]) == [1] and one["chunks"] == 5
+
+
+def test_replay_parts__each_part_counted_on_the_worker_sweep_json_says_fitted_it():
+    steps = np.array([3, 10, 3, 3])  # the parts of the test above
+    both_on_1 = schedule.replay_parts(steps, 2, 2, 2, group=1, part_workers=[1, 1])
+    assert both_on_1["worker_tile_steps"] == {1: {1: 6, 2: 7}}
+    swapped = schedule.replay_parts(steps, 2, 2, 2, group=1, part_workers=[0, 1])
+    assert swapped["worker_tile_steps"] == {0: {2: 3}, 1: {1: 6, 2: 4}}
+    assert swapped["lane_steps"] == both_on_1["lane_steps"] == 6 + 14
 
 
 def test_n_workers_of__workers_from_the_device_names_a_sweep_records():

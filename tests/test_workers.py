@@ -65,25 +65,34 @@ def _job(n_runs: int, n_arm_seeds: int, index: int = 0) -> workers.GroupJob:
     return workers.GroupJob(index, (cfg,) * n_runs, tuple(range(n_runs)), n_arm_seeds, None, 0.0)
 
 
-def test_split__every_run_in_one_part_runs_k_mod_p_and_groups_spread_over_workers():
-    parts = workers.split([_job(6, 3), _job(6, 3, index=1), _job(2, 1, index=2)], n_workers=2)
-    assert len(parts) == 2
-    by_group: dict[int, list] = {}
-    for worker in parts:
-        for part in worker:
-            by_group.setdefault(part.group, []).append(part)
-    assert sorted((p.k, p.p, p.seeds) for p in by_group[0]) == [
-        (0, 2, (0, 2, 4)),
-        (1, 2, (1, 3, 5)),
+def test_queue__every_run_in_one_part_runs_k_mod_p_the_most_runs_first():
+    jobs = [_job(6, 3), _job(12, 3, index=1), _job(2, 1, index=2)]
+    parts = workers.queue(jobs, n_workers=2)
+    assert [(p.group, p.k, p.p) for p in parts] == [
+        (1, 0, 2),  # 6 runs each
+        (1, 1, 2),
+        (0, 0, 2),  # 3 runs each: after the larger, in group and part order
+        (0, 1, 2),
+        (2, 0, 1),  # one seed an arm: one part
     ]
-    assert [(p.k, p.p) for p in by_group[2]] == [(0, 1)], "one seed an arm: one part"
+    assert [(p.seeds, len(p.configs)) for p in parts if p.group == 0] == [
+        ((0, 2, 4), 3),
+        ((1, 3, 5), 3),
+    ]
     cfg = config.TrainConfig()
     # Every part's arrays line up with its group's: the group's stages and episodes.
-    assert {(p.n_stages, p.max_episodes) for w in parts for p in w} == {
+    assert {(p.n_stages, p.max_episodes) for p in parts} == {
         (runspec.n_stages([cfg]), cfg.total_episodes)
     }
-    # Part k of group g goes to worker (g + k) mod 2: group 1's part 0 is on worker 1.
-    assert [p.group for p in parts[1] if p.k == 0] == [1]
+
+
+def test_dispenser__each_part_once_in_queue_order_to_whoever_asks_first():
+    parts = workers.queue([_job(6, 3), _job(2, 1, index=1)], n_workers=2)
+    dispenser = workers._Dispenser(parts)
+    taken = [dispenser.take(0), dispenser.take(1), dispenser.take(1)]
+    assert taken == [0, 1, 2]
+    assert dispenser.take(0) is None and dispenser.take(1) is None, "all taken: the end"
+    assert dispenser.workers == {(0, 0): 0, (0, 1): 1, (1, 0): 1}
 
 
 def test_worker_env__one_device_one_thread_and_the_other_flags_kept():
@@ -146,6 +155,9 @@ def test_run_sweep__workers_give_every_run_the_bits_of_one_process(in_process, i
     assert summary["cpu_seconds"] - summary["own_cpu_seconds"] > 1.0
     assert 0 < summary["cpu_busy"] <= 1.0
     assert list((out / ".checkpoints").iterdir()) == [], "the parts' checkpoints are gone"
+    # Each part was fitted by one of the two workers, and both took parts.
+    fitted_by = [w for g in summary["groups"] for w in g["part_workers"]]
+    assert len(fitted_by) == 2 * len(summary["groups"]) and set(fitted_by) == {0, 1}
 
 
 @pytest.mark.slow
@@ -158,8 +170,9 @@ def test_schedule__replays_each_groups_parts_as_the_workers_fitted_them(in_worke
             entry["lane_steps"],
             entry["moves"],
         ), f"group {entry['index']}"
-    # Every group of GRID2 is split in two parts, one on each worker.
-    assert all(sorted(g["worker_tile_steps"]) == [0, 1] for g in report["groups"])
+    # Each part's tile-steps on the worker that fitted it, as sweep.json records.
+    for got, entry in zip(report["groups"], summary["groups"], strict=True):
+        assert sorted(got["worker_tile_steps"]) == sorted(set(entry["part_workers"]))
     assert len(report["worker_priced"]) == 2 and min(report["worker_priced"]) > 0
     assert 0 < report["balance"] <= 1
     assert report["bound_workers"] == pytest.approx(report["bound"] * report["balance"])
@@ -192,7 +205,7 @@ def test_run_sweep__interrupted_workers_resume_from_their_parts_checkpoints(
 @pytest.mark.slow
 def test_run_sweep__a_damaged_part_checkpoint_is_named_and_left_as_it_was(tmp_path):
     out = tmp_path / "out"
-    damaged = out / ".checkpoints" / "group-0-part-1-of-2.npz"  # on worker 1
+    damaged = out / ".checkpoints" / "group-0-part-1-of-2.npz"  # the queue's second part
     damaged.parent.mkdir(parents=True)
     damaged.write_bytes(b"not a checkpoint")
     with pytest.raises(io.CorruptFileError, match=str(damaged)):

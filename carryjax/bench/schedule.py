@@ -88,10 +88,17 @@ def replay(steps: np.ndarray, chunk_steps: int, n_dev: int, tile: int = fit.TILE
 
 
 def replay_parts(
-    steps: np.ndarray, chunk_steps: int, n_workers: int, n_arm_seeds: int, group: int
+    steps: np.ndarray,
+    chunk_steps: int,
+    n_workers: int,
+    n_arm_seeds: int,
+    group: int,
+    part_workers: list[int] | None = None,
 ) -> dict:
-    """A group fitted in ``n_workers`` worker processes (``carryjax.workers.split``): runs
-    ``k::p`` a part, each part ``replay``-ed on one device.
+    """A group fitted in ``n_workers`` worker processes (``carryjax.workers.queue``): runs
+    ``k::p`` a part, each part ``replay``-ed on one device, counted on the worker that
+    fitted it (``part_workers[k]``, as sweep.json records it; sweeps recorded before it
+    dealt part ``k`` of group ``g`` to worker ``(g + k) mod n_workers``).
 
     Returns:
       The group's ``chunks`` (the most of any part), ``lane_steps``, ``moves`` and
@@ -104,9 +111,8 @@ def replay_parts(
     per_worker: dict[int, Counter[int]] = {}
     for k, part in enumerate(parts):
         total.update(part["tile_steps"])
-        per_worker.setdefault(workers.worker_of(group, k, n_workers), Counter()).update(
-            part["tile_steps"]
-        )
+        w = part_workers[k] if part_workers is not None else (group + k) % n_workers
+        per_worker.setdefault(w, Counter()).update(part["tile_steps"])
     return {
         "chunks": max(part["chunks"] for part in parts),
         "lane_steps": sum(part["lane_steps"] for part in parts),
@@ -157,8 +163,9 @@ def sweep_schedule(run_dir: Path | str, overhead: float = tiles.OVERHEAD) -> dic
         lockstep += int(run_steps.sum())
         if n_workers:
             result = replay_parts(
-                run_steps, chunk_steps, n_workers, len(summary["seeds"]), entry["index"]
-            )
+                run_steps, chunk_steps, n_workers, len(summary["seeds"]), entry["index"],
+                entry.get("part_workers"),
+            )  # fmt: skip
             for w, tile_steps in result["worker_tile_steps"].items():
                 loads[w] += priced(tile_steps, overhead)
         else:

@@ -35,7 +35,7 @@ def _fit_in_workers(n_seeds: int, n_workers: int, steps: int, max_episodes: int)
     )
     cache_dir = jax.config.jax_compilation_cache_dir
     fitted = workers.fit_groups([job], n_workers, cache_dir=cache_dir)
-    return _fitted(steps, fitted[0])
+    return _fitted(steps, fitted.results[0])
 
 
 def _fitted(steps: int, result: Any) -> dict[str, Any]:
