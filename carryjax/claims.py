@@ -560,7 +560,7 @@ def step_timing(res: results.Results, path) -> dict[str, list[float]] | None:
     keys = {label: a.key for label, a in arms.items()}
     try:
         saved = io.load_json(path)
-        if saved.get("arms") == keys and saved["machine"].get("cpu_id") == results.cpu_id():
+        if saved.get("arms") == keys and results.measured_here(saved["machine"]):
             return saved["seconds_per_run_step"]
     except (FileNotFoundError, io.CorruptFileError):
         pass

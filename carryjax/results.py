@@ -79,6 +79,12 @@ def cpu_id(cpuinfo: Path = CPUINFO) -> str:
     return f"{cpu_model(cpuinfo)} ({extra})" if extra else cpu_model(cpuinfo)
 
 
+def measured_here(machine: dict[str, Any]) -> bool:
+    """Whether a report's ``machine`` (``machine()``, or a bench report's) names this CPU:
+    its ``cpu_id``, which reports from before it lack."""
+    return machine.get("cpu_id") == cpu_id()
+
+
 def machine() -> dict[str, Any]:
     """The CPU model and its ``cpu_id``, the core count and the platform string."""
     return {"cpu": cpu_model(), "cpu_id": cpu_id(), "cores": os.cpu_count(),

@@ -84,7 +84,7 @@ def full_rate_of(bench: Path | str, n_devices: int) -> float | None:
     if not path.is_file():
         return None
     report = io.load_json(path)
-    if report.get("machine", {}).get("cpu_id") != results.cpu_id():
+    if not results.measured_here(report.get("machine", {})):
         return None
     rate = report.get("rate") or {}
     return rate.get("env_steps_per_s") if rate.get("devices") == n_devices else None

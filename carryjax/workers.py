@@ -2,7 +2,7 @@
 
     fitted = workers.fit_groups(jobs, n_workers=2, bar=bar)  # in the sweep's process
     fitted.results[g], fitted.part_workers[g]                 # {group: FitResult}, who ran
-    python -m carryjax.workers JOB_FILE                        # what each worker runs
+    python -m carryjax.workers JOB_FILE RESULT_FILE            # what each worker runs
     workers.at_once([task, ...])  # fits in threads, the rest stopped when one fails
 
 Why processes: XLA:CPU gives a process at least one pool thread per device, and a
@@ -13,7 +13,7 @@ running. A worker started here has one CPU device and ``PJRT_NPROC=1``: one pool
 
 Each group's runs are dealt to parts in turn (run ``i`` to part ``i mod p``, ``p`` the
 fewer of the workers and the group's seeds, so every part holds some of each arm), and
-every group's parts wait in one queue, the largest first (``queue``). A worker asks for
+every group's parts wait in one queue, the largest first (``part_queue``). A worker asks for
 the next part when it has none, fits it (``fit.fit``, with the group's stage count and
 episode length) and asks again, so no worker idles while a part waits, and the parts
 that run long leave the short ones to the other workers. A worker fits one part at a
@@ -31,7 +31,7 @@ import concurrent.futures as concurrent_futures
 import dataclasses
 import os
 import pickle
-import queue as queue_module
+import queue
 import subprocess
 import sys
 import tempfile
@@ -79,7 +79,6 @@ class _WorkerJob:
     parts: tuple[_Part, ...]
     unit: str  # what the progress bar counts ("step" or "ep")
     cache_dir: str | None  # JAX's persistent compilation cache, as the parent's
-    result: Path  # where the worker pickles {group: FitResult} or {"error": exception}
 
 
 class Stopped(Exception):
@@ -133,7 +132,7 @@ def n_parts(n_workers: int, n_arm_seeds: int) -> int:
     return min(n_workers, n_arm_seeds)
 
 
-def queue(jobs: Sequence[GroupJob], n_workers: int) -> list[_Part]:
+def part_queue(jobs: Sequence[GroupJob], n_workers: int) -> list[_Part]:
     """Every group's parts (its runs dealt to ``p = n_parts(...)`` parts, runs ``k::p``),
     in the order the workers take them: the most runs first (the longest, before any run
     has stepped), ties in group and part order. Taken in this order by whichever worker
@@ -240,8 +239,8 @@ def fit_groups(
     on_chunk: Callable[[int], None] | None = None,
     cache_dir: str | None = None,
 ) -> Fitted:
-    """Fit every job's runs over ``n_workers`` worker processes, the parts of ``queue``
-    handed to whichever worker asks first.
+    """Fit every job's runs over ``n_workers`` worker processes, the parts of
+    ``part_queue`` handed to whichever worker asks first.
 
     Args:
       bar: advanced by the workers' progress: anything with ``update(n)`` and a ``unit``,
@@ -253,7 +252,7 @@ def fit_groups(
       The first exception a worker's fit raised (the others are stopped), or
       RuntimeError naming a worker that died without a result.
     """
-    parts = queue(jobs, n_workers)
+    parts = part_queue(jobs, n_workers)
     dispenser = _Dispenser(parts)
     unit = bar.unit if bar is not None else "ep"  # what the workers count, if anyone reads it
     with tempfile.TemporaryDirectory(prefix="carryjax-workers-") as tmp:
@@ -283,15 +282,15 @@ def fit_groups(
                 _stop(procs)
 
         try:
+            job_file = Path(tmp) / "job.pkl"  # every worker's: the whole queue
+            job_file.write_bytes(pickle.dumps(_WorkerJob(tuple(parts), unit, cache_dir)))
             for w in range(min(n_workers, len(parts))):
-                job = _WorkerJob(tuple(parts), unit, cache_dir, Path(tmp) / f"result-{w}.pkl")
-                job_file = Path(tmp) / f"job-{w}.pkl"
-                job_file.write_bytes(pickle.dumps(job))
+                result = Path(tmp) / f"result-{w}.pkl"
                 proc = subprocess.Popen(
-                    [sys.executable, "-m", "carryjax.workers", str(job_file)],
+                    [sys.executable, "-m", "carryjax.workers", str(job_file), str(result)],
                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=worker_env(),
                 )  # fmt: skip
-                procs.append((proc, job.result))
+                procs.append((proc, result))
                 readers.append(threading.Thread(target=read, args=(w, proc), daemon=True))
                 readers[-1].start()
             for t in readers:
@@ -366,11 +365,11 @@ def _run(job: _WorkerJob, take: Callable[[], int | None], bar: _PipeBar) -> list
     return fitted
 
 
-def _parent_lines() -> queue_module.Queue:
+def _parent_lines() -> queue.Queue:
     """The parent's answers on stdin, line by line. Its end (the pipe closed: the sweep's
     process ended, however it ended) ends this worker (the parts' last checkpoints stay
     for a resume)."""
-    lines: queue_module.Queue = queue_module.Queue()
+    lines: queue.Queue = queue.Queue()
 
     def read() -> None:
         for line in sys.stdin:
@@ -382,6 +381,8 @@ def _parent_lines() -> queue_module.Queue:
 
 
 def main(argv: list[str]) -> int:
+    """``argv``: the job file, and the file to pickle ``{"parts": [(part, FitResult)]}``
+    or ``{"error": exception}`` into."""
     lines = _parent_lines()
     job: _WorkerJob = pickle.loads(Path(argv[0]).read_bytes())
     bar = _PipeBar(job.unit)
@@ -401,7 +402,7 @@ def main(argv: list[str]) -> int:
     except Exception:  # noqa: BLE001 (an exception that does not pickle: its message)
         err = out["error"]
         data = pickle.dumps({"error": RuntimeError(f"{type(err).__name__}: {err}")})
-    io.atomic_write_bytes(job.result, data)
+    io.atomic_write_bytes(Path(argv[1]), data)
     return code
 
 

@@ -67,7 +67,7 @@ def _job(n_runs: int, n_arm_seeds: int, index: int = 0) -> workers.GroupJob:
 
 def test_queue__every_run_in_one_part_runs_k_mod_p_the_most_runs_first():
     jobs = [_job(6, 3), _job(12, 3, index=1), _job(2, 1, index=2)]
-    parts = workers.queue(jobs, n_workers=2)
+    parts = workers.part_queue(jobs, n_workers=2)
     assert [(p.group, p.k, p.p) for p in parts] == [
         (1, 0, 2),  # 6 runs each
         (1, 1, 2),
@@ -87,7 +87,7 @@ def test_queue__every_run_in_one_part_runs_k_mod_p_the_most_runs_first():
 
 
 def test_dispenser__each_part_once_in_queue_order_to_whoever_asks_first():
-    parts = workers.queue([_job(6, 3), _job(2, 1, index=1)], n_workers=2)
+    parts = workers.part_queue([_job(6, 3), _job(2, 1, index=1)], n_workers=2)
     dispenser = workers._Dispenser(parts)
     taken = [dispenser.take(0), dispenser.take(1), dispenser.take(1)]
     assert taken == [0, 1, 2]

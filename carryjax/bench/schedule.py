@@ -95,7 +95,7 @@ def replay_parts(
     group: int,
     part_workers: list[int] | None = None,
 ) -> dict:
-    """A group fitted in ``n_workers`` worker processes (``carryjax.workers.queue``): runs
+    """A group fitted in ``n_workers`` worker processes (``carryjax.workers.part_queue``): runs
     ``k::p`` a part, each part ``replay``-ed on one device, counted on the worker that
     fitted it (``part_workers[k]``, as sweep.json records it; sweeps recorded before it
     dealt part ``k`` of group ``g`` to worker ``(g + k) mod n_workers``).
