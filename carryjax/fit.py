@@ -229,7 +229,10 @@ def fit(
     n_dev = mesh.devices.size
     plan = tiles.plan(len(configs), n_dev, tile)
     slots = _Slots(NamedSharding(mesh, P("runs")), len(configs), plan)
-    specs_host, keys_host = _run_inputs(configs, seeds, slots.n_slots, n_stages)
+    specs_host, keys_host = cache.kept(
+        repr(("run inputs", tuple(configs), tuple(seeds), slots.n_slots, n_stages)),
+        partial(_run_inputs, configs, seeds, slots.n_slots, n_stages),
+    )
     evaluator = evaluate.make_evaluate(configs[0], trainer.network)
     programs = _programs(trainer, evaluator, mesh)
 
@@ -238,10 +241,11 @@ def fit(
     path = Path(checkpoint) if checkpoint else None
     saved = read_checkpoint(path, fingerprint) if path and path.exists() else None
 
+    key = repr((configs[0], max_episodes))  # with the shapes, what decides each program
     t0 = time.perf_counter()
-    loop = _start(programs, slots, specs_host, keys_host)
+    loop = _start(programs, slots, specs_host, keys_host, key)
     n_steps = jnp.int32(min(c.chunk_steps for c in configs))
-    chunks = _Chunks(programs.chunk, n_steps, key=repr((configs[0], max_episodes)))
+    chunks = _Chunks(programs.chunk, n_steps, key=key)
     t_resume = time.perf_counter()
     if saved is not None:  # before the first chunk's programs: they depend on its tiles
         _resume(loop, slots, specs_host, path, saved)
@@ -250,7 +254,8 @@ def fit(
     for segment in loop.segments:  # the first chunk's programs, before the run loop
         chunks.compiled(segment, loop.states, loop.specs)
     first_seconds = chunks.compile_seconds
-    eval_fn = programs.evaluate.lower(loop.states.params, loop.specs).compile()
+    eval_args = (loop.states.params, loop.specs)
+    eval_fn = cache.compiled(programs.evaluate, eval_args, f"{key} evaluate", donate=False)
     compile_seconds = time.perf_counter() - t0 - chunks.compile_seconds - resume_seconds
 
     bar = _progress(progress, configs)
@@ -261,9 +266,8 @@ def fit(
     # Chunk programs of other tiles compile when first needed, inside the run loop.
     compile_seconds += chunks.compile_seconds
     run_seconds -= chunks.compile_seconds - first_seconds
-    return _gather(
-        loop, slots, specs_host, eval_fn, programs.all_starts, compile_seconds, run_seconds
-    )
+    all_starts = partial(cache.compiled, programs.all_starts, key=f"{key} all starts", donate=False)
+    return _gather(loop, slots, specs_host, eval_fn, all_starts, compile_seconds, run_seconds)
 
 
 def _check(configs: Sequence[config.TrainConfig], seeds: Sequence[int], tile: int | None) -> None:
@@ -331,13 +335,18 @@ def _programs(
 
 
 def _start(
-    programs: _Programs, slots: _Slots, specs_host: runspec.RunSpec, keys_host: np.ndarray
+    programs: _Programs,
+    slots: _Slots,
+    specs_host: runspec.RunSpec,
+    keys_host: np.ndarray,
+    key: str,
 ) -> _Loop:
     """Every run's first state, placed with the runs that have a budget first."""
     active = specs_host.episodes[:, 0] > 0
     slots.order = tiles.layout(active, slots.plan)
-    specs = slots.place(specs_host)
-    states = programs.init(slots.place(keys_host), specs)
+    args = (slots.place(keys_host), slots.place(specs_host))
+    states = cache.compiled(programs.init, args, f"{key} init", donate=False)(*args)
+    specs = args[1]
     return _Loop(
         states, specs, finished_at=np.full(slots.n_runs, np.nan), segments=slots.stepped(active)
     )
@@ -456,7 +465,7 @@ def _gather(
     slots: _Slots,
     specs_host: runspec.RunSpec,
     eval_fn: Callable,
-    all_starts_fn: Callable,
+    compile_all_starts: Callable,
     compile_seconds: float,
     run_seconds: float,
 ) -> FitResult:
@@ -481,7 +490,7 @@ def _gather(
         metrics=records.metrics_dict(runs["metrics"]),
         evals={k: np.stack([h[k] for h in history], axis=1) for k in _EVAL_KEYS} if history else {},
         final=final,
-        all_starts_success=_all_starts(all_starts_fn, runs["params"], specs_host, slots),
+        all_starts_success=_all_starts(compile_all_starts, runs["params"], specs_host, slots),
         failed_episode=runs["failed_episode"],
         finished_at=finished_at,
         env_steps=runs["env_steps"],
@@ -499,15 +508,20 @@ def _gather(
 
 
 def _all_starts(
-    all_starts_fn: Callable, params: Any, specs_host: runspec.RunSpec, slots: _Slots
+    compile_all_starts: Callable, params: Any, specs_host: runspec.RunSpec, slots: _Slots
 ) -> np.ndarray:
     """`[run]` the all-starts success of the runs' final weights, asked of the runs
-    alone (padded to a multiple of the devices), not of every slot."""
+    alone (padded to a multiple of the devices), not of every slot.
+
+    Args:
+      compile_all_starts: the all-starts program compiled for its arguments (``args``).
+    """
     n_runs = slots.n_runs
     n = -(-n_runs // slots.n_dev) * slots.n_dev
     take = np.minimum(np.arange(n), n_runs - 1)  # the last run again as the padding
     host = jax.tree.map(lambda x: np.asarray(x)[take], (params, specs_host))
-    return to_host(all_starts_fn(*_to_devices(host, slots.sharding)))[:n_runs]
+    args = _to_devices(host, slots.sharding)
+    return to_host(compile_all_starts(args=args)(*args))[:n_runs]
 
 
 def progress_total(configs: Sequence[config.TrainConfig]) -> tuple[str, int]:

@@ -1,5 +1,6 @@
-"""Tests for ``carryjax.cache``: every compiled program lands in the project's folder, and
-a chunk program lowered once runs from its exported form with the same bits."""
+"""Tests for ``carryjax.cache``: every compiled program lands in the project's folder, a
+program lowered once runs from its exported form with the same bits, and a kept result
+is read back instead of computed again."""
 
 from __future__ import annotations
 
@@ -43,7 +44,7 @@ def _fit():
 
 
 @pytest.mark.slow
-def test_compiled__chunks_from_their_exported_form_give_the_bits_of_a_direct_lowering(
+def test_compiled__programs_from_their_exported_form_give_the_bits_of_a_direct_lowering(
     tmp_path, monkeypatch, compile_cache
 ):
     folder = tmp_path / "cache"
@@ -54,7 +55,7 @@ def test_compiled__chunks_from_their_exported_form_give_the_bits_of_a_direct_low
         assert list((folder / "lowered").glob("*.jaxexport")), "no lowered program kept"
 
         def no_lowering(*args, **kwargs):
-            raise AssertionError("a chunk program was lowered again")
+            raise AssertionError("a program was lowered again")
 
         monkeypatch.setattr(jax.export, "export", no_lowering)
         second = _fit()
@@ -84,3 +85,54 @@ def test_compiled__another_key_is_another_program(tmp_path, compile_cache):
     finally:
         cache.enable(compile_cache)
         compilation_cache.reset_cache()
+
+
+def test_compiled__a_program_not_donating_returns_its_own_structure_from_the_file(
+    tmp_path, monkeypatch, compile_cache
+):
+    folder = tmp_path / "cache"
+    stats = jax.jit(lambda x, k: {"sum": jnp.sum(x) * k, "max": jnp.max(x)})
+    x, k = jnp.arange(4.0), jnp.float32(3.0)
+    try:
+        cache.enable(folder)
+        first = cache.compiled(stats, (x, k), key="stats", donate=False)(x, k)
+
+        def no_lowering(*args, **kwargs):
+            raise AssertionError("the program was lowered again")
+
+        monkeypatch.setattr(jax.export, "export", no_lowering)
+        again = cache.compiled(stats, (x, k), key="stats", donate=False)(x, k)
+    finally:
+        cache.enable(compile_cache)
+        compilation_cache.reset_cache()
+    assert first == {"sum": 18.0, "max": 3.0}
+    assert sorted(again) == ["max", "sum"]
+    assert (float(again["sum"]), float(again["max"])) == (18.0, 3.0)
+    np.testing.assert_array_equal(x, [0.0, 1.0, 2.0, 3.0])  # not donated: still readable
+
+
+def test_kept__computed_once_then_read_back_by_key(tmp_path, compile_cache):
+    calls = []
+
+    def make(value):
+        def run():
+            calls.append(value)
+            return {"v": np.full(3, value, np.float32), "n": value}
+
+        return run
+
+    folder = tmp_path / "cache"
+    try:
+        cache.enable(folder)
+        first = cache.kept("a", make(1.5))
+        again = cache.kept("a", make(99.0))  # the same key: read back, not computed
+        other = cache.kept("b", make(2.0))
+        jax.config.update("jax_compilation_cache_dir", None)  # the cache off: always computed
+        off = [cache.kept("a", make(7.0)), cache.kept("a", make(8.0))]
+    finally:
+        cache.enable(compile_cache)
+        compilation_cache.reset_cache()
+    assert calls == [1.5, 2.0, 7.0, 8.0]
+    np.testing.assert_array_equal(again["v"], first["v"])
+    assert again["n"] == 1.5 and other["n"] == 2.0 and [o["n"] for o in off] == [7.0, 8.0]
+    assert len(list((folder / "kept").glob("*.pkl"))) == 2
