@@ -370,6 +370,7 @@ def _run_in_workers(
         entries[job.index] = _record_group(
             sweep, out, job.index, arms, fitted.results[job.index], wall, device_names, ckpts,
             part_workers=fitted.part_workers[job.index],
+            part_compile_seconds=fitted.part_compile_seconds[job.index],
         )  # fmt: skip
     return [entries[g] for g in range(len(arm_groups))]
 
@@ -410,10 +411,12 @@ def _record_group(
     device_names: list[str],
     checkpoints: list[Path],
     part_workers: list[int] | None = None,
+    part_compile_seconds: list[float] | None = None,
 ) -> dict[str, Any]:
     """Write each arm's files from the group's result, delete its checkpoints, report
     failed runs; the group's entry of sweep.json (its arms and the run.json "group"),
-    with ``part_workers``, the worker that fitted each part, for a sweep in workers."""
+    with ``part_workers`` and ``part_compile_seconds``, the worker that fitted each part
+    and the part's compile, for a sweep in workers."""
     seeds = sweep.seeds
     group_meta = {
         "index": g,
@@ -431,6 +434,8 @@ def _record_group(
     }
     if part_workers is not None:
         group_meta["part_workers"] = part_workers
+    if part_compile_seconds is not None:
+        group_meta["part_compile_seconds"] = part_compile_seconds
     if jax.process_index() == 0:
         for i, arm in enumerate(arms):
             rows = slice(i * len(seeds), (i + 1) * len(seeds))

@@ -40,15 +40,12 @@ def of(
 
     The environment steps it needed over wall seconds x the full rate (the mean of the
     rates measured before and after it, those given; None without one), the same past
-    its compile (the slowest group's: the groups compile at once) against that rate and
-    against each rate alone, and the lane-steps it computed (idle lanes of busy tiles
-    included) against the steps needed. Groups done before this sweep started count
-    with the steps they recorded.
+    its compile (``compile_of``) against that rate and against each rate alone, and the
+    lane-steps it computed (idle lanes of busy tiles included) against the steps needed.
+    Groups done before this sweep started count with the steps they recorded.
     """
     env_steps = sum(int(g.get("env_steps", 0)) for g in group_entries)
-    compile_seconds = max(
-        (float(g.get("compile_seconds", 0.0)) for g in group_entries), default=0.0
-    )
+    compile_seconds = compile_of(group_entries)
     rates = [r for r in (rate_before, rate_after) if r]
     rate = sum(rates) / len(rates) if rates else None
 
@@ -66,6 +63,22 @@ def of(
         "utilisation_past_compile": share(wall - compile_seconds, rate),
         "utilisation_past_compile_each": [share(wall - compile_seconds, r) for r in rates],
     }
+
+
+def compile_of(group_entries: list[dict[str, Any]]) -> float:
+    """A sweep's compile seconds: in worker processes (entries with ``part_workers`` and
+    ``part_compile_seconds``), the most any worker spent compiling, the parts it fitted
+    one after another summed; in one process, where the groups compile at once in
+    threads, the slowest group's."""
+    if group_entries and all(
+        "part_workers" in g and "part_compile_seconds" in g for g in group_entries
+    ):
+        per_worker: dict[int, float] = {}
+        for g in group_entries:
+            for w, seconds in zip(g["part_workers"], g["part_compile_seconds"], strict=True):
+                per_worker[w] = per_worker.get(w, 0.0) + float(seconds)
+        return max(per_worker.values())
+    return max((float(g.get("compile_seconds", 0.0)) for g in group_entries), default=0.0)
 
 
 def cpu_busy(cpu: float, wall: float, n_cores: int) -> dict[str, Any]:

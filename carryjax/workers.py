@@ -229,6 +229,7 @@ class Fitted(NamedTuple):
 
     results: dict[int, Any]  # group -> its fit.FitResult, the parts merged
     part_workers: dict[int, list[int]]  # group -> [k] the worker that fitted part k
+    part_compile_seconds: dict[int, list[float]]  # group -> [k] part k's compile seconds
 
 
 def fit_groups(
@@ -319,7 +320,8 @@ def fit_groups(
     part_workers = {
         g: [dispenser.workers[g, k] for k in range(len(rs))] for g, rs in results.items()
     }
-    return Fitted({g: merge(rs) for g, rs in results.items()}, part_workers)
+    compiles = {g: [r.compile_seconds for r in rs] for g, rs in results.items()}
+    return Fitted({g: merge(rs) for g, rs in results.items()}, part_workers, compiles)
 
 
 def _stop(procs: list) -> None:

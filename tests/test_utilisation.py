@@ -44,6 +44,21 @@ def test_of__a_rate_after_the_sweep_gives_the_mean_and_the_figure_against_each()
     assert u["utilisation_past_compile_each"] == pytest.approx([400 / 100 / 4, 400 / 300 / 4])
 
 
+def test_compile_of__in_workers_the_parts_a_worker_fitted_add_up():
+    # Worker 0 fitted group 0's part 0 and group 1's part 1: 1.5 + 0.25 s; worker 1 the
+    # other two: 0.5 + 0.75 s. The parts of a worker compile one after another.
+    entries = [
+        {"compile_seconds": 1.5, "part_workers": [0, 1], "part_compile_seconds": [1.5, 0.5]},
+        {"compile_seconds": 0.75, "part_workers": [1, 0], "part_compile_seconds": [0.75, 0.25]},
+    ]
+    assert utilisation.compile_of(entries) == 1.75
+    assert utilisation.of(entries, wall=4.0, rate_before=1.0)["compile_seconds"] == 1.75
+    # In one process (no parts), or recorded before parts' compiles were: the slowest group.
+    assert utilisation.compile_of(GROUPS) == 2.0
+    assert utilisation.compile_of([{**entries[0]}, {"compile_seconds": 3.0}]) == 3.0
+    assert utilisation.compile_of([]) == 0.0
+
+
 def test_cpu_busy__cpu_seconds_over_the_cores_wall_seconds():
     assert utilisation.cpu_busy(6.0, wall=4.0, n_cores=2) == {"cpu_seconds": 6.0, "cpu_busy": 0.75}
     assert utilisation.cpu_busy(1.0, wall=0.0, n_cores=2)["cpu_busy"] is None

@@ -158,6 +158,14 @@ def test_run_sweep__workers_give_every_run_the_bits_of_one_process(in_process, i
     # Each part was fitted by one of the two workers, and both took parts.
     fitted_by = [w for g in summary["groups"] for w in g["part_workers"]]
     assert len(fitted_by) == 2 * len(summary["groups"]) and set(fitted_by) == {0, 1}
+    # The compile: each worker's parts' compiles summed, the larger of the two.
+    per_worker = [0.0, 0.0]
+    for g in summary["groups"]:
+        assert len(g["part_compile_seconds"]) == 2
+        assert g["compile_seconds"] == max(g["part_compile_seconds"])
+        for w, seconds in zip(g["part_workers"], g["part_compile_seconds"], strict=True):
+            per_worker[w] += seconds
+    assert summary["compile_seconds"] == pytest.approx(max(per_worker))
 
 
 @pytest.mark.slow
