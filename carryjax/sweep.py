@@ -415,8 +415,7 @@ def _record_group(
 ) -> dict[str, Any]:
     """Write each arm's files from the group's result, delete its checkpoints, report
     failed runs; the group's entry of sweep.json (its arms and the run.json "group"),
-    with ``part_workers`` and ``part_compile_seconds``, the worker that fitted each part
-    and the part's compile, for a sweep in workers."""
+    with each part's worker and compile seconds for a sweep in workers."""
     seeds = sweep.seeds
     group_meta = {
         "index": g,
