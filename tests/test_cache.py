@@ -48,23 +48,30 @@ def test_compiled__programs_from_their_exported_form_give_the_bits_of_a_direct_l
     tmp_path, monkeypatch, compile_cache
 ):
     folder = tmp_path / "cache"
+    computed = []  # each fit's run inputs computed (not read back from kept/)
+    run_inputs = fit._run_inputs
+    monkeypatch.setattr(fit, "_run_inputs", lambda *a: computed.append(1) or run_inputs(*a))
     try:
         cache.enable(folder)
         compilation_cache.reset_cache()
-        first = _fit()  # lowers its chunk programs and keeps them under lowered/
+        first = _fit()  # lowers its programs and keeps them under lowered/
         assert list((folder / "lowered").glob("*.jaxexport")), "no lowered program kept"
+        counts = [len(computed)]
 
         def no_lowering(*args, **kwargs):
             raise AssertionError("a program was lowered again")
 
-        monkeypatch.setattr(jax.export, "export", no_lowering)
-        second = _fit()
-        monkeypatch.undo()
+        with monkeypatch.context() as patched:
+            patched.setattr(jax.export, "export", no_lowering)
+            second = _fit()
+        counts.append(len(computed))
         jax.config.update("jax_compilation_cache_dir", None)  # the cache off: lowered directly
         direct = _fit()
+        counts.append(len(computed))
     finally:
         cache.enable(compile_cache)  # the session's cache again
         compilation_cache.reset_cache()
+    assert counts == [1, 1, 2], "run inputs: computed, read back, computed with the cache off"
     for other in (second, direct):
         for name in first.metrics:
             np.testing.assert_array_equal(first.metrics[name], other.metrics[name], name)
