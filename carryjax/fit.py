@@ -266,8 +266,9 @@ def fit(
     # Chunk programs of other tiles compile when first needed, inside the run loop.
     compile_seconds += chunks.compile_seconds
     run_seconds -= chunks.compile_seconds - first_seconds
-    all_starts = partial(cache.compiled, programs.all_starts, key=f"{key} all starts", donate=False)
-    return _gather(loop, slots, specs_host, eval_fn, all_starts, compile_seconds, run_seconds)
+    return _gather(
+        loop, slots, specs_host, eval_fn, programs.all_starts, key, compile_seconds, run_seconds
+    )
 
 
 def _check(configs: Sequence[config.TrainConfig], seeds: Sequence[int], tile: int | None) -> None:
@@ -344,9 +345,8 @@ def _start(
     """Every run's first state, placed with the runs that have a budget first."""
     active = specs_host.episodes[:, 0] > 0
     slots.order = tiles.layout(active, slots.plan)
-    args = (slots.place(keys_host), slots.place(specs_host))
-    states = cache.compiled(programs.init, args, f"{key} init", donate=False)(*args)
-    specs = args[1]
+    keys, specs = slots.place(keys_host), slots.place(specs_host)
+    states = cache.compiled(programs.init, (keys, specs), f"{key} init", donate=False)(keys, specs)
     return _Loop(
         states, specs, finished_at=np.full(slots.n_runs, np.nan), segments=slots.stepped(active)
     )
@@ -465,7 +465,8 @@ def _gather(
     slots: _Slots,
     specs_host: runspec.RunSpec,
     eval_fn: Callable,
-    compile_all_starts: Callable,
+    all_starts: Callable,
+    key: str,
     compile_seconds: float,
     run_seconds: float,
 ) -> FitResult:
@@ -490,7 +491,7 @@ def _gather(
         metrics=records.metrics_dict(runs["metrics"]),
         evals={k: np.stack([h[k] for h in history], axis=1) for k in _EVAL_KEYS} if history else {},
         final=final,
-        all_starts_success=_all_starts(compile_all_starts, runs["params"], specs_host, slots),
+        all_starts_success=_all_starts(all_starts, key, runs["params"], specs_host, slots),
         failed_episode=runs["failed_episode"],
         finished_at=finished_at,
         env_steps=runs["env_steps"],
@@ -508,20 +509,18 @@ def _gather(
 
 
 def _all_starts(
-    compile_all_starts: Callable, params: Any, specs_host: runspec.RunSpec, slots: _Slots
+    program: Callable, key: str, params: Any, specs_host: runspec.RunSpec, slots: _Slots
 ) -> np.ndarray:
     """`[run]` the all-starts success of the runs' final weights, asked of the runs
-    alone (padded to a multiple of the devices), not of every slot.
-
-    Args:
-      compile_all_starts: the all-starts program compiled for its arguments (``args``).
-    """
+    alone (padded to a multiple of the devices), not of every slot; ``program``
+    compiled for them under the fit's ``key`` (``cache.compiled``)."""
     n_runs = slots.n_runs
     n = -(-n_runs // slots.n_dev) * slots.n_dev
     take = np.minimum(np.arange(n), n_runs - 1)  # the last run again as the padding
     host = jax.tree.map(lambda x: np.asarray(x)[take], (params, specs_host))
     args = _to_devices(host, slots.sharding)
-    return to_host(compile_all_starts(args=args)(*args))[:n_runs]
+    run = cache.compiled(program, args, f"{key} all starts", donate=False)
+    return to_host(run(*args))[:n_runs]
 
 
 def progress_total(configs: Sequence[config.TrainConfig]) -> tuple[str, int]:

@@ -71,12 +71,13 @@ def cpu_id(cpuinfo: Path = CPUINFO) -> str:
     try:
         for line in Path(cpuinfo).read_text().splitlines():
             name, _, value = line.partition(":")
-            if name.strip() in _CPU_ID_FIELDS:  # the first processor's
+            if name.strip() in (*_CPU_ID_FIELDS, "model name"):  # the first processor's
                 fields.setdefault(name.strip(), value.strip())
     except OSError:
         pass
+    model = fields.get("model name") or cpu_model(cpuinfo)
     extra = ", ".join(f"{k} {fields[k]}" for k in _CPU_ID_FIELDS if k in fields)
-    return f"{cpu_model(cpuinfo)} ({extra})" if extra else cpu_model(cpuinfo)
+    return f"{model} ({extra})" if extra else model
 
 
 def measured_here(machine: dict[str, Any]) -> bool:

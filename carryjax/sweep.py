@@ -369,8 +369,8 @@ def _run_in_workers(
         arms, ckpts = arm_groups[job.index], _checkpoints_of(out, job.index)
         entries[job.index] = _record_group(
             sweep, out, job.index, arms, fitted.results[job.index], wall, device_names, ckpts,
-            part_workers=fitted.part_workers[job.index],
-            part_compile_seconds=fitted.part_compile_seconds[job.index],
+            parts={"part_workers": fitted.part_workers[job.index],
+                   "part_compile_seconds": fitted.part_compile_seconds[job.index]},
         )  # fmt: skip
     return [entries[g] for g in range(len(arm_groups))]
 
@@ -410,12 +410,11 @@ def _record_group(
     wall: float,
     device_names: list[str],
     checkpoints: list[Path],
-    part_workers: list[int] | None = None,
-    part_compile_seconds: list[float] | None = None,
+    parts: dict[str, list] | None = None,
 ) -> dict[str, Any]:
     """Write each arm's files from the group's result, delete its checkpoints, report
     failed runs; the group's entry of sweep.json (its arms and the run.json "group"),
-    with each part's worker and compile seconds for a sweep in workers."""
+    with ``parts``, each part's worker and compile seconds for a sweep in workers."""
     seeds = sweep.seeds
     group_meta = {
         "index": g,
@@ -431,10 +430,7 @@ def _record_group(
         "env_steps": int(np.sum(result.env_steps, dtype=np.int64)),
         "moves": result.moves,
     }
-    if part_workers is not None:
-        group_meta["part_workers"] = part_workers
-    if part_compile_seconds is not None:
-        group_meta["part_compile_seconds"] = part_compile_seconds
+    group_meta.update(parts or {})
     if jax.process_index() == 0:
         for i, arm in enumerate(arms):
             rows = slice(i * len(seeds), (i + 1) * len(seeds))
