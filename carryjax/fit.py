@@ -57,7 +57,7 @@ class FitResult:
     finished_at: np.ndarray  # [run] seconds from the start of the run loop to its end
     env_steps: np.ndarray  # [run]
     updates: np.ndarray  # [run]
-    compile_seconds: float
+    compile_seconds: float  # every program's compile or load: init, chunks, evaluation, all starts
     run_seconds: float
     chunks: int
     moves: int  # times the active runs were moved into fewer tiles between chunks
@@ -487,16 +487,17 @@ def _gather(
         }
     )
     history = loop.history
+    success, all_starts_compile = _all_starts(all_starts, key, runs["params"], specs_host, slots)
     return FitResult(
         metrics=records.metrics_dict(runs["metrics"]),
         evals={k: np.stack([h[k] for h in history], axis=1) for k in _EVAL_KEYS} if history else {},
         final=final,
-        all_starts_success=_all_starts(all_starts, key, runs["params"], specs_host, slots),
+        all_starts_success=success,
         failed_episode=runs["failed_episode"],
         finished_at=finished_at,
         env_steps=runs["env_steps"],
         updates=runs["updates"],
-        compile_seconds=compile_seconds,
+        compile_seconds=compile_seconds + all_starts_compile,
         run_seconds=run_seconds,
         chunks=loop.chunk,
         moves=loop.moves,
@@ -510,17 +511,19 @@ def _gather(
 
 def _all_starts(
     program: Callable, key: str, params: Any, specs_host: runspec.RunSpec, slots: _Slots
-) -> np.ndarray:
+) -> tuple[np.ndarray, float]:
     """`[run]` the all-starts success of the runs' final weights, asked of the runs
-    alone (padded to a multiple of the devices), not of every slot; ``program``
-    compiled for them under the fit's ``key`` (``cache.compiled``)."""
+    alone (padded to a multiple of the devices), not of every slot, and the seconds
+    spent compiling ``program`` for them under the fit's ``key`` (``cache.compiled``)."""
     n_runs = slots.n_runs
     n = -(-n_runs // slots.n_dev) * slots.n_dev
     take = np.minimum(np.arange(n), n_runs - 1)  # the last run again as the padding
     host = jax.tree.map(lambda x: np.asarray(x)[take], (params, specs_host))
     args = _to_devices(host, slots.sharding)
+    t0 = time.perf_counter()
     run = cache.compiled(program, args, f"{key} all starts", donate=False)
-    return to_host(run(*args))[:n_runs]
+    seconds = time.perf_counter() - t0
+    return to_host(run(*args))[:n_runs], seconds
 
 
 def progress_total(configs: Sequence[config.TrainConfig]) -> tuple[str, int]:

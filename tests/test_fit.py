@@ -12,6 +12,7 @@ helpers and arguments without training.
 from __future__ import annotations
 
 import functools
+import time
 
 import chex
 import jax
@@ -521,3 +522,25 @@ def test_fit__penalty_all_starts_rates_as_each_runs_alone():
     alone = [float(rate(jax.tree.map(lambda x, i=i: x[i], result.params), spec)) for i in range(3)]
     np.testing.assert_array_equal(result.all_starts_success, np.asarray(alone, np.float32))
     assert len(set(alone)) > 1  # the runs' policies differ
+
+
+@pytest.mark.slow
+def test_fit__compile_seconds_count_the_all_starts_programs_compile(monkeypatch):
+    """Every program's compile (or load) is in ``compile_seconds``, the all-starts
+    program's at the fit's end too: slowed by ``delay``, it adds at least that."""
+    delay, others = 2.0, []
+    compiled = fit.cache.compiled
+
+    def timed(program, args, key, donate=True):
+        t0 = time.perf_counter()
+        out = compiled(program, args, key, donate=donate)
+        if key.endswith("all starts"):
+            time.sleep(delay)
+        else:
+            others.append(time.perf_counter() - t0)
+        return out
+
+    monkeypatch.setattr(fit.cache, "compiled", timed)
+    result = run_fit(LOCKSTEP, SEEDS)
+    assert len(others) >= 3  # init, a chunk program, the evaluation
+    assert result.compile_seconds >= sum(others) + delay
