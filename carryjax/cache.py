@@ -3,6 +3,8 @@
     cache.enable()   # before the first compile: .cache/jax under the working directory
     step = cache.compiled(jitted, (states, specs, n), key="...")   # lowered once, ever
     specs = cache.kept("...", make_specs)   # a host-side result computed once, ever
+    with cache.CompileTime() as compiling:  # what JAX spent compiling in the block
+        ...
 
 A program compiled once (by a sweep, ``make quick``, the training CLI or the tests) is
 loaded from the cache the next time instead of compiled again, and a loaded program is
@@ -31,6 +33,7 @@ import functools
 import hashlib
 import os
 import pickle
+import threading
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -145,3 +148,36 @@ def kept(key: str, make: Callable[[], Any]) -> Any:
     path.parent.mkdir(parents=True, exist_ok=True)
     io.atomic_write_bytes(path, pickle.dumps(value))
     return value
+
+
+# JAX's own timings of a program's lowering to StableHLO and its XLA compile (or load
+# from the cache). Tracing is left out: a jitted call traced inside another's tracing
+# reports its own time within the outer one's.
+_COMPILE_EVENTS = frozenset(
+    {
+        "/jax/core/compile/jaxpr_to_mlir_module_duration",
+        "/jax/core/compile/backend_compile_duration",
+    }
+)
+
+
+class CompileTime:
+    """The seconds JAX reports lowering and compiling (or loading) programs in this
+    thread while the ``with`` block runs, in ``seconds``: the compiles of code that
+    makes many small programs on the way, such as a fit's run inputs."""
+
+    def __init__(self) -> None:
+        self.seconds = 0.0
+        self._thread: int | None = None
+
+    def _listen(self, event: str, duration: float, **_: Any) -> None:
+        if event in _COMPILE_EVENTS and threading.get_ident() == self._thread:
+            self.seconds += duration
+
+    def __enter__(self) -> CompileTime:
+        self._thread = threading.get_ident()
+        jax.monitoring.register_event_duration_secs_listener(self._listen)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        jax.monitoring.unregister_event_duration_listener(self._listen)

@@ -57,7 +57,8 @@ class FitResult:
     finished_at: np.ndarray  # [run] seconds from the start of the run loop to its end
     env_steps: np.ndarray  # [run]
     updates: np.ndarray  # [run]
-    compile_seconds: float  # every program's compile or load: init, chunks, evaluation, all starts
+    compile_seconds: float  # every program's compile or load (init, chunks, evaluation,
+    # all starts) and the run inputs' (``cache.CompileTime``)
     run_seconds: float
     chunks: int
     moves: int  # times the active runs were moved into fewer tiles between chunks
@@ -229,10 +230,11 @@ def fit(
     n_dev = mesh.devices.size
     plan = tiles.plan(len(configs), n_dev, tile)
     slots = _Slots(NamedSharding(mesh, P("runs")), len(configs), plan)
-    specs_host, keys_host = cache.kept(
-        repr(("run inputs", tuple(configs), tuple(seeds), slots.n_slots, n_stages)),
-        partial(_run_inputs, configs, seeds, slots.n_slots, n_stages),
-    )
+    with cache.CompileTime() as inputs_compile:  # many small programs, when not kept
+        specs_host, keys_host = cache.kept(
+            repr(("run inputs", tuple(configs), tuple(seeds), slots.n_slots, n_stages)),
+            partial(_run_inputs, configs, seeds, slots.n_slots, n_stages),
+        )
     evaluator = evaluate.make_evaluate(configs[0], trainer.network)
     programs = _programs(trainer, evaluator, mesh)
 
@@ -257,6 +259,7 @@ def fit(
     eval_args = (loop.states.params, loop.specs)
     eval_fn = cache.compiled(programs.evaluate, eval_args, f"{key} evaluate", donate=False)
     compile_seconds = time.perf_counter() - t0 - chunks.compile_seconds - resume_seconds
+    compile_seconds += inputs_compile.seconds
 
     bar = _progress(progress, configs)
     run_seconds = _run_chunks(

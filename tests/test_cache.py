@@ -1,8 +1,10 @@
 """Tests for ``carryjax.cache``: every compiled program lands in the project's folder, a
 program lowered once runs from its exported form with the same bits, and a kept result
-is read back instead of computed again."""
+is read back instead of computed again, and the compiles JAX reports are counted by thread."""
 
 from __future__ import annotations
+
+import threading
 
 import jax
 import jax.numpy as jnp
@@ -143,3 +145,18 @@ def test_kept__computed_once_then_read_back_by_key(tmp_path, compile_cache):
     np.testing.assert_array_equal(again["v"], first["v"])
     assert again["n"] == 1.5 and other["n"] == 2.0 and [o["n"] for o in off] == [7.0, 8.0]
     assert len(list((folder / "kept").glob("*.pkl"))) == 2
+
+
+def test_compile_time__counts_this_threads_compiles_inside_the_block_only():
+    x = jnp.ones(3)
+    with cache.CompileTime() as compiling:
+        jax.block_until_ready(jax.jit(lambda v: v * 3.0 + 1.0)(x))
+    inside = compiling.seconds
+    assert inside > 0
+    jax.block_until_ready(jax.jit(lambda v: v * 5.0 - 2.0)(x))  # after the block
+    assert compiling.seconds == inside
+    with cache.CompileTime() as elsewhere:  # a compile in another thread
+        thread = threading.Thread(target=lambda: jax.jit(lambda v: v - 7.0)(x).block_until_ready())
+        thread.start()
+        thread.join()
+    assert elsewhere.seconds == 0.0

@@ -525,11 +525,12 @@ def test_fit__penalty_all_starts_rates_as_each_runs_alone():
 
 
 @pytest.mark.slow
-def test_fit__compile_seconds_count_the_all_starts_programs_compile(monkeypatch):
-    """Every program's compile (or load) is in ``compile_seconds``, the all-starts
-    program's at the fit's end too: slowed by ``delay``, it adds at least that."""
-    delay, others = 2.0, []
-    compiled = fit.cache.compiled
+def test_fit__compile_seconds_count_the_all_starts_and_run_inputs_compiles(monkeypatch):
+    """Every program's compile (or load) is in ``compile_seconds``: the all-starts
+    program's at the fit's end (slowed by ``delay``) and those JAX reports while the run
+    inputs are made (one of ``inputs`` seconds) add at least that."""
+    delay, inputs, others = 2.0, 1.5, []
+    compiled, kept = fit.cache.compiled, fit.cache.kept
 
     def timed(program, args, key, donate=True):
         t0 = time.perf_counter()
@@ -540,7 +541,14 @@ def test_fit__compile_seconds_count_the_all_starts_programs_compile(monkeypatch)
             others.append(time.perf_counter() - t0)
         return out
 
+    def made(key, make):
+        jax.monitoring.record_event_duration_secs(
+            "/jax/core/compile/backend_compile_duration", inputs
+        )
+        return kept(key, make)
+
     monkeypatch.setattr(fit.cache, "compiled", timed)
+    monkeypatch.setattr(fit.cache, "kept", made)
     result = run_fit(LOCKSTEP, SEEDS)
     assert len(others) >= 3  # init, a chunk program, the evaluation
-    assert result.compile_seconds >= sum(others) + delay
+    assert result.compile_seconds >= sum(others) + delay + inputs
