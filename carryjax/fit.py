@@ -58,7 +58,7 @@ class FitResult:
     env_steps: np.ndarray  # [run]
     updates: np.ndarray  # [run]
     compile_seconds: float  # every program's compile or load (init, chunks, evaluation,
-    # all starts) and the run inputs' (``cache.CompileTime``)
+    # all starts: ``_Compiler``) and the run inputs' (``cache.CompileTime``)
     run_seconds: float
     chunks: int
     moves: int  # times the active runs were moved into fewer tiles between chunks
@@ -76,25 +76,36 @@ class FitResult:
 Segment = tuple[int, int, int]  # (tile width, first slot, tiles): ``tiles.Plan.segments``
 
 
+class _Compiler:
+    """A fit's programs compiled (lowered once, ever, with the cache on:
+    ``cache.compiled``) under the fit's ``key``, what else decides them, and the seconds
+    all its compiles took, with ``seconds`` to start from."""
+
+    def __init__(self, key: str, seconds: float = 0.0) -> None:
+        self.key, self.seconds = key, seconds
+
+    def compiled(self, program: Callable, args: tuple, name: str, donate: bool) -> Callable:
+        t0 = time.perf_counter()
+        out = cache.compiled(program, args, f"{self.key} {name}", donate=donate)
+        self.seconds += time.perf_counter() - t0
+        return out
+
+
 class _Chunks:
-    """The chunk programs of one fit by segment of tiles, each compiled when first
-    needed (lowered once, ever, with the cache on: ``cache.compiled``); ``key`` names
-    what else decides them."""
+    """The chunk programs of one fit by segment of tiles, each compiled by ``compiler``
+    when first needed."""
 
     def __init__(
-        self, program_of: Callable[[Segment], Callable], n_steps: jax.Array, key: str
+        self, program_of: Callable[[Segment], Callable], n_steps: jax.Array, compiler: _Compiler
     ) -> None:
-        self._program_of, self._n_steps, self._key = program_of, n_steps, key
+        self._program_of, self._n_steps, self._compiler = program_of, n_steps, compiler
         self._compiled: dict[Segment, Callable] = {}
-        self.compile_seconds = 0.0  # of every chunk program
 
     def compiled(self, segment: Segment, states: Any, specs: Any) -> Callable:
         if segment not in self._compiled:
-            t0 = time.perf_counter()
-            self._compiled[segment] = cache.compiled(
-                self._program_of(segment), (states, specs, self._n_steps), f"{self._key} {segment}"
+            self._compiled[segment] = self._compiler.compiled(
+                self._program_of(segment), (states, specs, self._n_steps), str(segment), True
             )
-            self.compile_seconds += time.perf_counter() - t0
         return self._compiled[segment]
 
     def __call__(self, segments: Sequence[Segment], states: Any, specs: Any) -> Any:
@@ -235,6 +246,8 @@ def fit(
             repr(("run inputs", tuple(configs), tuple(seeds), slots.n_slots, n_stages)),
             partial(_run_inputs, configs, seeds, slots.n_slots, n_stages),
         )
+    # With the shapes, the key decides each program.
+    compiler = _Compiler(repr((configs[0], max_episodes)), seconds=inputs_compile.seconds)
     evaluator = evaluate.make_evaluate(configs[0], trainer.network)
     programs = _programs(trainer, evaluator, mesh)
 
@@ -243,35 +256,26 @@ def fit(
     path = Path(checkpoint) if checkpoint else None
     saved = read_checkpoint(path, fingerprint) if path and path.exists() else None
 
-    key = repr((configs[0], max_episodes))  # with the shapes, what decides each program
-    t0 = time.perf_counter()
-    loop = _start(programs, slots, specs_host, keys_host, key)
+    loop = _start(programs, slots, specs_host, keys_host, compiler)
     n_steps = jnp.int32(min(c.chunk_steps for c in configs))
-    chunks = _Chunks(programs.chunk, n_steps, key=key)
-    t_resume = time.perf_counter()
+    chunks = _Chunks(programs.chunk, n_steps, compiler)
     if saved is not None:  # before the first chunk's programs: they depend on its tiles
         _resume(loop, slots, specs_host, path, saved)
         del saved
-    resume_seconds = time.perf_counter() - t_resume
     for segment in loop.segments:  # the first chunk's programs, before the run loop
         chunks.compiled(segment, loop.states, loop.specs)
-    first_seconds = chunks.compile_seconds
     eval_args = (loop.states.params, loop.specs)
-    eval_fn = cache.compiled(programs.evaluate, eval_args, f"{key} evaluate", donate=False)
-    compile_seconds = time.perf_counter() - t0 - chunks.compile_seconds - resume_seconds
-    compile_seconds += inputs_compile.seconds
+    eval_fn = compiler.compiled(programs.evaluate, eval_args, "evaluate", donate=False)
 
     bar = _progress(progress, configs)
+    before = compiler.seconds
     run_seconds = _run_chunks(
         loop, slots, specs_host, chunks, eval_fn, _Counted(bar, configs),
         path, fingerprint, checkpoint_every, on_chunk,
     )  # fmt: skip
     # Chunk programs of other tiles compile when first needed, inside the run loop.
-    compile_seconds += chunks.compile_seconds
-    run_seconds -= chunks.compile_seconds - first_seconds
-    return _gather(
-        loop, slots, specs_host, eval_fn, programs.all_starts, key, compile_seconds, run_seconds
-    )
+    run_seconds -= compiler.seconds - before
+    return _gather(loop, slots, specs_host, eval_fn, programs.all_starts, compiler, run_seconds)
 
 
 def _check(configs: Sequence[config.TrainConfig], seeds: Sequence[int], tile: int | None) -> None:
@@ -343,13 +347,13 @@ def _start(
     slots: _Slots,
     specs_host: runspec.RunSpec,
     keys_host: np.ndarray,
-    key: str,
+    compiler: _Compiler,
 ) -> _Loop:
     """Every run's first state, placed with the runs that have a budget first."""
     active = specs_host.episodes[:, 0] > 0
     slots.order = tiles.layout(active, slots.plan)
     keys, specs = slots.place(keys_host), slots.place(specs_host)
-    states = cache.compiled(programs.init, (keys, specs), f"{key} init", donate=False)(keys, specs)
+    states = compiler.compiled(programs.init, (keys, specs), "init", donate=False)(keys, specs)
     return _Loop(
         states, specs, finished_at=np.full(slots.n_runs, np.nan), segments=slots.stepped(active)
     )
@@ -469,8 +473,7 @@ def _gather(
     specs_host: runspec.RunSpec,
     eval_fn: Callable,
     all_starts: Callable,
-    key: str,
-    compile_seconds: float,
+    compiler: _Compiler,
     run_seconds: float,
 ) -> FitResult:
     """The ``FitResult`` of the finished loop, in run order."""
@@ -490,7 +493,7 @@ def _gather(
         }
     )
     history = loop.history
-    success, all_starts_compile = _all_starts(all_starts, key, runs["params"], specs_host, slots)
+    success = _all_starts(all_starts, compiler, runs["params"], specs_host, slots)
     return FitResult(
         metrics=records.metrics_dict(runs["metrics"]),
         evals={k: np.stack([h[k] for h in history], axis=1) for k in _EVAL_KEYS} if history else {},
@@ -500,7 +503,7 @@ def _gather(
         finished_at=finished_at,
         env_steps=runs["env_steps"],
         updates=runs["updates"],
-        compile_seconds=compile_seconds + all_starts_compile,
+        compile_seconds=compiler.seconds,
         run_seconds=run_seconds,
         chunks=loop.chunk,
         moves=loop.moves,
@@ -513,20 +516,18 @@ def _gather(
 
 
 def _all_starts(
-    program: Callable, key: str, params: Any, specs_host: runspec.RunSpec, slots: _Slots
-) -> tuple[np.ndarray, float]:
+    program: Callable, compiler: _Compiler, params: Any, specs_host: runspec.RunSpec, slots: _Slots
+) -> np.ndarray:
     """`[run]` the all-starts success of the runs' final weights, asked of the runs
-    alone (padded to a multiple of the devices), not of every slot, and the seconds
-    spent compiling ``program`` for them under the fit's ``key`` (``cache.compiled``)."""
+    alone (padded to a multiple of the devices), not of every slot; ``program``
+    compiled for them by the fit's ``compiler``."""
     n_runs = slots.n_runs
     n = -(-n_runs // slots.n_dev) * slots.n_dev
     take = np.minimum(np.arange(n), n_runs - 1)  # the last run again as the padding
     host = jax.tree.map(lambda x: np.asarray(x)[take], (params, specs_host))
     args = _to_devices(host, slots.sharding)
-    t0 = time.perf_counter()
-    run = cache.compiled(program, args, f"{key} all starts", donate=False)
-    seconds = time.perf_counter() - t0
-    return to_host(run(*args))[:n_runs], seconds
+    run = compiler.compiled(program, args, "all starts", donate=False)
+    return to_host(run(*args))[:n_runs]
 
 
 def progress_total(configs: Sequence[config.TrainConfig]) -> tuple[str, int]:
