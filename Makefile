@@ -55,17 +55,17 @@ lint: $(STAMP)
 # figures are `make figures`' (a sub-make, so that it sees the runs this recipe made): an
 # agents or difficulty sweep already in runs/ keeps its section in REPORT.md.
 sweep: $(STAMP)
-	$(BIN)/python -m carryjax.bench --rate --out runs/rate.json
-	$(BIN)/python -m carryjax.sweep sweeps/paper.toml --bench runs/rate.json --rate-after runs/rate-after.json
-	$(BIN)/python -m carryjax.sweep sweeps/replication.toml --bench runs/rate-after.json
+	$(BIN)/python -m carryjax bench --rate --out runs/rate.json
+	$(BIN)/python -m carryjax sweep sweeps/paper.toml --bench runs/rate.json --rate-after runs/rate-after.json
+	$(BIN)/python -m carryjax sweep sweeps/replication.toml --bench runs/rate-after.json
 	$(MAKE) --no-print-directory figures
 
 quick: $(STAMP)
-	$(BIN)/python -m carryjax.sweep sweeps/quick.toml
-	$(BIN)/python -m carryjax.figures runs/quick --out runs/quick/figures
+	$(BIN)/python -m carryjax sweep sweeps/quick.toml
+	$(BIN)/python -m carryjax figures runs/quick --out runs/quick/figures
 
 figures: $(STAMP)
-	$(BIN)/python -m carryjax.figures runs/paper \
+	$(BIN)/python -m carryjax figures runs/paper \
 		$(if $(wildcard runs/replication/sweep.json),--replication runs/replication) \
 		$(if $(wildcard runs/agents/sweep.json),--agents runs/agents) \
 		$(if $(wildcard runs/difficulty/sweep.json),--difficulty runs/difficulty)
@@ -74,14 +74,14 @@ figures: $(STAMP)
 # `make sweep`), then its page and figures in figures/ (DIFFICULTY.md, fig_difficulty_*),
 # its section put into figures/REPORT.md in place (`make figures` writes it there too).
 difficulty: $(STAMP)
-	$(BIN)/python -m carryjax.sweep sweeps/difficulty.toml
-	$(BIN)/python -m carryjax.difficulty_report runs/difficulty \
+	$(BIN)/python -m carryjax sweep sweeps/difficulty.toml
+	$(BIN)/python -m carryjax report difficulty runs/difficulty \
 		$(if $(wildcard figures/REPORT.md),--report figures/REPORT.md)
 
 # The Sec. V-C regime on 20 more seeds (random sampling against the automatic curriculum).
 regime: $(STAMP)
-	$(BIN)/python -m carryjax.sweep sweeps/regime.toml
-	$(BIN)/python -m carryjax.difficulty_report runs/regime --out figures/regime
+	$(BIN)/python -m carryjax sweep sweeps/regime.toml
+	$(BIN)/python -m carryjax report difficulty runs/regime --out figures/regime
 
 # The peers of the benchmark (rejax, gymnax, gymnasium, Stable-Baselines3, CPU torch) go
 # into the same .venv: they pin nothing that conflicts with requirements.lock.
@@ -92,8 +92,8 @@ $(BENCH_STAMP): $(STAMP) requirements-bench.lock
 	touch $(BENCH_STAMP)
 
 bench: $(BENCH_STAMP)
-	$(BIN)/python -m carryjax.bench
-	$(BIN)/python -m carryjax.figures --bench figures/bench.json
+	$(BIN)/python -m carryjax bench
+	$(BIN)/python -m carryjax figures --bench figures/bench.json
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache .cache

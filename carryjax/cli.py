@@ -1,97 +1,72 @@
-"""The training command line: train one config over N seeds and print a summary.
+"""The carryjax command line: ``python -m carryjax COMMAND [ARGS]``.
 
-    python -m carryjax.cli --task easy --seeds 4 [--set k=v ...] [--checkpoint f] [--out dir]
+    python -m carryjax train --task easy --seeds 4      # one config over N seeds
+    python -m carryjax sweep sweeps/paper.toml          # a sweep file -> runs/paper
+    python -m carryjax figures runs/paper               # figures/ and REPORT.md
+    python -m carryjax report difficulty runs/difficulty  # a study's page
+    python -m carryjax tasks                            # the named tasks, solved exactly
+    python -m carryjax bench                            # speed against the peers
 
-With ``--out``, the runs are written as results.npz, params.npz and run.json
-(``carryjax.results``); with ``--checkpoint``, a killed run resumes from its last chunk.
+Each command's options are its module's (``python -m carryjax COMMAND --help``). The
+module is imported only once the command is known, after ``XLA_FLAGS`` is set, so that
+JAX starts with both CPU cores as two devices.
 """
 
 from __future__ import annotations
 
-import os
-
-if __name__ == "__main__":  # before jax starts: both CPU cores as two devices
-    os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=2")
-
 import argparse
+import importlib
+import os
 import sys
-import time
 from collections.abc import Sequence
-from pathlib import Path
 
-import jax
-import numpy as np
+# command -> (the module whose ``main(argv)`` runs it, what it does)
+COMMANDS = {
+    "train": ("carryjax.run.train_command", "train one config over N seeds, print a summary"),
+    "sweep": ("carryjax.run.sweep", "run a sweep file (sweeps/*.toml) into runs/"),
+    "figures": ("carryjax.analysis.figures", "draw figures/ and REPORT.md from a sweep's results"),
+    "report": ("carryjax.analysis.report", "write a study's page (agents, difficulty)"),
+    "tasks": ("carryjax.env.catalogue", "list the named tasks, each solved exactly"),
+    "bench": ("carryjax.bench.__main__", "measure carryjax's speed against its peers"),
+}
+DEVICES = "--xla_force_host_platform_device_count=2"
 
-from carryjax import cache, config, fit, io, results
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="python -m carryjax",
+        description="Two mobile robots carrying one object, trained with DQN: the paper's "
+        "ablations as jitted JAX programs, judged against the exact optimum.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for name, (_, about) in COMMANDS.items():
+        sub.add_parser(name, help=about, add_help=False)
+    return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="python -m carryjax.cli", description="Train DQN on the two-robot carry task."
-    )
-    parser.add_argument(
-        "--task", choices=config.SCHEDULES, default="hard", help="schedule of stages"
-    )
-    parser.add_argument("--seeds", type=int, default=1, help="number of seeds, 0..N-1")
-    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="K=V")
-    parser.add_argument("--checkpoint", type=Path, default=None, help="resume/save file")
-    parser.add_argument(
-        "--out", type=Path, default=None, help="directory for results.npz, params.npz, run.json"
-    )
-    args = parser.parse_args(argv)
-    cache.enable()
-    try:
-        if args.seeds < 1:
-            raise config.ConfigError(f"--seeds: must be >= 1, got {args.seeds}")
-        cfg = config.apply_overrides(config.TrainConfig(schedule=args.task), args.overrides)
-    except config.ConfigError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    seeds = list(range(args.seeds))
-    t0 = time.perf_counter()
-    try:
-        result = fit.fit([cfg] * len(seeds), seeds, checkpoint=args.checkpoint)
-    except (io.CorruptFileError, config.ConfigError) as err:  # a band no start qualifies for
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    wall = time.perf_counter() - t0
-    _print_summary(cfg, result, wall)
-    if args.out is not None:
-        overrides = [f"schedule={args.task}", *args.overrides]  # rebuilds from TrainConfig()
-        meta = results.run_metadata(cfg, seeds, overrides, [str(d) for d in jax.devices()])
-        meta.update(wall_seconds=wall, compile_seconds=result.compile_seconds)
-        results.write_results(args.out, cfg, result, slice(None), seeds, meta)
-        print(f"results in {args.out}/ (results.npz, params.npz, run.json)")
-    return 0
+    """Run one command; returns its exit code (2 for bad input)."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] not in COMMANDS:
+        _parser().parse_args(argv)  # prints the commands (--help) or names the bad one
+    command, rest = argv[0], argv[1:]
+    if "device_count" not in os.environ.get("XLA_FLAGS", ""):
+        os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {DEVICES}".strip()
+    module = importlib.import_module(COMMANDS[command][0])
+    return module.main(rest, prog=f"python -m carryjax {command}")
 
 
-def _print_summary(cfg: config.TrainConfig, result: fit.FitResult, wall: float) -> None:
-    stages = cfg.stage_names
-    lines = [f"schedule={cfg.schedule}  runs={len(result.failed_episode)}"]
-    for i, name in enumerate(stages):
-        frac = result.final["greedy_fraction"][:, i]
-        succ = result.final["greedy_success"][:, i]
-        steps = result.final["greedy_steps"][:, i]
-        opt = result.final["optimal_steps"][:, i]
-        lines.append(
-            f"  {name}: greedy return / V*(start) = {np.array2string(frac, precision=3)}, "
-            f"success {int(succ.sum())}/{len(succ)}, steps {steps.tolist()} (optimal {int(opt[0])})"
-        )
-    lines.append(
-        f"  greedy success over all valid starts: "
-        f"{np.array2string(result.all_starts_success, precision=3)}"
-    )
-    updates = int(result.updates.sum())
-    lines.append(
-        f"  wall {wall:.1f} s (compile {result.compile_seconds:.1f} s, run "
-        f"{result.run_seconds:.1f} s), {updates:,} updates, "
-        f"{updates / max(result.run_seconds, 1e-9):,.0f} updates/s"
-    )
-    failed = np.flatnonzero(result.failed_episode >= 0)
-    for r in failed:
-        lines.append(f"  run {r}: FAILED, non-finite loss at episode {result.failed_episode[r]}")
-    print("\n".join(lines))
+def entry_point(old: str, name: str, command: str, module: str, works: bool) -> None:
+    """An entry point of earlier releases, ``python -m OLD``: it runs ``command`` (``works``)
+    or exits 2 naming it. Imported rather than run, it raises ``ImportError`` naming
+    ``module``, where its code is now."""
+    if name != "__main__":
+        raise ImportError(f"{old} is no longer a module: import {module}")
+    if works:
+        raise SystemExit(main([*command.split(), *sys.argv[1:]]))
+    print(f"error: `python -m {old}` is now `python -m carryjax {command}`", file=sys.stderr)
+    raise SystemExit(2)
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    entry_point("carryjax.cli", __name__, "train", "carryjax.cli", works=False)

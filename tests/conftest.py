@@ -11,7 +11,7 @@ import pytest  # noqa: E402
 import smoke  # noqa: E402
 from hypothesis import settings  # noqa: E402
 
-from carryjax import cache  # noqa: E402
+from carryjax.run import cache  # noqa: E402
 
 # Compilation makes the first example slow; a deadline would only measure jit.
 settings.register_profile("carryjax", deadline=None, max_examples=40, derandomize=True)
@@ -20,7 +20,7 @@ settings.load_profile("carryjax")
 
 @pytest.fixture(scope="session", autouse=True)
 def compile_cache() -> Path:
-    """The project's persistent XLA cache (``carryjax.cache``, ``.cache/jax``) for the
+    """The project's persistent XLA cache (``carryjax.run.cache``, ``.cache/jax``) for the
     session and the CLI subprocesses it starts: most tests build programs of one tiny
     shape, so each program compiles once, and a second session compiles nothing."""
     from jax.experimental.compilation_cache import compilation_cache

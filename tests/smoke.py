@@ -10,7 +10,7 @@ import os
 import shutil
 from pathlib import Path
 
-from carryjax import io, sweep
+from carryjax.run import io, sweep
 
 FAILED_SEED, FAILED_EPISODE = 0, 3
 _SWEPT: list[Path] = []  # the session's first smoke sweep, the source of every copy

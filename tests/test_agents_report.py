@@ -1,4 +1,4 @@
-"""Tests for ``carryjax.agents_report``: its claims under the project's verdict rule, the Q and
+"""Tests for ``carryjax.analysis.report.agents``: its claims under the verdict rule, the Q and
 value errors of each learner against the exact solution, and the section and figure
 written from a tiny sweep of the agents arms."""
 
@@ -8,7 +8,11 @@ import jax
 import numpy as np
 import pytest
 
-from carryjax import agents_report, claims, env, figures, optimal, stats, sweep
+from carryjax import env
+from carryjax.analysis import claims, figures, stats
+from carryjax.analysis.report import agents as agents_report
+from carryjax.env import optimal
+from carryjax.run import sweep
 
 # --------------------------------------------------------------------- verdicts
 

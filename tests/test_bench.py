@@ -19,8 +19,10 @@ import jax
 import jax.numpy as jnp
 import pytest
 
-from carryjax import figures, fit, runspec, train, utilisation
+from carryjax.analysis import figures
 from carryjax.bench import flops, workload
+from carryjax.learn import runspec, train
+from carryjax.run import fit, utilisation
 
 ROOT = Path(__file__).resolve().parent.parent
 

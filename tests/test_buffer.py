@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from carryjax import buffer
+from carryjax.learn import buffer
 
 
 def make_batch(ids, terminated=None) -> buffer.Transition:

@@ -1,4 +1,4 @@
-"""Tests for ``carryjax.cache``: every compiled program lands in the project's folder, a
+"""Tests for ``carryjax.run.cache``: every compiled program lands in the project's folder, a
 program lowered once runs from its exported form with the same bits, and a kept result
 is read back instead of computed again, and the compiles JAX reports are counted by thread."""
 
@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 from jax.experimental.compilation_cache import compilation_cache
 
-from carryjax import cache, config, fit
+from carryjax.learn import config
+from carryjax.run import cache, fit
 
 
 def test_enable__a_tiny_quick_program_is_written_to_the_folder(tmp_path, compile_cache):

@@ -1,4 +1,4 @@
-"""Tests for ``carryjax.checkpoint``: a state round-trips bit for bit, a foreign or
+"""Tests for ``carryjax.run.checkpoint``: a state round-trips bit for bit, a foreign or
 truncated file raises ``io.CorruptFileError`` naming it, and the fingerprint tells
 configs and seed sets apart. Resuming a fit from a checkpoint is in test_fit.py."""
 
@@ -10,7 +10,8 @@ import jax
 import numpy as np
 import pytest
 
-from carryjax import checkpoint, config, io, runspec, train
+from carryjax.learn import config, runspec, train
+from carryjax.run import checkpoint, io
 
 SMALL = config.apply_overrides(
     config.TrainConfig(schedule="easy"), ["dqn.capacity=2000", "easy.episodes=20"]

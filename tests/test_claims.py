@@ -3,7 +3,9 @@
 import numpy as np
 import pytest
 
-from carryjax import claims, config, io, results
+from carryjax.analysis import claims
+from carryjax.learn import config
+from carryjax.run import io, results
 
 
 @pytest.mark.slow

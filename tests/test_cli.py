@@ -1,4 +1,4 @@
-"""Tests for ``carryjax.cli``: it trains, prints its summary and writes a result that
+"""Tests for ``carryjax.run.train_command``: it trains, prints its summary and writes a result that
 can be rerun from its run.json; a bad override or seed count exits 2 with one line."""
 
 from __future__ import annotations
@@ -10,7 +10,9 @@ import chex
 import numpy as np
 import pytest
 
-from carryjax import cli, config, io, records
+from carryjax.learn import config, records
+from carryjax.run import io
+from carryjax.run import train_command as cli
 
 M = 60  # length of every run's per-episode metric arrays
 

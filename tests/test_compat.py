@@ -8,7 +8,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from carryjax import env, tasks
+from carryjax import env
+from carryjax.env import tasks
 
 # ----------------------------------------------------------------- gymnax adapter
 

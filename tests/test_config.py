@@ -1,4 +1,4 @@
-"""Tests for ``carryjax.config``: overrides are typed, validated, and every error is one
+"""Tests for ``carryjax.learn.config``: overrides are typed, validated, and every error is one
 line that names the full dotted key the user wrote (``dqn.lrr``, not ``lrr``)."""
 
 from __future__ import annotations
@@ -8,7 +8,8 @@ import re
 import numpy as np
 import pytest
 
-from carryjax import config, env
+from carryjax import env
+from carryjax.learn import config
 
 
 def names_key(message: str, key: str) -> bool:

@@ -1,4 +1,4 @@
-"""Tests for ``carryjax.curriculum``: the automatic curriculum's bands, and that every
+"""Tests for ``carryjax.learn.curriculum``: the automatic curriculum's bands, and that every
 start a band stage draws has an exact optimal path length inside its band."""
 
 from __future__ import annotations
@@ -12,7 +12,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from carryjax import config, curriculum, env, optimal, runspec
+from carryjax import env
+from carryjax.env import optimal
+from carryjax.learn import config, curriculum, runspec
 
 
 def auto(*overrides: str) -> config.TrainConfig:

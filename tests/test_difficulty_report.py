@@ -1,4 +1,4 @@
-"""Tests for ``carryjax.difficulty_report``: the IQM and its interval, censored runs
+"""Tests for ``carryjax.analysis.report.difficulty``: the IQM and its interval, censored runs
 counted, the study's family judged by the project's rule with Holm across it, the
 figures and the section written, and the study's sweep file."""
 
@@ -10,7 +10,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from carryjax import config, difficulty_report, results, runspec, stats, sweep
+from carryjax.analysis import stats
+from carryjax.analysis.report import difficulty as difficulty_report
+from carryjax.learn import config, runspec
+from carryjax.run import results, sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 

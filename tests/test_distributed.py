@@ -9,7 +9,8 @@ import textwrap
 import numpy as np
 import pytest
 
-from carryjax import config, fit
+from carryjax.learn import config
+from carryjax.run import fit
 
 OVERRIDES = [
     "easy.episodes=6",

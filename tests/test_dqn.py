@@ -1,4 +1,4 @@
-"""Tests for ``carryjax.dqn`` and ``carryjax.networks``: every expected number is worked
+"""Tests for ``carryjax.learn.dqn`` and ``carryjax.learn.networks``: every expected number is worked
 out here in plain Python from SPEC.md's DQN table, never with the module's own helpers."""
 
 from __future__ import annotations
@@ -11,8 +11,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from carryjax import dqn
-from carryjax.networks import QNetwork, _pairwise_sum, opaque_relu
+from carryjax.learn import dqn
+from carryjax.learn.networks import QNetwork, _pairwise_sum, opaque_relu
 
 GAMMA = 0.98  # SPEC: discount
 

@@ -16,7 +16,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from carryjax import env, optimal
+from carryjax import env
+from carryjax.env import optimal
 
 # Moves, SPEC order, written out again here so the tests do not trust env.MOVES.
 UP, DOWN, LEFT, RIGHT, STOP = range(5)

@@ -1,4 +1,4 @@
-"""Tests for ``carryjax.evaluate``: output shapes per stage (a padding stage reads NaN,
+"""Tests for ``carryjax.learn.evaluate``: output shapes per stage (a padding stage reads NaN,
 no success and -1 steps), vmapping over runs, the rollout against the exact solver's,
 and the all-starts rate in clamp and penalty mode, the same as each start's rollout alone."""
 
@@ -10,7 +10,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from carryjax import config, env, evaluate, optimal, runspec, train
+from carryjax import env
+from carryjax.env import optimal
+from carryjax.learn import config, evaluate, runspec, train
 
 EASY = config.apply_overrides(
     config.TrainConfig(schedule="easy"), ["dqn.capacity=2000", "easy.episodes=20"]

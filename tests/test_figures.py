@@ -10,7 +10,9 @@ import numpy as np
 import pytest
 import smoke
 
-from carryjax import config, figures, io, paths, results
+from carryjax.analysis import figures, paths
+from carryjax.learn import config
+from carryjax.run import io, results
 
 ROOT = Path(__file__).resolve().parent.parent
 FIGURES = (

@@ -1,4 +1,4 @@
-"""Tests for ``carryjax.fit``: many runs in lockstep of different schedules and budgets,
+"""Tests for ``carryjax.run.fit``: many runs in lockstep of different schedules and budgets,
 seeds, budgets in episodes, stages, metrics, learning, and resuming from a checkpoint
 (on another device count and tile, or refused when damaged or foreign).
 
@@ -19,7 +19,8 @@ import jax
 import numpy as np
 import pytest
 
-from carryjax import config, evaluate, fit, io, records, runspec, train
+from carryjax.learn import config, evaluate, records, runspec, train
+from carryjax.run import fit, io
 
 M = 60  # length of every fit's per-episode metric arrays
 SMALL = [

@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from carryjax import buffer, config, losses, runspec, train
+from carryjax.learn import buffer, config, losses, runspec, train
 
 EASY = config.apply_overrides(
     config.TrainConfig(schedule="easy"), ["easy.episodes=20", "dqn.capacity=2000"]

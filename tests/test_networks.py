@@ -1,4 +1,4 @@
-"""Tests for ``carryjax.networks``' factorised heads: ``split_heads``, ``joint_action`` and
+"""Tests for ``carryjax.learn.networks``' factorised heads: ``split_heads``, ``joint_action`` and
 ``greedy`` (the paper's Q-network itself is tested in test_dqn.py)."""
 
 from __future__ import annotations
@@ -8,7 +8,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from carryjax import env, networks
+from carryjax import env
+from carryjax.learn import networks
 
 
 def test_split_heads__blocks_of_the_outputs_per_robot():

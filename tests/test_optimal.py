@@ -1,4 +1,4 @@
-"""Tests for ``carryjax.optimal``: the exact value-iteration solution of the clamped MDP.
+"""Tests for ``carryjax.env.optimal``: the exact value-iteration solution of the clamped MDP.
 
 The Bellman check is independent of the solver's tables: it recomputes
 ``max_a [r + gamma * (1 - terminated) * V(s')]`` state by state in numpy, indexing ``V``
@@ -17,7 +17,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from carryjax import env, optimal
+from carryjax import env
+from carryjax.env import optimal
 
 TOL = 1e-3
 GAMMA = 0.98

@@ -4,7 +4,11 @@ import jax
 import numpy as np
 import pytest
 
-from carryjax import config, env, evaluate, optimal, paths, results, train
+from carryjax import env
+from carryjax.analysis import paths
+from carryjax.env import optimal
+from carryjax.learn import config, evaluate, train
+from carryjax.run import results
 
 
 @pytest.mark.slow

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from carryjax import buffer, config, per, runspec, train
+from carryjax.learn import buffer, config, per, runspec, train
 
 SPEC = per.spec_of(config.DQNConfig(per_alpha=0.7, per_beta=0.4, per_eps=1e-3))
 

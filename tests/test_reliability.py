@@ -28,7 +28,9 @@ import jax
 import numpy as np
 import pytest
 
-from carryjax import cli, config, fit, io, sweep
+from carryjax.learn import config
+from carryjax.run import fit, io, sweep
+from carryjax.run import train_command as cli
 
 # Budgets small enough that a run is ~360 lockstep steps: every program compiles in the
 # same shape (easy task, 6 episodes).
@@ -133,7 +135,7 @@ def cli_env(cache: Path) -> dict[str, str]:
 
 def sweep_command(toml: Path, out: Path) -> list[str]:
     return [
-        sys.executable, "-m", "carryjax.sweep", str(toml), "--out", str(out),
+        sys.executable, "-m", "carryjax.run.sweep", str(toml), "--out", str(out),
         "--no-progress", "--checkpoint-every", "0", "--workers", "0",
     ]  # fmt: skip
 
@@ -211,7 +213,7 @@ class Killed(NamedTuple):
 
 @pytest.fixture(scope="module")
 def killed(tmp_path_factory, compile_cache, reference) -> Killed:
-    """``python -m carryjax.sweep`` killed with SIGKILL while it writes a checkpoint.
+    """``python -m carryjax sweep`` killed with SIGKILL while it writes a checkpoint.
 
     A checkpoint is written after every chunk (~30 of them), each to a temp file that is
     then renamed: the kill lands while the temp file of about the sixth is on disk.

@@ -8,7 +8,9 @@ import numpy as np
 import pytest
 import smoke
 
-from carryjax import claims, report, results, stats
+from carryjax.analysis import claims, stats
+from carryjax.analysis.report import paper as report
+from carryjax.run import results
 
 VERDICTS = tuple(f"**{v}**" for v in claims.VERDICTS)
 
@@ -144,6 +146,6 @@ def test_report__names_the_command_with_every_folder_it_read(smoke_runs, tmp_pat
     text = report.write_report(
         res, rows, [], tmp_path, paths=None, agents=["## agents"], agents_dir="runs/agents"
     ).read_text()
-    assert f"Written by `python -m carryjax.figures {res.directory} --agents runs/agents`" in text
+    assert f"Written by `python -m carryjax figures {res.directory} --agents runs/agents`" in text
     plain = report.write_report(res, rows, [], tmp_path, paths=None).read_text()
-    assert f"Written by `python -m carryjax.figures {res.directory}`." in plain
+    assert f"Written by `python -m carryjax figures {res.directory}`." in plain

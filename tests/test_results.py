@@ -1,4 +1,4 @@
-"""Tests for ``carryjax.results``: a ``FitResult``'s rows become results.npz, params.npz
+"""Tests for ``carryjax.run.results``: a ``FitResult``'s rows become results.npz, params.npz
 and run.json, with the versions and machine they ran on; reading a sweep back drops failed
 seeds with a note and names missing files."""
 
@@ -14,7 +14,8 @@ import numpy as np
 import pytest
 import smoke
 
-from carryjax import config, fit, io, records, results, runspec
+from carryjax.learn import config, records, runspec
+from carryjax.run import fit, io, results
 
 CFG = config.apply_overrides(config.TrainConfig(schedule="easy"), ["easy.episodes=3"])
 

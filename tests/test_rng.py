@@ -1,4 +1,4 @@
-"""Tests for ``carryjax.rng``: from the same words, the same numbers as JAX's own samplers."""
+"""Tests for ``carryjax.env.rng``: from the same words, the same numbers as JAX's own samplers."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from carryjax import rng
+from carryjax.env import rng
 
 KEYS = [jax.random.PRNGKey(seed) for seed in (0, 1, 12345)]
 

@@ -1,10 +1,10 @@
-"""Tests for ``carryjax.runspec``'s sampling fields: the dose k is traced, PER static."""
+"""Tests for ``carryjax.learn.runspec``'s sampling fields: the dose k is traced, PER static."""
 
 import chex
 import numpy as np
 import pytest
 
-from carryjax import config, runspec
+from carryjax.learn import config, runspec
 
 
 def cfg(*overrides: str) -> config.TrainConfig:

@@ -5,8 +5,8 @@ sweep's results are slow (the sweep runs once a session, for the slow tier)."""
 import numpy as np
 import pytest
 
-from carryjax import io
 from carryjax.bench import schedule
+from carryjax.run import io
 
 
 def test_replay__two_chunks_in_tiles_of_two_then_the_long_runs_in_tiles_of_one():

@@ -1,9 +1,9 @@
-"""IQM and the stratified bootstrap (carryjax.stats) against hand values and coverage."""
+"""IQM and the stratified bootstrap (carryjax.analysis.stats) against hand values and coverage."""
 
 import numpy as np
 import pytest
 
-from carryjax import stats
+from carryjax.analysis import stats
 
 
 def test_iqm__drops_a_quarter_at_each_end():

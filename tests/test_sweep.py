@@ -1,4 +1,4 @@
-"""Tests for ``carryjax.sweep`` (issue 4): sweep files parse to deduplicated arms, arms of
+"""Tests for ``carryjax.run.sweep`` (issue 4): sweep files parse to deduplicated arms, arms of
 one static shape compile to one program, per-arm results, and the same results on one
 device as on two, bit for bit.
 
@@ -19,7 +19,8 @@ import jax
 import numpy as np
 import pytest
 
-from carryjax import config, fit, io, records, runspec, sweep
+from carryjax.learn import config, records, runspec
+from carryjax.run import fit, io, sweep
 
 SWEEPS = Path(__file__).resolve().parents[1] / "sweeps"
 CHUNK_EVENT = "/jax/core/compile/backend_compile_duration"

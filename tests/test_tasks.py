@@ -1,12 +1,13 @@
-"""Tests for ``carryjax.tasks``: the registry's data, the exact map-unit arithmetic and
-the listing command (``python -m carryjax.tasks``)."""
+"""Tests for ``carryjax.env.tasks``: the registry's data, the exact map-unit arithmetic and
+the listing command (``python -m carryjax tasks``)."""
 
 from __future__ import annotations
 
 import pytest
 
-from carryjax import env, tasks
-from carryjax.tasks import __main__ as listing
+from carryjax import env
+from carryjax.env import tasks
+from carryjax.env import catalogue as listing
 
 
 def test_registry__is_envs_and_holds_the_paper_tasks_unchanged():

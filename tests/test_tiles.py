@@ -1,4 +1,4 @@
-"""Tests for ``carryjax.tiles``: a fit's plan of tiles holds every run, the layout puts
+"""Tests for ``carryjax.run.tiles``: a fit's plan of tiles holds every run, the layout puts
 the active runs in the cheapest tiles, and a chunk steps only the tiles it must."""
 
 import itertools
@@ -6,7 +6,7 @@ import itertools
 import numpy as np
 import pytest
 
-from carryjax import tiles
+from carryjax.run import tiles
 
 
 def _active(n_slots, runs):

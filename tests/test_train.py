@@ -1,4 +1,4 @@
-"""Tests for ``carryjax.train``: target copies, updates, stored transitions, the chunk
+"""Tests for ``carryjax.learn.train``: target copies, updates, stored transitions, the chunk
 loop against single steps, random draws and the network's shape, through the pure
 functions of ``make_train`` and ``make_spec``. Lockstep fits are in test_fit.py.
 """
@@ -12,7 +12,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from carryjax import config, env, records, runspec, train
+from carryjax import env
+from carryjax.learn import config, records, runspec, train
 
 SMALL = [
     "dqn.capacity=2000",
@@ -131,10 +132,10 @@ def _random_primitives(jaxpr) -> int:
 
 def test_step__makes_one_jax_random_draw_the_environments_slip_noise():
     # On CPU each threefry call of jax.random is a rolled loop of small XLA ops run one
-    # by one. The step draws with carryjax.rng instead (JAX's words as straight-line ops
+    # by one. The step draws with carryjax.env.rng instead (JAX's words as straight-line ops
     # XLA fuses), but for the environment's slip noise: the environment is also stepped
     # over thousands of episodes at once, where JAX's loop serves better
-    # (carryjax.env._executed_action).
+    # (carryjax.env.carry._executed_action).
     trainer = train.make_train(STEPPED)
     spec = runspec.make_spec(STEPPED)
     state = trainer.init(jax.random.PRNGKey(0), spec)

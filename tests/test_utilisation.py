@@ -1,4 +1,4 @@
-"""Tests for ``carryjax.utilisation`` (issue 19): a sweep's steps against the full rate,
+"""Tests for ``carryjax.run.utilisation`` (issue 19): a sweep's steps against the full rate,
 measured before it and, with ``--rate-after``, after it; the cores' busy share; the line
 a sweep prints; the full rate read from a ``--rate`` report.
 
@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from carryjax import io, results, sweep, utilisation
+from carryjax.run import io, results, sweep, utilisation
 
 GROUPS = [
     {"env_steps": 300, "lane_steps": 400, "compile_seconds": 1.0},

@@ -1,4 +1,4 @@
-"""Tests for ``carryjax.workers`` (issue 19): a sweep over worker processes gives every run
+"""Tests for ``carryjax.run.workers`` (issue 19): a sweep over worker processes gives every run
 the bits of the one-process sweep, whatever the parts; parts merge back in run order;
 an interrupted sweep resumes from the parts' checkpoints; a damaged one is named.
 
@@ -17,8 +17,9 @@ import numpy as np
 import pytest
 from test_sweep import GRID, TIMINGS
 
-from carryjax import config, fit, io, records, runspec, sweep, workers
 from carryjax.bench import schedule
+from carryjax.learn import config, records, runspec
+from carryjax.run import fit, io, sweep, workers
 
 GRID2 = GRID.replace("seeds = 1", "seeds = 2")  # two seeds: every group split in two parts
 

@@ -35,7 +35,7 @@ that only saves them forward passes. Rates are updates / wall time of the whole
 ``steps``-step loop (the first ``learning_starts`` steps store transitions without an
 update), the same definition for every system. Medians over repeats.
 
-Results go to ``figures/bench.json`` (atomic); ``python -m carryjax.figures --bench
+Results go to ``figures/bench.json`` (atomic); ``python -m carryjax figures --bench
 figures/bench.json`` draws its chart.
 
 This package imports nothing at load time, so that ``__main__`` can set ``XLA_FLAGS``

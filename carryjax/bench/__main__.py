@@ -18,21 +18,19 @@ import argparse
 from collections.abc import Sequence
 from pathlib import Path
 
-from carryjax import io
 from carryjax.bench import peers, table, workload
+from carryjax.run import io
 
 
-def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="python -m carryjax.bench", description="carryjax speed against its peers."
-    )
+def _parser(prog: str) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog=prog, description="carryjax speed against its peers.")
     parser.add_argument("--quick", action="store_true", help="tiny sizes (smoke test)")
     parser.add_argument("--no-peers", action="store_true", help="measure carryjax only")
     parser.add_argument(
         "--rate",
         action="store_true",
         help="only the training rows on all devices (a sweep's full rate, for "
-        "`python -m carryjax.sweep --bench`); default --out runs/rate.json",
+        "`python -m carryjax sweep --bench`); default --out runs/rate.json",
     )
     parser.add_argument("--out", type=Path, help="default: figures/bench.json")
     parser.add_argument(
@@ -50,8 +48,8 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
+def main(argv: Sequence[str] | None = None, prog: str = "python -m carryjax bench") -> int:
+    args = _parser(prog).parse_args(argv)
     if args.worker:
         return peers.run_worker(args)
     # Deferred past the worker's return: carryjax's trainer would add to a peer's measured memory.

@@ -12,7 +12,7 @@ from typing import Any
 import jax
 import numpy as np
 
-from carryjax import results
+from carryjax.run import results
 
 CORE_PACKAGES = ("jax", "jaxlib", "flax", "optax", "chex", "numpy")
 PEER_PACKAGES = ("rejax", "gymnax", "distrax", "gymnasium", "stable-baselines3", "torch")

@@ -16,8 +16,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from carryjax import io, results
 from carryjax.bench import machine, numpy_dqn, timing, workload
+from carryjax.run import io, results
 
 
 def _timed_run(updates: int, t0: float, cpu0: float) -> dict[str, Any]:

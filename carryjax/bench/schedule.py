@@ -3,13 +3,13 @@
     python -m carryjax.bench.schedule runs/paper [--overhead LANES]
 
 Each group of a sweep is replayed chunk by chunk as ``fit`` stepped it: the same slots,
-tiles and moves (``carryjax.tiles``), from the lockstep steps each run took (its
+tiles and moves (``carryjax.run.tiles``), from the lockstep steps each run took (its
 environment steps over ``n_envs``). The replay gives every chunk's tile-steps on every
 device, so it reproduces the lane-steps and the chunk count the sweep recorded, and it
 prices them with a tile-step's cost: its lanes plus ``overhead`` lanes of fixed work
 (default ``tiles.OVERHEAD``, the cost model ``fit`` moves runs by).
 
-A sweep run in worker processes (``carryjax.workers``, the default on a CPU host; its
+A sweep run in worker processes (``carryjax.run.workers``, the default on a CPU host; its
 devices are named "... of worker W") is replayed as it ran: each group's runs ``k::p``
 a part, each part a fit on its worker's one device, and the part's tile-steps counted
 on that worker.
@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from carryjax import fit, io, tiles, workers
+from carryjax.run import fit, io, tiles, workers
 
 FULL_WIDTH = fit.TILE
 _WORKER_DEVICE = re.compile(r" of worker \d+$")  # sweep.run_sweep's names with workers
@@ -95,7 +95,7 @@ def replay_parts(
     group: int,
     part_workers: list[int] | None = None,
 ) -> dict:
-    """A group fitted in ``n_workers`` worker processes (``carryjax.workers.part_queue``): runs
+    """A group fitted in ``n_workers`` worker processes (``carryjax.run.workers.part_queue``): runs
     ``k::p`` a part, each part ``replay``-ed on one device, counted on the worker that
     fitted it (``part_workers[k]``, as sweep.json records it; sweeps recorded before it
     dealt part ``k`` of group ``g`` to worker ``(g + k) mod n_workers``).

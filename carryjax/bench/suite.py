@@ -14,7 +14,7 @@ import jax
 import numpy as np
 
 from carryjax.bench import env_steps, flops, machine, peers, table, timing, training, workload
-from carryjax.fit import TILE
+from carryjax.run.fit import TILE
 
 
 def _measure_carryjax(sizes: workload.Sizes) -> dict[str, Any]:
@@ -96,7 +96,7 @@ def run(sizes: workload.Sizes, *, with_peers: bool, python: str, quick: bool) ->
 def run_rate(sizes: workload.Sizes, *, quick: bool = False) -> dict[str, Any]:
     """Only the full rate on all of this host's devices (``training.bench_rate``, what a
     sweep's utilisation divides by), about two minutes: a report of the same schema with
-    its ``rate`` row alone, for ``python -m carryjax.sweep --bench``."""
+    its ``rate`` row alone, for ``python -m carryjax sweep --bench``."""
     t_start = time.perf_counter()
     with _fresh_cache():
         rate = training.bench_rate(sizes, len(jax.devices()))

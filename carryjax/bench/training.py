@@ -7,9 +7,9 @@ from typing import Any
 import jax
 import numpy as np
 
-from carryjax import workers
 from carryjax.bench import machine, table, timing, workload
-from carryjax.fit import TILE, fit
+from carryjax.run import workers
+from carryjax.run.fit import TILE, fit
 
 
 def _fit_once(n_seeds: int, n_dev: int, steps: int, max_episodes: int) -> dict[str, Any]:
@@ -27,7 +27,7 @@ def _fit_once(n_seeds: int, n_dev: int, steps: int, max_episodes: int) -> dict[s
 
 def _fit_in_workers(n_seeds: int, n_workers: int, steps: int, max_episodes: int) -> dict:
     """One fit as a sweep on a CPU host runs one: runs ``k::n_workers`` in worker
-    process ``k`` of one device and one XLA thread (``carryjax.workers``), all at once;
+    process ``k`` of one device and one XLA thread (``carryjax.run.workers``), all at once;
     its run seconds are the slowest worker's run loop."""
     config = workload.workload_config(steps)
     job = workers.GroupJob(

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import dataclasses
 
-from carryjax import config, env
+from carryjax import env
+from carryjax.learn import config
 
 EPISODE_STEPS = 50  # step limit of a benchmark episode (hard task's start and target)
 # The paper's settings, from the defaults every peer is measured against (config.py).

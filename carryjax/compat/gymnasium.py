@@ -25,8 +25,9 @@ import jax.numpy as jnp
 import numpy as np
 from gymnasium import spaces
 
-from carryjax import env, optimal, tasks
+from carryjax import env
 from carryjax.compat import observation_bounds
+from carryjax.env import optimal, tasks
 
 TASK_IDS = {task: tasks.env_id(task) for task in env.TASKS}
 

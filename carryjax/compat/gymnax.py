@@ -29,8 +29,9 @@ import jax.numpy as jnp
 from flax import struct
 from gymnax.environments import environment, spaces
 
-from carryjax import env, optimal, tasks
+from carryjax import env
 from carryjax.compat import observation_bounds
+from carryjax.env import optimal, tasks
 
 
 @struct.dataclass

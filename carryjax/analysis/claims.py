@@ -1,0 +1,602 @@
+"""The paper's claims (Sec. V-VI), the per-run metric each is judged on, and the verdict.
+
+Each ``Claim`` states the paper's direction and a margin, the smallest difference that
+matters, in the claim's own units, fixed here before any data. ``evaluate_claims``
+measures both sides (``Side``: per-run values `[S]` or `[S, stage]`, seeds, censored
+runs), bootstraps the difference of their IQMs (paired where the arms share seeds,
+``carryjax.analysis.stats``) and reads it by ``verdict``; Holm's correction across the family
+gives each claim an adjusted verdict beside the raw one (rule: ``VERDICT_RULE``).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from carryjax.analysis import paths, stats
+from carryjax.learn import config, runspec, train
+from carryjax.run import io, results
+
+ALPHA = stats.ALPHA  # 95% intervals; the family-wise level of the adjusted verdicts
+CLAIM_REPS = 10_000  # resamples per claim: p-values down to 1e-4 for Holm's smallest level
+CONVERGED = 0.9  # greedy return / V*(start) that counts as converged (about 5 steps late)
+RUN_OF_EVALS = 3  # converged: this many evaluations in a row at CONVERGED (or all left)
+MIN_RUNS = 3  # fewer runs per arm than this: no verdict (inconclusive)
+# The paper's "after 400 episodes for easy task and 2500 episodes for hard task" (Sec. V-D),
+# as fractions of its budgets (500 and 3,000), so they scale with a sweep's budgets.
+SETTLED = {"easy": 400 / 500, "hard": 2_500 / 3_000}
+VERDICTS = ("reproduced", "no meaningful effect", "opposite", "inconclusive")
+
+
+def smoothing_window(n_episodes: int) -> int:
+    """Moving-average window of a stage's curves: 5% of its episodes, 1 to 50."""
+    return int(max(1, min(50, n_episodes // 20)))
+
+
+def compute_seconds(arm: results.ArmData) -> np.ndarray:
+    """Compute time of each run as the sweep ran it, `[S, n_stages]` seconds per stage:
+    the group's run time over the run-steps it computed (``lane_steps``, idle lanes
+    included) times the run's steps (env steps / n_envs) in each stage. Not a controlled
+    comparison across groups (``step_timing`` is)."""
+    group = arm.run["group"]
+    per_step = group["run_seconds"] / max(group["lane_steps"], 1)
+    return per_step * _stage_steps(arm) / arm.config.n_envs
+
+
+def _stage_steps(arm: results.ArmData) -> np.ndarray:
+    """`[S, n_stages]` environment steps of each run in each stage."""
+    if arm.step_budgets:  # a stage may end mid-episode: its env steps as recorded
+        return arm.results["stage_env_steps"].astype(np.float64)
+    steps = arm.results["metrics_env_steps"].astype(np.float64)
+    ends = [steps[:, arm.stage_episodes(i).stop - 1] for i in range(len(arm.stage_names))]
+    ends[-1] = arm.results["env_steps"].astype(np.float64)  # a run may step past its last episode
+    return np.diff(np.stack([np.zeros_like(ends[0])] + ends, axis=1), axis=1)
+
+
+# ----------------------------------------------------------------------- per-run metrics
+
+
+class Side(NamedTuple):
+    """One side of a claim: an arm's per-run values, or a fixed reference."""
+
+    label: str
+    values: np.ndarray | None  # [S] or [S, k] per-run values; None: the reference
+    seeds: np.ndarray  # [S]
+    censored: np.ndarray | None = None  # [S] bool: never reached (value = its budget)
+    reference: float = 0.0  # the value compared with, when ``values`` is None
+
+
+class Context(NamedTuple):
+    """What the claims need beyond the sweep's arrays, computed by the figures command."""
+
+    paths: paths.PathSet | None = None
+    constraints: dict | None = None  # paths.constraint_counts(res)
+    timing: dict | None = None  # step_timing(...): label -> [R] seconds per run-step
+
+
+def _real_evals(arm: results.ArmData) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Per seed, the env steps `[C_i]` and final-task greedy return / V* `[C_i]` of its
+    real evaluations (those after a run ended repeat its last step count: dropped)."""
+    steps = arm.results["eval_env_steps"].astype(np.float64)
+    frac = arm.results["eval_greedy_fraction"][..., len(arm.stage_names) - 1].astype(np.float64)
+    keep = [np.concatenate([[True], np.diff(x) > 0]) for x in steps]
+    return [x[k] for x, k in zip(steps, keep, strict=True)], [
+        y[k] for y, k in zip(frac, keep, strict=True)
+    ]
+
+
+def converged_at(frac: np.ndarray) -> int:
+    """Index of the first evaluation from which ``RUN_OF_EVALS`` in a row (or all that are
+    left) reach ``CONVERGED``; -1 if none does."""
+    hit = np.asarray(frac) >= CONVERGED
+    for c in range(len(hit)):
+        if hit[c : c + RUN_OF_EVALS].all():
+            return c
+    return -1
+
+
+def greedy_time(arm: results.ArmData, unit: str) -> tuple[np.ndarray, np.ndarray]:
+    """`[S]` env steps (``unit="steps"``) or episodes (``"episodes"``), both stages
+    counted, until the greedy policy converges from the final task's start, and `[S]`
+    censored: never converged, valued at the run's total (a lower bound)."""
+    steps, frac = _real_evals(arm)
+    ends = arm.results["metrics_env_steps"].astype(np.float64)  # [S, E] at each episode's end
+    out, censored = [], []
+    for i, (x, y) in enumerate(zip(steps, frac, strict=True)):
+        c = converged_at(y)
+        at = x[c] if c >= 0 else float(arm.results["env_steps"][i])
+        out.append(at if unit == "steps" else float(np.sum(ends[i] <= at)))
+        censored.append(c < 0)
+    return np.array(out), np.array(censored)
+
+
+def final_greedy(arm: results.ArmData) -> np.ndarray:
+    """`[S]` greedy return / V* from the final task's start of the run's final weights."""
+    return arm.results["final_greedy_fraction"][:, len(arm.stage_names) - 1].astype(np.float64)
+
+
+def _normalized(arm: results.ArmData, metric: str, task: str) -> np.ndarray:
+    """`[S, E]` a per-episode metric of ``task``'s stage over the exact V*(start)."""
+    stage = arm.stage_index(task)
+    return arm.metric(metric, stage) / arm.v_start[stage]
+
+
+def _part(values: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    n = values.shape[1]
+    start, stop = int(round(lo * n)), max(int(round(hi * n)), int(round(lo * n)) + 1)
+    return values[:, start:stop]
+
+
+def fluctuation(arm: results.ArmData, metric: str, task: str, lo: float, hi: float) -> np.ndarray:
+    """`[S]` detrended fluctuation: the standard deviation, over episodes ``[lo, hi)``
+    (fractions of the stage), of the per-episode metric / V*(start) minus its centred
+    moving average (``smoothing_window`` episodes, ``stats.detrended``)."""
+    values = _normalized(arm, metric, task)
+    residual = stats.detrended(values, smoothing_window(values.shape[1]))
+    return np.nanstd(_part(residual, lo, hi), axis=1)
+
+
+def mean_part(arm: results.ArmData, metric: str, task: str, lo: float, hi: float) -> np.ndarray:
+    """`[S]` mean of the per-episode metric / V*(start) over episodes ``[lo, hi)``."""
+    return np.nanmean(_part(_normalized(arm, metric, task), lo, hi), axis=1)
+
+
+# ------------------------------------------------------------------------------ claims
+
+Measure = Callable[[results.Results, Context], tuple[Side, Side] | None]
+
+
+class Claim(NamedTuple):
+    id: str
+    section: str  # where the paper says it
+    paper: str  # the paper's statement
+    metric: str  # the metric, precisely
+    direction: int  # +1: the paper says A > B; -1: A < B; 0: A and B differ little
+    margin: float  # smallest difference that matters, in ``units``
+    units: str
+    relative: bool  # compare (IQM_A - IQM_B) / |IQM_B|
+    figure: str
+    measure: Measure
+    time_to_threshold: bool = False  # censored counts shown
+
+
+def _arm_side(res, ablation: str, label: str, per_run: Callable) -> Side | None:
+    arm = res.arm(ablation, label)
+    if arm is None or len(arm.seeds) == 0:
+        return None
+    out = per_run(arm)
+    values, censored = out if isinstance(out, tuple) else (out, None)
+    return Side(label, values, arm.seeds, censored)
+
+
+def between(ablation: str, a: str, b: str, per_run: Callable) -> Measure:
+    """Two arms of one ablation on the same per-run metric (``per_run(arm)`` -> `[S]`,
+    `[S, k]`, or (values, censored))."""
+
+    def measure(res: results.Results, _: Context):
+        sides = (_arm_side(res, ablation, a, per_run), _arm_side(res, ablation, b, per_run))
+        return None if None in sides else sides
+
+    return measure
+
+
+def against(ablation: str, a: str, per_run: Callable, reference: float, name: str) -> Measure:
+    """One arm's per-run metric against a fixed ``reference`` value."""
+
+    def measure(res: results.Results, _: Context):
+        side = _arm_side(res, ablation, a, per_run)
+        return None if side is None else (side, Side(name, None, side.seeds, None, reference))
+
+    return measure
+
+
+def _paths_reach(res: results.Results, ctx: Context):
+    p = ctx.paths
+    if p is None:
+        return None
+    return Side("after", p.after_fraction, p.arm.seeds), Side(
+        "before", p.before_fraction, p.arm.seeds
+    )
+
+
+def _path_constraint(field: str) -> Measure:
+    def measure(res: results.Results, ctx: Context):
+        if ctx.paths is None or ctx.constraints is None:
+            return None
+        arm = ctx.paths.arm
+        learned, _ = ctx.constraints[arm.key]
+        values = getattr(learned, field).astype(np.float64)
+        return Side("trained", values, arm.seeds), Side("0 steps", None, arm.seeds, None, 0.0)
+
+    return measure
+
+
+def _actions_time(res: results.Results, ctx: Context):
+    """Per-run env steps (both stages) of each actions arm, scaled in ``evaluate_claims``
+    by the controlled per-step timings of ``ctx.timing``."""
+    if ctx.timing is None:
+        return None
+    sides = []
+    for label in ("reduced", "joint"):
+        arm = res.arm("actions", label)
+        if arm is None or len(arm.seeds) == 0 or label not in ctx.timing:
+            return None
+        sides.append(Side(label, arm.results["env_steps"].astype(np.float64), arm.seeds))
+    return tuple(sides)
+
+
+V = "fraction of V*(start)"
+_LATE_GREEDY = (
+    "per seed, the greedy return / V*(start) from the final task's start of the final "
+    "weights (at the end of the paper's budget)"
+)
+_TO_GREEDY = (
+    "per seed, {unit} of the run (both stages counted, a curriculum's easy stage "
+    f"included) until the greedy return / V*(start) of the final task reaches {CONVERGED} "
+    f"at {RUN_OF_EVALS} evaluations in a row (or all that are left); a run that never "
+    "does counts as its total, a lower bound (censored)"
+)
+_FLUCT = (
+    "per seed, detrended fluctuation of the {what} / V*(start): the std over {part} of each "
+    "episode's value minus its centred moving average (5% of the stage's episodes)"
+)
+_STEP_MARGIN = "0.02 = 1 - γ: what one step more on the way costs the final reward"
+_FLUCT_MARGIN = "0.01: half of what one step costs"
+CLAIMS = (
+    Claim("bounds-converge", "V-A", "penalty reward does not converge; constrained action does",
+          _LATE_GREEDY + "; easy task", +1, 0.02, V, False, "fig5_bounds",
+          between("bounds", "clamp", "penalty", final_greedy)),
+    Claim("bounds-penalty", "V-A", "penalty reward does not show any convergence",
+          _LATE_GREEDY + f"; against the convergence threshold {CONVERGED}", -1, 0.02, V,
+          False, "fig5_bounds",
+          against("bounds", "penalty", final_greedy, CONVERGED, f"{CONVERGED} V*")),
+    Claim("bounds-fast", "V-A", "constrained action converges faster",
+          _TO_GREEDY.format(unit="environment steps"), -1, 0.2, "fraction of B's", True,
+          "fig_greedy_fraction",
+          between("bounds", "clamp", "penalty", lambda a: greedy_time(a, "steps")),
+          time_to_threshold=True),
+    Claim("sampling-return", "V-B", "the two sampling methods show no remarkable difference",
+          "per seed, the mean discounted return / V*(start) of the last 10% of the hard "
+          "task's ε-greedy training episodes (both arms earn the same reward terms)",
+          0, 0.02, V, False, "fig6_sampling_return",
+          between("sampling", "revised", "random",
+                  lambda a: mean_part(a, "discounted_return", "hard", 0.9, 1.0))),
+    Claim("sampling-stable", "V-B", "revised sampling is more stable (discounted return)",
+          _FLUCT.format(what="discounted return", part="the hard task's last half"), -1, 0.01,
+          V, False, "fig6_sampling_return",
+          between("sampling", "revised", "random",
+                  lambda a: fluctuation(a, "discounted_return", "hard", 0.5, 1.0))),
+    Claim("sampling-early", "V-B, VI-A",
+          "revised sampling steadies the early, low-exploration phase",
+          _FLUCT.format(what="discounted return", part="the hard task's first 10% (ε decays)"),
+          -1, 0.01, V, False, "fig6_sampling_return",
+          between("sampling", "revised", "random",
+                  lambda a: fluctuation(a, "discounted_return", "hard", 0.0, 0.1))),
+    Claim("sampling-maxq", "V-B", "average max-Q looks only a little different",
+          "per seed, the mean over the hard task's last half of each episode's mean of "
+          "max_a Q(s, a) − V*(s) (the exact value error), / V*(start)", 0, 0.02, V, False,
+          "fig7_sampling_maxq",
+          between("sampling", "revised", "random",
+                  lambda a: mean_part(a, "mean_overestimation", "hard", 0.5, 1.0))),
+    Claim("sampling-maxq-stable", "V-B", "random sampling's max-Q is more stable than revised's",
+          _FLUCT.format(what="episode's mean max-Q", part="the hard task's last half"), +1,
+          0.01, V, False, "fig7_sampling_maxq",
+          between("sampling", "revised", "random",
+                  lambda a: fluctuation(a, "mean_max_q", "hard", 0.5, 1.0))),
+    Claim("sampling-maxq-early", "V-B",
+          "random sampling's max-Q rises fast early; revised's rises steadily (lower)",
+          "per seed, the mean episode max-Q / V*(start) over the hard task's first 10%", -1,
+          0.02, V, False, "fig7_sampling_maxq",
+          between("sampling", "revised", "random",
+                  lambda a: mean_part(a, "mean_max_q", "hard", 0.0, 0.1))),
+    Claim("curriculum-fast", "V-C, VI-A", "curriculum learning converges much faster",
+          _TO_GREEDY.format(unit="environment steps"), -1, 0.2, "fraction of B's", True,
+          "fig8_curriculum",
+          between("curriculum", "curriculum", "normal", lambda a: greedy_time(a, "steps")),
+          time_to_threshold=True),
+    Claim("curriculum-stable", "V-C, VI-A", "curriculum learning becomes more stable",
+          _FLUCT.format(what="discounted return", part="the hard stage's last half"), -1,
+          0.01, V, False, "fig8_curriculum",
+          between("curriculum", "curriculum", "normal",
+                  lambda a: fluctuation(a, "discounted_return", "hard", 0.5, 1.0))),
+    Claim("curriculum-greater", "V-C", "curriculum learning achieves greater performance",
+          _LATE_GREEDY + "; hard start", +1, 0.02, V, False, "fig_greedy_fraction",
+          between("curriculum", "curriculum", "normal", final_greedy)),
+    Claim("actions-time", "V-D, VI-A",
+          "reduced actions lower the computation time (paper: 556 + 3297 s vs 820 + 5897 s)",
+          "per seed, compute seconds of the run, both stages: its env steps times the median "
+          "seconds per run-step of its program, timed side by side (both programs, "
+          "alternating, same width); resampled over seeds and over timing repeats", -1, 0.1,
+          "fraction of B's", True, "fig9_actions", _actions_time),
+    Claim("actions-episodes", "V-D", "reduced actions need more episodes to converge",
+          _TO_GREEDY.format(unit="episodes"), +1, 0.2, "fraction of B's", True,
+          "fig9_actions",
+          between("actions", "reduced", "joint", lambda a: greedy_time(a, "episodes")),
+          time_to_threshold=True),
+    Claim("actions-fluctuate", "V-D, VI-A", "reduced actions fluctuate more until enough "
+          "exploration", _FLUCT.format(what="discounted return", part="each stage's episodes "
+          "before the paper's 400 / 2,500 (of 500 / 3,000)") + "; a run's two stages pooled",
+          +1, 0.01, V, False, "fig9_actions",
+          between("actions", "reduced", "joint", lambda a: np.stack(
+              [fluctuation(a, "discounted_return", t, 0.0, SETTLED[t]) for t in SETTLED], 1))),
+    Claim("actions-settle", "V-D", "after 400 easy / 2,500 hard episodes reduced actions "
+          "become quite stable", _FLUCT.format(what="discounted return", part="each stage's "
+          "episodes after the paper's 400 / 2,500") + "; a run's two stages pooled", 0, 0.01,
+          V, False, "fig9_actions",
+          between("actions", "reduced", "joint", lambda a: np.stack(
+              [fluctuation(a, "discounted_return", t, SETTLED[t], 1.0) for t in SETTLED], 1))),
+    Claim("paths-reach", "VI-A", "before training the robots move meaninglessly; after it "
+          "they reach the target (Fig. 10, 11)", "greedy return / V*(start) from the hard "
+          "start of the trained network vs the same seed's untrained network", +1, 0.5, V,
+          False, "fig11_paths_after", _paths_reach),
+    Claim("paths-separation", "VI-A", "the trained robots keep their distance under the limit",
+          "per seed, steps of the trained greedy path from the hard start (to the target, or "
+          "to its first repeated state) with the robots farther apart than the limit", 0,
+          0.5, "steps per path", False, "fig11_paths_after",
+          _path_constraint("beyond_separation")),
+    Claim("paths-obstacles", "VI-A", "the trained robots avoid the obstacles",
+          "per seed, steps of the same path with a robot within the obstacle radius of an "
+          "obstacle", 0, 0.5, "steps per path", False, "fig11_paths_after",
+          _path_constraint("on_obstacle")),
+)  # fmt: skip
+
+
+def margin_reason(claim: Claim) -> str:
+    """Why the claim's margin is what it is (REPORT.md prints it)."""
+    if claim.id == "paths-reach":
+        return "0.5: reaching the target (about 0.9-1) against not reaching it (about 0 or less)"
+    if claim.id == "actions-time":
+        return "0.1: a tenth of the compute time"
+    if claim.units == V:
+        return _FLUCT_MARGIN if "fluctuation" in claim.metric else _STEP_MARGIN
+    if claim.units == "steps per path":
+        return "0.5: under one step per path in the IQM"
+    return "0.2: a fifth of B's time to converge"
+
+
+# ----------------------------------------------------------------------------- verdict
+
+
+def outcome_p_values(values: np.ndarray, direction: int, margin: float) -> dict[str, float]:
+    """Bootstrap p-value of each decisive outcome from the resampled differences
+    `[reps]` (two-sided, as the equal-tailed interval: an outcome holds at level alpha
+    exactly when its p-value is below alpha).
+
+    ``direction != 0``: reproduced (interval beyond +margin in the paper's direction),
+    no meaningful effect (inside +-margin), opposite (beyond 0 the other way).
+    ``direction == 0`` ("differs little"): reproduced (inside +-margin), opposite (beyond
+    the margin on either side: a meaningful difference).
+    """
+    tail = lambda t, above: min(1.0, 2 * stats.tail_fraction(values, t, above))
+    inside = max(tail(-margin, False), tail(margin, True))
+    if direction == 0:
+        return {"reproduced": inside, "opposite": min(tail(margin, False), tail(-margin, True))}
+    d = direction
+    return {
+        "reproduced": tail(d * margin, d < 0),
+        "no meaningful effect": inside,
+        "opposite": tail(0.0, d > 0),
+    }
+
+
+def verdict(p_values: dict[str, float], level: float = ALPHA) -> tuple[str, float]:
+    """The first outcome (in ``VERDICTS`` order) whose p-value is below ``level``, and that
+    p-value; ("inconclusive", the smallest p-value) if none is."""
+    for name in VERDICTS[:-1]:
+        p = p_values.get(name, np.nan)
+        if np.isfinite(p) and p < level:
+            return name, p
+    finite = [p for p in p_values.values() if np.isfinite(p)]
+    return "inconclusive", min(finite) if finite else float("nan")
+
+
+class Row(NamedTuple):
+    claim: Claim
+    a: Side | None
+    b: Side | None
+    a_iqm: stats.Interval | None
+    b_iqm: stats.Interval | None  # None: B is a fixed reference
+    diff: stats.Interval | None
+    n: tuple[int, int]
+    paired: bool
+    correlation: float  # across paired seeds; NaN when unpaired
+    p: float  # p-value of the raw verdict's test (of the smallest, if inconclusive)
+    verdict: str
+    p_adjusted: float  # Holm's, across the family of claims
+    adjusted: str
+
+
+def censored_counts(row: Row) -> tuple[int | None, int | None]:
+    """Censored runs of A and of B (None where the metric has no threshold)."""
+    count = lambda x: None if x is None or x.censored is None else int(x.censored.sum())
+    return count(row.a), count(row.b)
+
+
+def _paired_rows(a: Side, b: Side) -> tuple[np.ndarray, np.ndarray] | None:
+    """A's and B's values on their common seeds, in A's order (None: fewer than MIN_RUNS)."""
+    common = [s for s in a.seeds if s in set(b.seeds.tolist())]
+    if len(common) < MIN_RUNS:
+        return None
+    ia = [int(np.flatnonzero(a.seeds == s)[0]) for s in common]
+    ib = [int(np.flatnonzero(b.seeds == s)[0]) for s in common]
+    return a.values[ia], b.values[ib]
+
+
+def _bootstrap(claim: Claim, a: Side, b: Side, ctx: Context) -> tuple[stats.Bootstrap, bool, float]:
+    """The difference's bootstrap, whether it was paired, and the between-arm correlation."""
+    kw = {"relative": claim.relative, "reps": CLAIM_REPS}
+    if b.values is None:
+        return (
+            stats.independent_difference(a.values, None, reference=b.reference, **kw),
+            False,
+            np.nan,
+        )
+    if claim.id == "actions-time":
+        return _time_bootstrap(a, b, ctx.timing), True, stats.correlation(a.values, b.values)
+    pair = _paired_rows(a, b)
+    if pair is None:
+        return stats.independent_difference(a.values, b.values, **kw), False, np.nan
+    return stats.paired_difference(*pair, **kw), True, stats.correlation(*pair)
+
+
+def _time_bootstrap(a: Side, b: Side, timing: dict, seed: int = 0) -> stats.Bootstrap:
+    """Relative difference of per-run compute seconds, ``IQM(steps) x median(step time)``
+    per arm: seeds resampled jointly, and the timing repeats (measured in alternation,
+    so repeat ``r`` of both arms ran side by side) resampled jointly too."""
+    ta, tb = np.asarray(timing[a.label]), np.asarray(timing[b.label])
+    rng = np.random.default_rng(seed)
+    (idx,) = stats.stratified_indices(rng, [len(a.values)], CLAIM_REPS)
+    (rdx,) = stats.stratified_indices(rng, [len(ta)], CLAIM_REPS)
+    cost = lambda steps, t: stats.iqm(steps, axis=-1) * np.median(t, axis=-1)
+    rel = lambda ca, cb: (ca - cb) / np.abs(cb)
+    point = rel(cost(a.values, ta), cost(b.values, tb))
+    values = rel(cost(a.values[idx], ta[rdx]), cost(b.values[idx], tb[rdx]))
+    return stats.Bootstrap(stats.percentile_interval(point, values), values)
+
+
+def _row(claim: Claim, sides: tuple[Side, Side] | None, ctx: Context) -> Row:
+    if sides is None:
+        return Row(claim, None, None, None, None, None, (0, 0), False, np.nan, np.nan,
+                   "inconclusive", np.nan, "inconclusive")  # fmt: skip
+    a, b = sides
+    n = (len(a.seeds), len(b.seeds) if b.values is not None else len(a.seeds))
+    a_iqm = _side_iqm(a, claim, ctx)
+    b_iqm = None if b.values is None else _side_iqm(b, claim, ctx)
+    if min(n) < MIN_RUNS:
+        return Row(claim, a, b, a_iqm, b_iqm, None, n, False, np.nan, np.nan, "inconclusive",
+                   np.nan, "inconclusive")  # fmt: skip
+    boot, paired, rho = _bootstrap(claim, a, b, ctx)
+    name, p = verdict(outcome_p_values(boot.values, claim.direction, claim.margin))
+    return Row(claim, a, b, a_iqm, b_iqm, boot.interval, n, paired, rho, p, name, np.nan, name)
+
+
+def _side_iqm(side: Side, claim: Claim, ctx: Context) -> stats.Interval:
+    values = side.values
+    if claim.id == "actions-time":
+        values = values * float(np.median(ctx.timing[side.label]))  # seconds per run
+    return stats.independent_difference(values, None, reps=stats.REPS).interval
+
+
+def evaluate_claims(
+    res: results.Results,
+    path_set: paths.PathSet | None = None,
+    constraints: dict | None = None,
+    timing: dict | None = None,
+    family: tuple[Claim, ...] = CLAIMS,
+) -> list[Row]:
+    """Every claim's row, with Holm's adjusted verdict across the family.
+
+    Holm's step-down correction is applied to the p-value of each claim's raw verdict
+    (one test per claim): a raw verdict keeps its name when its adjusted p-value is below
+    ``ALPHA``, else it reads inconclusive. ``family``: the paper's claims by default;
+    another family (e.g. ``carryjax.analysis.report.agents``'s) is judged by the same rule.
+    """
+    ctx = Context(path_set, constraints, timing)
+    rows = [_row(claim, claim.measure(res, ctx), ctx) for claim in family]
+    decisive = [r.p if r.verdict != "inconclusive" else np.nan for r in rows]
+    tested = [r.p for r in rows]
+    adjusted = stats.holm(tested)
+    out = []
+    for row, p_adj, p_raw in zip(rows, adjusted, decisive, strict=True):
+        keep = np.isfinite(p_raw) and p_adj < ALPHA
+        out.append(row._replace(p_adjusted=p_adj, adjusted=row.verdict if keep else "inconclusive"))
+    return out
+
+
+def flips(first: list[Row], second: list[Row], adjusted: bool = False) -> int:
+    """How many claims' verdicts differ between two grids' rows (same claims, in order)."""
+    pick = (lambda r: r.adjusted) if adjusted else (lambda r: r.verdict)
+    return sum(pick(x) != pick(y) for x, y in zip(first, second, strict=True))
+
+
+# ------------------------------------------------------------------------ step timing
+
+
+def measure_step_seconds(
+    configs: dict[str, config.TrainConfig], *, width: int = 8, steps: int = 500, repeats: int = 15
+) -> dict[str, list[float]]:
+    """Seconds per run-step of each config's training program, timed side by side.
+
+    Each program steps ``width`` runs (seeds 0..width-1), first past its learning start,
+    then ``repeats`` times ``steps`` lockstep steps, the programs taking turns (their
+    order alternating each repeat) so load on the machine falls on both alike. Returns
+    label -> `[repeats]` seconds per run-step (over the env steps the runs actually took).
+    """
+    programs = {}
+    for label, cfg in configs.items():
+        trainer = train.make_train(cfg)
+        specs = runspec.stack([runspec.make_spec(cfg)] * width)
+        keys = jnp.stack([jax.random.PRNGKey(s) for s in range(width)])
+        chunk = jax.jit(trainer.run_chunk)
+        state = jax.jit(jax.vmap(trainer.init))(keys, specs)
+        state = jax.block_until_ready(
+            chunk(state, specs, jnp.int32(cfg.dqn.learning_starts + steps))
+        )
+        programs[label] = [chunk, state, specs]
+    times: dict[str, list[float]] = {label: [] for label in configs}
+    labels = list(configs)
+    for r in range(repeats):
+        for label in labels if r % 2 == 0 else labels[::-1]:
+            chunk, state, specs = programs[label]
+            before = int(np.sum(state.env_steps))
+            start = time.perf_counter()
+            state = jax.block_until_ready(chunk(state, specs, jnp.int32(steps)))
+            seconds = time.perf_counter() - start
+            programs[label][1] = state
+            times[label].append(seconds / max(int(np.sum(state.env_steps)) - before, 1))
+    return times
+
+
+def step_timing(res: results.Results, path) -> dict[str, list[float]] | None:
+    """The actions arms' per-run-step timings: read from ``path`` (JSON) when it holds
+    both arms' configs measured on this CPU (``results.cpu_id``), else measured
+    (``measure_step_seconds``) and written there."""
+    arms = {label: res.arm("actions", label) for label in ("joint", "reduced")}
+    if any(a is None for a in arms.values()):
+        return None
+    keys = {label: a.key for label, a in arms.items()}
+    try:
+        saved = io.load_json(path)
+        if saved.get("arms") == keys and results.measured_here(saved["machine"]):
+            return saved["seconds_per_run_step"]
+    except (FileNotFoundError, io.CorruptFileError):
+        pass
+    seconds = measure_step_seconds({label: a.config for label, a in arms.items()})
+    io.atomic_write_json(path, {"arms": keys, "machine": results.machine(),
+                                "seconds_per_run_step": seconds})  # fmt: skip
+    return seconds
+
+
+VERDICT_RULE = f"""\
+Each claim compares two sides on a per-run metric: two arms, or one arm against a fixed
+value. Each side is summarised by its interquartile mean (IQM) over seeds. The interval
+is the 95% percentile bootstrap ({CLAIM_REPS:,} resamples) of IQM(A) − IQM(B) (over
+\\|IQM(B)\\| where the claim's units are "fraction of B's"). Arms share their seeds (seed
+k of every arm starts from the same initialisation and random stream), so the bootstrap
+is **paired**: one draw of seed indices resamples both arms, and a run's stages go with
+the run; the table gives the between-arm correlation of the per-seed values. An arm
+against a fixed value resamples its own seeds.
+
+Each claim declares, before any data, a **margin** m in its own units: the smallest
+difference that matters. With the interval [lo, hi] and the paper's direction:
+
+* **reproduced**: the interval lies beyond +m in the paper's direction;
+* **no meaningful effect**: it lies inside ±m (checked second);
+* **opposite**: it lies beyond 0 the other way;
+* **inconclusive**: none of these.
+
+A "differs little" claim (paper: A ≈ B) is **reproduced** when the interval lies
+inside ±m, **opposite** (a meaningful difference) when it lies beyond ±m, else
+inconclusive. An arm with fewer than {MIN_RUNS} usable seeds gives inconclusive.
+
+Each verdict rests on one test (the interval beyond or inside a bound), whose bootstrap
+p-value is below 0.05 exactly when the 95% interval says so. **Holm's correction**
+across the family of claims adjusts those p-values; the *adjusted* verdict keeps the raw
+one when its adjusted p-value is below 0.05 and reads inconclusive otherwise. Read the
+adjusted column for the family's claims at once, the raw one claim by claim.
+"""

@@ -1,0 +1,213 @@
+"""Greedy paths from the hard start: of the trained and untrained networks, and of the
+exact optimum (JAX inference over a sweep's saved weights).
+
+``compute_paths(load_results(runs/paper))`` picks the headline arm, tabulates each seed's
+network Q over every lattice state, and follows the greedy action from the hard start,
+for the untrained weights (re-created from the seed) and the trained ones
+(``params.npz``), and for the exact Q of value iteration.
+
+``constraint_counts(res)`` counts, per greedy path of every arm's trained networks from
+its final task's start (and of the exact optimum), the steps at which the robots are
+farther apart than the separation limit (``env.beyond_separation``) and the steps at
+which a robot touches an obstacle (``env.on_obstacle``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from functools import partial
+from typing import Any, NamedTuple
+
+import jax
+import numpy as np
+from flax import traverse_util
+
+from carryjax import env
+from carryjax.env import optimal
+from carryjax.learn import config, evaluate, networks, runspec, train
+from carryjax.run import io, results
+
+PATH_SEEDS = 3  # seeds drawn in the path figures
+
+
+class Path2D(NamedTuple):
+    cells: np.ndarray  # (T + 1, 2, 2) int cells until success or the first repeated state
+    steps: int  # steps to success, -1 if the greedy policy never gets there
+    loops: bool  # the policy revisits a state (a deterministic greedy policy then cycles)
+    discounted_return: float  # of the whole rollout (``horizon`` steps at most)
+
+
+def greedy_path(q_table, env_params, horizon: int, heads: int = 1) -> Path2D:
+    """Greedy path of a Q table `[nx, ny, nx, ny, A]` from ``env_params.start``; a
+    factorised network's table (``heads`` > 1, IQL and VDN) moves each robot by its own
+    head's best move (``networks.greedy``), not by the argmax over all its outputs."""
+    if heads == 1:
+        rollout = optimal.greedy_rollout(q_table, env_params, horizon=horizon)
+    else:
+        rollout = _table_rollout(networks.greedy(q_table, heads), env_params, horizon)
+    cells = np.asarray(rollout.cells)
+    steps = int(rollout.steps)
+    ret = float(rollout.discounted_return)
+    if steps >= 0:
+        return Path2D(cells[: steps + 1], steps, False, ret)
+    seen: set[bytes] = set()
+    for t, c in enumerate(cells):
+        if c.tobytes() in seen:
+            return Path2D(cells[: t + 1], -1, True, ret)
+        seen.add(c.tobytes())
+    return Path2D(cells, -1, False, ret)
+
+
+@partial(jax.jit, static_argnames=("horizon",))
+def _table_rollout(actions, env_params, horizon: int) -> optimal.Rollout:
+    """``optimal.rollout`` of a table of actions `[nx, ny, nx, ny]` from the task's start."""
+    flat = actions.reshape(-1)
+    policy = lambda cells: flat[optimal.state_index(cells, env_params)]
+    return optimal.rollout(policy, env_params.start, env_params, horizon)
+
+
+def network_q_table(trainer, env_params) -> Callable[[Any], Any]:
+    """Jitted ``params -> Q`` of the trainer's network over every clamped lattice state,
+    `[nx, ny, nx, ny, A]`."""
+    obs = jax.vmap(env.observation, (0, None))(optimal.all_cells(env_params), env_params)
+
+    @jax.jit
+    def table(params):
+        q = trainer.network.apply(params, obs)
+        return q.reshape(env_params.lattice_shape + (q.shape[-1],))
+
+    return table
+
+
+def _path_arm(res: results.Results) -> results.ArmData | None:
+    """The headline arm (combined, else curriculum, else any) with a hard stage, clamped
+    bounds (the Q table covers the map only) and a usable seed."""
+    usable = lambda a: (
+        a is not None and len(a.seeds) > 0 and "hard" in a.stage_names
+        and a.config.env.bounds == "clamp"
+    )  # fmt: skip
+    preferred = [res.arm("combined", "combined"), res.arm("curriculum", "curriculum")]
+    return next((a for a in [*preferred, *res.arms.values()] if usable(a)), None)
+
+
+@dataclasses.dataclass
+class PathSet:
+    arm: results.ArmData
+    env_params: Any
+    before: list[tuple[int, Path2D]]  # (seed, path) of the untrained network
+    after: list[tuple[int, Path2D]]  # (seed, path) of the trained network
+    optimal: Path2D
+    before_fraction: np.ndarray  # [S] greedy return / V*(hard start), untrained
+    after_fraction: np.ndarray  # [S] the same, trained (from results.npz)
+
+
+def compute_paths(res: results.Results) -> PathSet | None:
+    """Greedy paths from the hard start, before and after training, and the optimum."""
+    arm = _path_arm(res)
+    if arm is None:
+        return None
+    train_config = arm.config
+    stage = arm.stage_index("hard")
+    env_params = config.env_params(train_config.env, train_config.hard)
+    trainer = train.make_train(train_config)
+    spec = runspec.make_spec(train_config)
+    q_table = network_q_table(trainer, env_params)
+    # fit() keys run ``seed`` with PRNGKey(seed) and ``init`` splits it: the same weights.
+    keys = jax.numpy.stack([jax.random.PRNGKey(int(seed)) for seed in arm.seeds])
+    untrained = jax.jit(jax.vmap(lambda key: trainer.init(key, spec).params))(keys)
+    flat = io.load_npz(res.directory / arm.key / "params.npz")
+    trained = traverse_util.unflatten_dict({k: v[arm.kept] for k, v in flat.items()}, sep="/")
+    horizon, heads = train_config.eval_horizon, trainer.network.heads
+    n, drawn = len(arm.seeds), min(PATH_SEEDS, len(arm.seeds))
+    path = lambda tree, i: greedy_path(
+        q_table(jax.tree.map(lambda x: x[i], tree)), env_params, horizon, heads
+    )
+    before = [path(untrained, i) for i in range(n)]
+    after = [path(trained, i) for i in range(drawn)]
+    seeds = [int(s) for s in arm.seeds[:drawn]]
+    best = greedy_path(results.exact_solution(train_config).q, env_params, horizon)
+    return PathSet(
+        arm=arm,
+        env_params=env_params,
+        before=list(zip(seeds, before[:drawn], strict=True)),
+        after=list(zip(seeds, after, strict=True)),
+        optimal=best,
+        before_fraction=np.array([p.discounted_return for p in before]) / arm.v_start[stage],
+        after_fraction=arm.results["final_greedy_fraction"][:, stage].astype(np.float64),
+    )
+
+
+# ------------------------------------------------------------------ constraint counts
+
+
+class Constraints(NamedTuple):
+    """Per greedy path (``[S]`` over seeds, or ``[]`` for the optimum), counted over the
+    states after each step, up to success, else up to the first repeated state (the
+    path the figures draw), else the whole horizon."""
+
+    beyond_separation: np.ndarray  # steps with the robots farther apart than the limit
+    on_obstacle: np.ndarray  # steps with a robot within the obstacle radius of one
+    length: np.ndarray  # steps counted
+    success: np.ndarray  # the path reaches the target
+
+
+def path_length(cells: np.ndarray, steps: int) -> int:
+    """Steps of a rollout's path `[T + 1, 2, 2]`: to success (``steps >= 0``), else to
+    the first repeated state, else all ``T``."""
+    if steps >= 0:
+        return int(steps)
+    seen: set[bytes] = set()
+    for t, c in enumerate(cells):
+        if c.tobytes() in seen:
+            return t
+        seen.add(c.tobytes())
+    return len(cells) - 1
+
+
+def count_constraints(cells: np.ndarray, steps: int, env_params) -> tuple[int, int, int]:
+    """(steps beyond the separation limit, steps on an obstacle, steps counted) of one
+    rollout's path `[T + 1, 2, 2]` (the start state not counted)."""
+    length = path_length(np.asarray(cells), int(steps))
+    after = jax.numpy.asarray(cells[1 : length + 1])
+    beyond = jax.vmap(env.beyond_separation, (0, None))(after, env_params)
+    touch = jax.vmap(env.on_obstacle, (0, None))(after, env_params)
+    return int(np.sum(beyond)), int(np.sum(touch)), length
+
+
+def _counts(rollouts: list[tuple[np.ndarray, int]], env_params) -> Constraints:
+    counted = np.array([count_constraints(c, s, env_params) for c, s in rollouts]).reshape(-1, 3)
+    success = np.array([s >= 0 for _, s in rollouts])
+    return Constraints(counted[:, 0], counted[:, 1], counted[:, 2], success)
+
+
+def arm_constraints(arm: results.ArmData, directory) -> tuple[Constraints, Constraints]:
+    """Constraint counts of the arm's trained greedy policies `[S]` (the network queried
+    at each step, so penalty mode may leave the map) and of the exact optimum `[1]`, from
+    the final task's start."""
+    train_config = arm.config
+    env_params = config.env_params(train_config.env, train_config.stages[-1])
+    trainer = train.make_train(train_config)
+    flat = io.load_npz(directory / arm.key / "params.npz")
+    trained = traverse_util.unflatten_dict({k: v[arm.kept] for k, v in flat.items()}, sep="/")
+    horizon = train_config.eval_horizon
+
+    def one(params):
+        policy = lambda c: evaluate.greedy_action(trainer.network, params, c, env_params)
+        path = optimal.rollout(policy, env_params.start, env_params, horizon)
+        return path.cells, path.steps
+
+    cells, steps = jax.jit(jax.vmap(one))(trained)
+    learned = _counts(list(zip(np.asarray(cells), np.asarray(steps), strict=True)), env_params)
+    best = optimal.greedy_rollout(results.exact_solution(train_config).q, env_params)
+    exact = _counts([(np.asarray(best.cells), int(best.steps))], env_params)
+    return learned, exact
+
+
+def constraint_counts(res: results.Results) -> dict[str, tuple[Constraints, Constraints]]:
+    """``arm_constraints`` of every arm with seeds, by arm key."""
+    return {
+        key: arm_constraints(arm, res.directory)
+        for key, arm in res.arms.items()
+        if len(arm.seeds) > 0
+    }

@@ -1,0 +1,471 @@
+"""The agents ablation's section and figure: the robots as one agent (joint 25 or reduced
+5 + 5 actions) or as two (IQL, VDN), every arm measured against the exact joint optimum.
+
+    python -m carryjax report agents runs/agents --out figures
+    # -> figures/AGENTS.md and figures/fig_agents.png
+
+From a sweep of ``sweeps/agents.toml`` (arms named ``joint``, ``reduced``, ``iql``, ``vdn``
+in an ablation ``agents``). Per seed it measures, on the final task (hard):
+
+- ``greedy / V*``: the final greedy return from the hard start over the exact *joint*
+  V* (the reduced arm's own optimum is lower: one robot moves a step);
+- ``all-starts success``: the greedy policy's success rate over every valid start;
+- ``value error``: mean over valid states of ``|V(s) - V*(s)|``, V the learner's own
+  estimate (``train.estimated_value``: max Q, VDN's sum of the heads' maxima, IQL's
+  mean of them) and V* that of the arm's own action set;
+- ``Q error``: mean over valid states and actions of ``|Q - Q*|`` where the
+  decomposition defines it: the central arms' Q against their action set's Q*; VDN's
+  ``Q1(s, a1) + Q2(s, a2)`` against the joint ``Q*(s, 5 a1 + a2)``; IQL's ``Qi(s, ai)``
+  against ``max_aj Q*(s, ai, aj)`` (robot i's move when its partner moves best), since
+  an IQL head estimates the team's value on its own and ``Q1 + Q2`` counts it twice;
+- ``steps to the joint return``: environment steps until the hard-start greedy return
+  (evaluated after every chunk) first reaches the joint arm's final greedy return (its
+  IQM over seeds); a run that never does is censored at its last environment step.
+
+A sweep may hold the same four arms on a harder task of the family (ablation
+``agents_far``: the ``far`` task); each task present gets its own table, and its claims
+join one family. The verdicts are the project's (``carryjax.analysis.claims``): the paired
+bootstrap of IQM(A) - IQM(B) over seeds (``stats.paired_difference``), each claim's
+margin declared here before the data, the rule ``claims.verdict`` (reproduced / no
+meaningful effect / opposite / inconclusive) and Holm's correction across this family
+(``claims.evaluate_claims(..., family=...)``), apart from the paper's claims.
+matplotlib is imported here, by the analysis layer's top (nothing imports it but
+``carryjax.analysis.figures``, whose ``--agents`` puts the section into REPORT.md).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from flax import traverse_util  # noqa: E402
+
+from carryjax import env
+from carryjax.analysis import claims, stats
+from carryjax.analysis.report import paper as report
+from carryjax.env import optimal
+from carryjax.learn import config, dqn, networks, train
+from carryjax.run import io, results
+
+# The agents ablations a sweep may hold: name -> (the task's name, how the section calls it).
+ABLATIONS = {
+    "agents": ("hard", "the paper's hard task with curriculum"),
+    "agents_far": ("far", "the family's far task, one stage"),
+}
+ABLATION = "agents"
+ARMS = ("joint", "reduced", "iql", "vdn")
+LABELS = {"joint": "joint 25", "reduced": "reduced 5+5", "iql": "IQL", "vdn": "VDN"}
+COLORS = {"joint": "tab:blue", "reduced": "tab:orange", "iql": "tab:green", "vdn": "tab:red"}
+
+
+@dataclasses.dataclass
+class ArmMetrics:
+    """One arm's per-seed measurements, `[S]` each, seeds in ``seeds`` order."""
+
+    seeds: np.ndarray
+    greedy_fraction: np.ndarray  # final greedy return / joint V*(hard start)
+    all_starts: np.ndarray
+    value_error: np.ndarray
+    q_error: np.ndarray
+    steps_to_joint: np.ndarray  # env steps, censored at the run's last step
+    reached: np.ndarray  # bool: steps_to_joint is not censored
+    env_steps: np.ndarray  # the run's environment steps in all
+    curve_steps: np.ndarray  # [S, chunk] env steps at each evaluation
+    curve_fraction: np.ndarray  # [S, chunk] hard-start greedy return / joint V*
+
+
+class Hypothesis(NamedTuple):
+    """One claim of the section, A against B on an ``ArmMetrics`` field; ``direction`` and
+    ``margin`` as in ``claims.Claim`` (+1: A > B, -1: A < B, 0: A and B differ little)."""
+
+    id: str
+    text: str
+    a: str
+    b: str
+    metric: str
+    direction: int
+    margin: float
+    units: str
+    relative: bool = False
+
+
+_STEPS = "fraction of B's"
+HYPOTHESES = (
+    Hypothesis("vdn-reduced-steps", "VDN reaches the joint arm's greedy return in fewer "
+               "environment steps than reduced actions", "vdn", "reduced", "steps_to_joint",
+               -1, 0.2, _STEPS, True),
+    Hypothesis("iql-reduced-steps", "IQL reaches the joint arm's greedy return in fewer "
+               "environment steps than reduced actions", "iql", "reduced", "steps_to_joint",
+               -1, 0.2, _STEPS, True),
+    Hypothesis("vdn-joint-steps", "VDN reaches the joint arm's greedy return in fewer "
+               "environment steps than the joint arm", "vdn", "joint", "steps_to_joint", -1,
+               0.2, _STEPS, True),
+    Hypothesis("vdn-joint-greedy", "VDN's final greedy policy is as good as the joint arm's",
+               "vdn", "joint", "greedy_fraction", 0, 0.02, claims.V),
+    Hypothesis("vdn-reduced-greedy", "VDN's final greedy policy is better than reduced "
+               "actions' (against the joint V*)", "vdn", "reduced", "greedy_fraction", +1,
+               0.02, claims.V),
+    Hypothesis("vdn-iql-starts", "VDN's greedy policy succeeds from more starts than IQL's",
+               "vdn", "iql", "all_starts", +1, 0.05, "share of valid starts"),
+    Hypothesis("vdn-iql-value", "VDN's value estimate is closer to V* than IQL's", "vdn",
+               "iql", "value_error", -1, 0.2, "fraction of B's", True),
+)  # fmt: skip
+MARGINS = {
+    "steps_to_joint": "0.2: a fifth of B's steps (the paper claims' time-to-threshold margin)",
+    "greedy_fraction": "0.02 = 1 - γ: what one step more on the way costs the final reward",
+    "all_starts": "0.05: one valid start in twenty",
+    "value_error": "0.2: a fifth of B's error",
+}
+
+
+# ------------------------------------------------------------------------ metrics
+
+
+def q_tables(arm: results.ArmData, params_file: Path) -> np.ndarray:
+    """`[S, nx, ny, nx, ny, A]` each kept seed's final network outputs over the lattice."""
+    cfg = arm.config
+    env_params = config.env_params(cfg.env, cfg.hard)
+    trainer = train.make_train(cfg)
+    obs = jax.vmap(env.observation, (0, None))(optimal.all_cells(env_params), env_params)
+    flat = io.load_npz(params_file)
+    params = traverse_util.unflatten_dict({k: v[arm.kept] for k, v in flat.items()}, sep="/")
+    q = jax.jit(jax.vmap(lambda p: trainer.network.apply(p, obs)))(params)
+    return np.asarray(q).reshape(len(arm.seeds), *env_params.lattice_shape, q.shape[-1])
+
+
+def q_errors(learner: str, q: np.ndarray, solution: optimal.Solution, valid: np.ndarray):
+    """Per seed: the value error and the Q error (module docstring) over ``valid`` states.
+
+    Args:
+      q: `[S, ..., A]` network outputs; ``solution`` the exact Q* and V* of the arm's own
+        action set; ``valid``: `[...]` bool.
+    """
+    q_star, v_star = np.asarray(solution.q), np.asarray(solution.v)
+    if learner == "central":
+        value = q.max(-1)
+        q_err = np.abs(q - q_star[None])
+    else:
+        heads = np.asarray(networks.split_heads(jnp.asarray(q), 2))  # [S, ..., 2, 5]
+        value = np.asarray(dqn.factored_max_q(learner, jnp.asarray(heads)))
+        pair = q_star.reshape(*q_star.shape[:-1], env.N_MOVES, env.N_MOVES)  # [..., a1, a2]
+        if learner == "vdn":
+            q_sum = heads[..., 0, :, None] + heads[..., 1, None, :]
+            q_err = np.abs(q_sum - pair[None])
+        else:  # each head against its move's value when the partner moves best
+            marginal = np.stack([pair.max(-1), pair.max(-2)], axis=-2)  # [..., 2, 5]
+            q_err = np.abs(heads - marginal[None])
+        q_err = q_err.reshape(*q_err.shape[: 1 + valid.ndim], -1)
+    value_err = np.abs(value - v_star[None])
+    return value_err[:, valid].mean(-1), q_err[:, valid].mean((-1, -2))
+
+
+def arm_metrics(
+    res: results.Results,
+    label: str,
+    v_joint: float,
+    joint_return: float | None,
+    ablation: str = ABLATION,
+) -> ArmMetrics:
+    """``ArmMetrics`` of arm ``label`` of ``ablation``; ``joint_return`` the joint arm's
+    final greedy return (None while measuring the joint arm itself: its own IQM is used)."""
+    arm = res.arm(ablation, label)
+    if arm is None or len(arm.seeds) == 0:
+        raise results.MissingResults(f"{res.directory}: no arm {label!r} in ablation {ablation}")
+    r = arm.results
+    hard = arm.stage_index("hard")
+    final_return = r["final_greedy_return"][:, hard].astype(np.float64)
+    if joint_return is None:
+        joint_return = float(stats.iqm(final_return))
+    curve = r["eval_greedy_return"][:, :, hard].astype(np.float64)
+    curve_steps = r["eval_env_steps"].astype(np.float64)
+    hit = curve >= joint_return
+    reached = hit.any(axis=1)
+    first = np.argmax(hit, axis=1)
+    env_steps = r["env_steps"].astype(np.float64)
+    steps = np.where(reached, curve_steps[np.arange(len(first)), first], env_steps)
+    cfg = arm.config
+    env_params = config.env_params(cfg.env, cfg.hard)
+    valid = np.asarray(
+        jax.vmap(env.valid_start, (0, None))(optimal.all_cells(env_params), env_params)
+    ).reshape(env_params.lattice_shape)
+    q = q_tables(arm, res.directory / arm.key / "params.npz")
+    value_err, q_err = q_errors(cfg.dqn.learner, q, results.exact_solution(cfg), valid)
+    return ArmMetrics(
+        seeds=np.asarray(arm.seeds),
+        greedy_fraction=final_return / v_joint,
+        all_starts=r["all_starts_success"].astype(np.float64),
+        value_error=value_err,
+        q_error=q_err,
+        steps_to_joint=steps,
+        reached=reached,
+        env_steps=env_steps,
+        curve_steps=curve_steps,
+        curve_fraction=curve / v_joint,
+    )
+
+
+class Task(NamedTuple):
+    """One agents ablation measured: its arms' metrics, the joint V*(start) and the
+    joint arm's final greedy return (IQM over seeds)."""
+
+    ablation: str
+    metrics: dict[str, ArmMetrics]
+    v_joint: float
+    joint_return: float
+
+
+def measure(res: results.Results, ablation: str = ABLATION) -> Task:
+    """Every arm's metrics of one agents ablation."""
+    joint_arm = res.arm(ablation, "joint")
+    if joint_arm is None:
+        raise results.MissingResults(f"{res.directory}: no arm 'joint' in ablation {ablation}")
+    v_joint = float(joint_arm.v_start[joint_arm.stage_index("hard")])
+    joint = arm_metrics(res, "joint", v_joint, None, ablation)
+    joint_return = float(stats.iqm(joint.greedy_fraction)) * v_joint
+    metrics = {"joint": joint}
+    for label in ARMS[1:]:
+        metrics[label] = arm_metrics(res, label, v_joint, joint_return, ablation)
+    return Task(ablation, metrics, v_joint, joint_return)
+
+
+def measure_all(res: results.Results) -> list[Task]:
+    """``measure`` of every agents ablation the sweep holds (``ABLATIONS`` order)."""
+    names = {a["name"] for a in res.summary.get("ablations", [])}
+    tasks = [measure(res, name) for name in ABLATIONS if name in names]
+    if not tasks:
+        raise results.MissingResults(f"{res.directory}: no ablation {' or '.join(ABLATIONS)}")
+    return tasks
+
+
+# ------------------------------------------------------------------------ verdicts
+
+
+def _measure(task: Task, h: Hypothesis) -> claims.Measure:
+    """The claims module's ``Measure`` of one hypothesis on one task's metrics."""
+
+    def side(label: str) -> claims.Side:
+        m = task.metrics[label]
+        censored = ~m.reached if h.metric == "steps_to_joint" else None
+        return claims.Side(LABELS[label], getattr(m, h.metric), m.seeds, censored)
+
+    return lambda res, ctx: (side(h.a), side(h.b))
+
+
+def family(tasks: list[Task]) -> tuple[claims.Claim, ...]:
+    """Every hypothesis on every task measured, as ``claims.Claim``s: one family."""
+    out = []
+    for task in tasks:
+        name, _ = ABLATIONS[task.ablation]
+        for h in HYPOTHESES:
+            out.append(claims.Claim(
+                f"{name}: {h.id}", task.ablation, h.text, h.metric, h.direction, h.margin,
+                h.units, h.relative, "fig_agents", _measure(task, h),
+                time_to_threshold=h.metric == "steps_to_joint",
+            ))  # fmt: skip
+    return tuple(out)
+
+
+def judge(res: results.Results, tasks: list[Task]) -> list[claims.Row]:
+    """The family's rows under the project's verdict rule, Holm across the family."""
+    return claims.evaluate_claims(res, family=family(tasks))
+
+
+# ------------------------------------------------------------------------ outputs
+
+_FORMAT: dict[str, Callable[[float], str]] = {
+    "steps_to_joint": lambda x: f"{x / 1e3:,.0f}k",
+    "greedy_fraction": lambda x: f"{x:.3f}",
+    "all_starts": lambda x: f"{x:.3f}",
+    "value_error": lambda x: f"{x:.1f}",
+    "q_error": lambda x: f"{x:.1f}",
+    "env_steps": lambda x: f"{x / 1e3:,.0f}k",
+}
+_DIRECTION = {+1: "A > B", -1: "A < B", 0: "A ≈ B"}
+
+
+def machine_text(summary: dict) -> str:
+    """Where a sweep ran, from its sweep.json: the CPU model and the JAX devices."""
+    cpu = summary.get("machine", {}).get("cpu", "unknown CPU")
+    devices = summary.get("devices", [])
+    return f"{cpu}, {len(devices)} JAX device{'' if len(devices) == 1 else 's'}"
+
+
+def interval_text(row: claims.Row) -> str:
+    """A claim row's difference and 95% interval as the tables print it (percent where
+    the claim is relative)."""
+    d = row.diff
+    if d is None:
+        return "n/a"
+    if row.claim.relative:
+        return f"{100 * d.point:+.1f}% [{100 * d.lo:+.1f}%, {100 * d.hi:+.1f}%]"
+    return f"{d.point:+.3f} [{d.lo:+.3f}, {d.hi:+.3f}]"
+
+
+def _arm_table(res: results.Results, task: Task) -> list[str]:
+    name, about = ABLATIONS[task.ablation]
+    arm = res.arm(task.ablation, "joint")
+    budget = " then ".join(f"{s.episodes:,} {t}" for t, s in
+                           zip(arm.stage_names, arm.config.stages, strict=True))  # fmt: skip
+    lines = [
+        f"### {about.capitalize()} (`{name}`: ablation `{task.ablation}`, {budget} episodes)",
+        "",
+        f"Exact joint V*(start) = {task.v_joint:.2f}; the joint arm's final greedy return "
+        f"(IQM over seeds) is {task.joint_return:.2f}.",
+        "",
+        "| arm | greedy / V* | all-starts success | value error | Q error | reached joint "
+        "return | steps to it | env steps |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for label in ARMS:
+        m = task.metrics[label]
+        cell = lambda name, m=m: _FORMAT[name](float(stats.iqm(getattr(m, name))))
+        lines.append(
+            f"| {LABELS[label]} | {cell('greedy_fraction')} | {cell('all_starts')} | "
+            f"{cell('value_error')} | {cell('q_error')} | {int(m.reached.sum())}/"
+            f"{len(m.seeds)} | {cell('steps_to_joint')} | {cell('env_steps')} |"
+        )
+    return lines + [""]
+
+
+def section(res: results.Results, tasks: list[Task], rows: list[claims.Row]) -> list[str]:
+    """The section's markdown lines: what ran, a table per task, the family's verdicts."""
+    summary = res.summary
+    lines = [
+        "## The robots as two agents: IQL and VDN beside joint and reduced actions",
+        "",
+        f"`sweeps/agents.toml` (results `{res.directory}`): {len(ARMS)} arms x "
+        f"{len(summary['seeds'])} seeds on {len(tasks)} task{'s' * (len(tasks) > 1)}, "
+        f"{summary['env_steps']:,} environment steps in {summary['wall_seconds']:.0f} s "
+        f"wall ({machine_text(summary)}). IQL and VDN: the "
+        "paper's torso (MLP 16 -> 32) with a head of 5 moves per robot (10 outputs, the "
+        "reduced arm's size), both robots epsilon-greedy on their own head and moving at "
+        "once (joint action `5 a1 + a2`), the team reward, the same replay, target network "
+        "and budgets. Every arm is measured against the exact joint optimum; the reduced "
+        "arm's own optimum is lower "
+        "(one robot moves a step), so it cannot reach the joint return.",
+        "",
+    ]
+    for task in tasks:
+        lines += _arm_table(res, task)
+    lines += [
+        "IQM over seeds. Value error: mean `|V - V*|` over valid states, V the learner's "
+        "own estimate (max Q; VDN: the sum of the heads' maxima; IQL: their mean), V* of "
+        "the arm's own action set. Q error: mean `|Q - Q*|` over valid states and actions: "
+        "central arms against their action set's Q*, VDN's `Q1 + Q2` against the joint Q*, "
+        "IQL's each head against `max_aj Q*(s, ai, aj)` (an IQL head values the team on its "
+        "own; `Q1 + Q2` would count it twice). Steps to the joint return: environment steps "
+        "until the start's greedy return first reaches the joint arm's final one, censored "
+        "at the run's last step when never reached.",
+        "",
+        "Verdicts by the report's one rule (`carryjax.analysis.claims`: the paired bootstrap of "
+        f"IQM(A) − IQM(B), {claims.CLAIM_REPS:,} resamples, each margin declared before "
+        "the data), Holm's correction across these claims (a family apart from the "
+        "paper's); *reproduced* reads here: the statement holds beyond its margin. "
+        "Censored: runs that never reached the joint return, A · B.",
+        "",
+        "| claim | statement | A | B | A − B [95% CI] | hypothesis | margin (units) | ρ | "
+        "censored | verdict | Holm-adjusted (p) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for row in rows:
+        c = row.claim
+        ca, cb = claims.censored_counts(row)
+        censored = "" if ca is None else f"{ca}/{row.n[0]} · {cb}/{row.n[1]}"
+        margin = f"±{100 * c.margin:.0f}%" if c.relative else f"{c.margin:g}"
+        rho = report.rho_text(row)
+        lines.append(
+            f"| {c.id} | {c.paper} | {row.a.label} | {row.b.label} | {interval_text(row)} | "
+            f"{_DIRECTION[c.direction]} | {margin} ({c.units}) | {rho} | {censored} | "
+            f"**{row.verdict}** | **{row.adjusted}** ({report.p_text(row.p_adjusted)}) |"
+        )
+    counts = ", ".join(f"{sum(r.adjusted == v for r in rows)} {v}" for v in claims.VERDICTS)
+    lines += ["", f"- Holm-adjusted verdicts of the {len(rows)} claims: {counts}.", ""]
+    lines += ["Margins:", ""] + [f"- {m}: {why}" for m, why in MARGINS.items()]
+    return lines + ["", "![agents](fig_agents.png)", ""]
+
+
+def markdown(res: results.Results, tasks: list[Task], rows: list[claims.Row]) -> str:
+    """AGENTS.md: the section on its own page."""
+    return "\n".join(section(res, tasks, rows))
+
+
+def figure(tasks: list[Task], path: Path) -> None:
+    """Per task a row of four panels: the start's greedy return over env steps (IQM of
+    the seeds, each interpolated onto one grid), and per seed the final greedy / V*, the
+    all-starts success and the steps to the joint arm's return (open: censored)."""
+    fig, axes = plt.subplots(len(tasks), 4, figsize=(20, 4.5 * len(tasks)), squeeze=False)
+    for row, task in zip(axes, tasks, strict=True):
+        _task_panels(row, task)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def _task_panels(axes, task: Task) -> None:
+    name, _ = ABLATIONS[task.ablation]
+    metrics, ax = task.metrics, axes[0]
+    top = max(float(m.curve_steps.max()) for m in metrics.values())
+    grid = np.linspace(0, top, 200)
+    for label, m in metrics.items():
+        curves = np.stack(
+            [np.interp(grid, s, f) for s, f in zip(m.curve_steps, m.curve_fraction, strict=True)]
+        )
+        ax.plot(grid / 1e3, stats.iqm(curves), color=COLORS[label], label=LABELS[label])
+    ax.set(xlabel="environment steps (k)", ylabel="greedy return / joint V*", ylim=(-0.5, 1.05))
+    ax.set_title(f"{name}: (a) greedy return from the start while training")
+    ax.legend()
+    panels = (
+        ("greedy_fraction", "final greedy return / joint V*", "(b) final policy"),
+        ("all_starts", "success over all valid starts", "(c) from every start"),
+        ("steps_to_joint", "env steps (k)", "(d) steps to the joint arm's return"),
+    )
+    for ax, (metric, ylabel, title) in zip(axes[1:], panels, strict=True):
+        for i, (label, m) in enumerate(metrics.items()):
+            values = getattr(m, metric) / (1e3 if metric == "steps_to_joint" else 1.0)
+            x = i + np.linspace(-0.15, 0.15, len(values))
+            filled = m.reached if metric == "steps_to_joint" else np.ones(len(values), bool)
+            ax.scatter(x[filled], values[filled], color=COLORS[label], s=18)
+            ax.scatter(x[~filled], values[~filled], facecolors="none", edgecolors=COLORS[label])
+            ax.hlines(stats.iqm(values), i - 0.3, i + 0.3, color="k", lw=1.5)
+        ax.set_xticks(range(len(metrics)), [LABELS[k] for k in metrics])
+        ax.set(ylabel=ylabel)
+        ax.set_title(f"{name}: {title}")
+
+
+def write(directory: Path | str, out: Path | str) -> list[str]:
+    """Measure the agents sweep in ``directory``, write ``out/AGENTS.md`` and
+    ``out/fig_agents.png``; returns the section's lines (REPORT.md includes them)."""
+    res = results.load_results(directory)
+    tasks = measure_all(res)
+    rows = judge(res, tasks)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    figure(tasks, out / "fig_agents.png")
+    lines = section(res, tasks, rows)
+    io.atomic_write_bytes(out / "AGENTS.md", "\n".join(lines).encode())
+    print(f"wrote {out / 'AGENTS.md'} and {out / 'fig_agents.png'}", file=sys.stderr)
+    return lines
+
+
+def main(argv: list[str] | None = None, prog: str = "python -m carryjax report agents") -> int:
+    parser = argparse.ArgumentParser(prog=prog, description=__doc__.splitlines()[0])
+    parser.add_argument("runs", type=Path, help="a sweep of sweeps/agents.toml")
+    parser.add_argument("--out", type=Path, default=Path("figures"))
+    args = parser.parse_args(argv)
+    try:
+        write(args.runs, args.out)
+    except results.MissingResults as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    return 0

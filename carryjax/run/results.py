@@ -1,0 +1,370 @@
+"""A run's files, written and read back in one place.
+
+Writing: ``write_results(directory, config, result, rows, seeds, run_metadata(...))``
+writes ``results.npz`` (arrays ``[seed, ...]``), ``params.npz`` (final weights, one array
+per layer) and ``run.json`` (config, seeds, versions, devices, machine), each atomically
+(``carryjax.run.io``).
+
+Reading: ``load_results(runs/paper)`` reads the directory ``python -m carryjax sweep``
+writes and returns one ``ArmData`` per arm, with every seed whose training went
+non-finite (``failed_episode >= 0``) removed and a printed note for each.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib.metadata
+import os
+import platform
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import jax
+import numpy as np
+from flax import traverse_util
+
+from carryjax.env import optimal
+from carryjax.learn import config, runspec
+from carryjax.run import io
+
+if TYPE_CHECKING:  # the annotation only: fit does not need results, nor results fit
+    from carryjax.run.fit import FitResult
+
+VERSIONS = ("jax", "jaxlib", "flax", "optax", "chex", "numpy", "carryjax")
+
+
+def versions(names: Sequence[str] = VERSIONS) -> dict[str, str]:
+    """The Python version and each installed package's ("not installed" if absent)."""
+    out = {"python": platform.python_version()}
+    for name in names:
+        try:
+            out[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            out[name] = "not installed"
+    return out
+
+
+CPUINFO = Path("/proc/cpuinfo")
+
+
+def cpu_model(cpuinfo: Path = CPUINFO) -> str:
+    """The CPU's model name (Linux), else what ``platform`` knows."""
+    try:
+        for line in Path(cpuinfo).read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+# /proc/cpuinfo's fields that tell apart CPUs sold under one model name: a cloud host's
+# "AMD EPYC" has been CPUs of several generations, up to four times apart on our code.
+_CPU_ID_FIELDS = ("cpu family", "model", "stepping", "cache size")
+
+
+def cpu_id(cpuinfo: Path = CPUINFO) -> str:
+    """The CPU's model name with its family, model, stepping and cache size (Linux), so
+    that a rate or timing measured on one CPU is not reused on another of the same
+    name; elsewhere ``cpu_model()``."""
+    fields: dict[str, str] = {}
+    try:
+        for line in Path(cpuinfo).read_text().splitlines():
+            name, _, value = line.partition(":")
+            if name.strip() in (*_CPU_ID_FIELDS, "model name"):  # the first processor's
+                fields.setdefault(name.strip(), value.strip())
+    except OSError:
+        pass
+    model = fields.get("model name") or cpu_model(cpuinfo)
+    extra = ", ".join(f"{k} {fields[k]}" for k in _CPU_ID_FIELDS if k in fields)
+    return f"{model} ({extra})" if extra else model
+
+
+def measured_here(machine: dict[str, Any]) -> bool:
+    """Whether a report's ``machine`` (``machine()``, or a bench report's) names this CPU:
+    its ``cpu_id``, which reports from before it lack."""
+    return machine.get("cpu_id") == cpu_id()
+
+
+def machine() -> dict[str, Any]:
+    """The CPU model and its ``cpu_id``, the core count and the platform string."""
+    return {"cpu": cpu_model(), "cpu_id": cpu_id(), "cores": os.cpu_count(),
+            "platform": platform.platform()}  # fmt: skip
+
+
+def run_metadata(
+    cfg: config.TrainConfig, seeds: Sequence[int], overrides: Any, devices: list[str]
+) -> dict[str, Any]:
+    """What a run.json records so the run can be rerun: config, seeds, versions, devices."""
+    return {
+        "config": dataclasses.asdict(cfg),
+        "overrides": overrides,
+        "seeds": list(seeds),
+        "versions": versions(),
+        "devices": devices,
+        "processes": jax.process_count(),
+        "machine": machine(),
+    }
+
+
+def write_results(
+    directory: Path,
+    cfg: config.TrainConfig,
+    result: FitResult,
+    rows: slice,
+    seeds: Sequence[int],
+    meta: dict,
+) -> None:
+    """Runs ``rows`` of a ``FitResult``, all of one config, as plain files in ``directory``:
+    results.npz (arrays ``[seed, ...]``), params.npz (final weights) and run.json.
+
+    Per-stage arrays keep the config's own stages (``runspec.Static.n_stages`` columns;
+    ``stage_env_steps``, the env steps spent in each stage, one per stage it has), so an
+    arm's files do not depend on the stage count of the group it ran in."""
+    n_episodes, n_stages = cfg.total_episodes, runspec.static_of(cfg).n_stages
+    arrays: dict[str, np.ndarray] = {"seeds": np.asarray(seeds)}
+    for k, v in result.metrics.items():
+        arrays[f"metrics_{k}"] = v[rows, :n_episodes]
+    for k, v in result.constraints.items():
+        arrays[f"constraints_{k}"] = v[rows, :n_episodes]
+    for k, v in result.evals.items():
+        arrays[f"eval_{k}"] = v[rows] if v.ndim < 3 else v[rows, :, :n_stages]
+    for k, v in result.final.items():
+        arrays[f"final_{k}"] = v[rows, :n_stages]
+    for k in ("all_starts_success", "failed_episode", "finished_at", "env_steps", "updates"):
+        arrays[k] = getattr(result, k)[rows]
+    if result.stage_env_steps is not None:
+        arrays["stage_env_steps"] = result.stage_env_steps[rows, : len(cfg.stages)]
+    io.atomic_savez(directory / "results.npz", arrays)
+    flat = traverse_util.flatten_dict(result.params, sep="/")
+    io.atomic_savez(directory / "params.npz", {k: v[rows] for k, v in flat.items()})
+    io.atomic_write_json(directory / "run.json", meta)
+
+
+# ---------------------------------------------------------------- reading a sweep
+
+# The ablations in the paper's order, with each one's arms as the paper lists them.
+ABLATIONS = {
+    "bounds": ("penalty", "clamp"),
+    "sampling": ("random", "revised"),
+    "curriculum": ("curriculum", "normal"),
+    "actions": ("joint", "reduced"),
+    "combined": ("combined",),
+}
+# Arm colours in arm order: matplotlib's tab10 by name, so no module here imports it.
+PALETTE = (
+    "tab:blue",
+    "tab:orange",
+    "tab:green",
+    "tab:red",
+    "tab:purple",
+    "tab:brown",
+    "tab:pink",
+    "tab:gray",
+    "tab:olive",
+    "tab:cyan",
+)
+REQUIRED = (
+    "seeds",
+    "failed_episode",
+    "env_steps",
+    "all_starts_success",
+    "eval_greedy_fraction",
+    "eval_env_steps",
+    "final_greedy_fraction",
+    "final_greedy_success",
+    "final_greedy_steps",
+    "final_optimal_steps",
+    *(
+        f"metrics_{k}"
+        for k in ("discounted_return", "success", "mean_max_q", "mean_overestimation", "env_steps")
+    ),
+)
+
+
+class MissingResults(RuntimeError):
+    """The results directory is missing or incomplete; the message is one line."""
+
+
+@dataclasses.dataclass
+class ArmData:
+    """One arm's results, its failed seeds already removed."""
+
+    key: str  # directory name
+    labels: list[tuple[str, str]]  # (ablation, label) pairs that name it
+    config: config.TrainConfig
+    run: dict  # run.json
+    results: dict[str, np.ndarray]  # results.npz, rows = kept seeds
+    kept: np.ndarray  # [S] bool, over the seeds in results.npz as written
+    excluded: list[tuple[int, int]]  # (seed, episode where training went non-finite)
+    v_start: np.ndarray  # [n_stages] exact V* at each stage's start
+    color: str  # the arm's colour in every figure (a matplotlib colour name)
+
+    @property
+    def seeds(self) -> np.ndarray:
+        return self.results["seeds"]
+
+    @property
+    def stage_names(self) -> tuple[str, ...]:
+        return self.config.stage_names
+
+    @property
+    def step_budgets(self) -> bool:
+        """Whether a stage has an env-step budget (then its episodes vary by seed)."""
+        return any(s.env_steps > 0 for s in self.config.stages)
+
+    def stage_index(self, task: str) -> int:
+        return self.stage_names.index(task)
+
+    def stage_episodes(self, stage: int) -> slice:
+        """The episode columns of one stage: its budget's (with step budgets, up to the
+        most any stage can record: ``metric`` then picks each seed's own)."""
+        stages = self.config.stages
+        budgets = [min(s.episodes, s.env_steps) if s.env_steps else s.episodes for s in stages]
+        return slice(sum(budgets[:stage]), sum(budgets[: stage + 1]))
+
+    def metric(self, name: str, stage: int) -> np.ndarray:
+        """`[S, E_stage]` per-episode metric of one stage. With step budgets a seed's
+        stage holds fewer episodes than its budget: its rows come first, NaN after."""
+        values = self.results[f"metrics_{name}"].astype(np.float64)
+        if not self.step_budgets:
+            return values[:, self.stage_episodes(stage)]
+        in_stage = self.results["metrics_stage"] == stage  # [S, E]
+        width = self.stage_episodes(stage).stop - self.stage_episodes(stage).start
+        out = np.full((values.shape[0], width), np.nan)
+        for i, (row, keep) in enumerate(zip(values, in_stage, strict=True)):
+            out[i, : keep.sum()] = row[keep]
+        return out
+
+    def name(self, ablation: str | None = None) -> str:
+        """The arm's label in ``ablation``, or every label it has, with its schedule."""
+        if ablation is not None:
+            for abl, label in self.labels:
+                if abl == ablation:
+                    return label
+        labels = list(dict.fromkeys(label for _, label in self.labels)) or [self.key]
+        task = " → ".join(self.stage_names)
+        return f"{' = '.join(labels)} ({task})"
+
+
+@dataclasses.dataclass
+class Results:
+    directory: Path
+    summary: dict  # sweep.json
+    arms: dict[str, ArmData]  # key -> arm
+
+    def arm(self, ablation: str, label: str) -> ArmData | None:
+        for abl in self.summary["ablations"]:
+            if abl["name"] == ablation and label in abl["arms"]:
+                return self.arms.get(abl["arms"][label])
+        return None
+
+    def pair(self, ablation: str) -> list[ArmData] | None:
+        """The ablation's arms in the paper's order, or None if one is missing or empty."""
+        arms = [self.arm(ablation, label) for label in ABLATIONS[ablation]]
+        if any(a is None or len(a.seeds) == 0 for a in arms):
+            return None
+        return arms
+
+    @property
+    def excluded(self) -> list[tuple[str, int, int]]:
+        return [(a.key, s, e) for a in self.arms.values() for s, e in a.excluded]
+
+
+def _require(path: Path, what: str) -> Path:
+    if not path.exists():
+        raise MissingResults(f"{path}: missing ({what})")
+    return path
+
+
+def load_results(directory: Path | str) -> Results:
+    """Read a sweep's results; drop every seed whose training went non-finite.
+
+    Raises:
+      MissingResults: the directory, ``sweep.json`` or an arm's files are missing,
+        unreadable or lack an array; one line naming it.
+    """
+    directory = Path(directory)
+    if not directory.is_dir():
+        raise MissingResults(
+            f"{directory}: no such results directory (run `python -m carryjax sweep` first)"
+        )
+    hint = "the sweep has not finished: rerun python -m carryjax sweep"
+    try:
+        summary = io.load_json(_require(directory / "sweep.json", hint))
+        for field in ("name", "seeds", "ablations", "arms", "groups"):
+            if field not in summary:
+                raise MissingResults(f"{directory / 'sweep.json'}: lacks {field!r}")
+        arms: dict[str, ArmData] = {}
+        for key in _arm_order(summary):
+            color = PALETTE[len(arms) % len(PALETTE)]
+            arms[key] = _load_arm(directory / key, key, summary, color, hint)
+    except io.CorruptFileError as err:
+        raise MissingResults(str(err)) from None
+    except (KeyError, TypeError) as err:
+        raise MissingResults(f"{directory}: malformed results ({err!r})") from None
+    except config.ConfigError as err:
+        raise MissingResults(f"{directory}: an arm's overrides no longer apply ({err})") from None
+    return Results(directory, summary, arms)
+
+
+def _load_arm(arm_dir: Path, key: str, summary: dict, color: str, hint: str) -> ArmData:
+    """One arm's files, its failed seeds removed (each with a note on stderr)."""
+    run = io.load_json(_require(arm_dir / "run.json", hint))
+    results = io.load_npz(_require(arm_dir / "results.npz", hint))
+    for name in REQUIRED:
+        if name not in results:
+            raise MissingResults(f"{arm_dir / 'results.npz'}: lacks {name!r}")
+    _require(arm_dir / "params.npz", hint)
+    train_config = config.apply_overrides(config.TrainConfig(), dict(run["overrides"]))
+    failed = results["failed_episode"]
+    kept = failed < 0
+    excluded = [(int(s), int(e)) for s, e in zip(results["seeds"], failed, strict=True)]
+    excluded = [(s, e) for s, e in excluded if e >= 0]
+    for seed, episode in excluded:
+        print(
+            f"note: excluding {key} seed {seed}: training went non-finite at episode {episode}",
+            file=sys.stderr,
+        )
+    n_seeds = len(results["seeds"])
+    results = {k: (v[kept] if v.ndim and v.shape[0] == n_seeds else v) for k, v in results.items()}
+    v_start = np.array([_v_start(train_config, stage) for stage in train_config.stages])
+    return ArmData(
+        key=key,
+        labels=[tuple(x) for x in summary["arms"][key]],
+        config=train_config,
+        run=run,
+        results=results,
+        kept=kept,
+        excluded=excluded,
+        v_start=v_start,
+        color=color,
+    )
+
+
+def exact_solution(train_config: config.TrainConfig) -> optimal.Solution:
+    """The exact solution of a config's geometry (``optimal.solution``, cached)."""
+    return optimal.solution(config.env_params(train_config.env, train_config.stages[0]))
+
+
+def _v_start(train_config: config.TrainConfig, stage: config.StageConfig) -> float:
+    """Exact V* at a stage's start (the number ``runspec.make_spec`` measures against)."""
+    env_params = config.env_params(train_config.env, stage)
+    return float(optimal.value_at_start(exact_solution(train_config), env_params))
+
+
+def _arm_order(summary: dict) -> list[str]:
+    """Arm keys in the paper's ablation order, so every figure gives an arm one colour."""
+    order = []
+    by_name = {a["name"]: a for a in summary["ablations"]}
+    names = [n for n in ABLATIONS if n in by_name] + [n for n in by_name if n not in ABLATIONS]
+    for name in names:
+        arms = by_name[name]["arms"]
+        labels = [x for x in ABLATIONS.get(name, ()) if x in arms] + sorted(
+            x for x in arms if x not in ABLATIONS.get(name, ())
+        )
+        order += [arms[label] for label in labels]
+    order += list(summary["arms"])
+    return list(dict.fromkeys(order))
