@@ -44,9 +44,12 @@ test-all: $(EXTRAS_STAMP)
 test-adapters: $(EXTRAS_STAMP)
 	$(BIN)/python -m pytest -v $(ADAPTER_TESTS)
 
+# ruff, and the layers (pyproject.toml's import-linter contracts: no module imports a layer
+# above its own).
 lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
+	$(BIN)/lint-imports
 
 # Both grids: the paper's seeds 0-9 and the replication's 10-19 (same arms), then the
 # figures and REPORT.md with each claim's verdict in both side by side. The full rate is
