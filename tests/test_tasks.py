@@ -6,8 +6,8 @@ from __future__ import annotations
 import pytest
 
 from carryjax import env
-from carryjax.env import tasks
 from carryjax.env import catalogue as listing
+from carryjax.env import tasks
 
 
 def test_registry__is_envs_and_holds_the_paper_tasks_unchanged():
