@@ -56,12 +56,15 @@ lint: $(STAMP)
 # measured before the paper grid and again after it (about two minutes each): the paper
 # grid's utilisation divides by their mean, the replication grid's by the second. The
 # figures are `make figures`' (a sub-make, so that it sees the runs this recipe made): an
-# agents or difficulty sweep already in runs/ keeps its section in REPORT.md.
+# agents or difficulty sweep already in runs/ keeps its section in REPORT.md. The last line
+# says how many of the paper grid's arrays match the digests in sweeps/paper.sha256
+# (recorded on a 2-core AMD EPYC with AVX-512; another CPU model gives other bits).
 sweep: $(STAMP)
 	$(BIN)/python -m carryjax bench --rate --out runs/rate.json
 	$(BIN)/python -m carryjax sweep sweeps/paper.toml --bench runs/rate.json --rate-after runs/rate-after.json
 	$(BIN)/python -m carryjax sweep sweeps/replication.toml --bench runs/rate-after.json
 	$(MAKE) --no-print-directory figures
+	@$(BIN)/python -m carryjax digests runs/paper --check sweeps/paper.sha256
 
 quick: $(STAMP)
 	$(BIN)/python -m carryjax sweep sweeps/quick.toml

@@ -6,6 +6,7 @@
     python -m carryjax report difficulty runs/difficulty  # a study's page
     python -m carryjax tasks                            # the named tasks, solved exactly
     python -m carryjax bench                            # speed against the peers
+    python -m carryjax digests runs/paper --check sweeps/paper.sha256  # the same bits?
 
 Each command's options are its module's (``python -m carryjax COMMAND --help``). The
 module is imported only once the command is known, after ``XLA_FLAGS`` is set, so that
@@ -28,6 +29,7 @@ COMMANDS = {
     "report": ("carryjax.analysis.report", "write a study's page (agents, difficulty)"),
     "tasks": ("carryjax.env.catalogue", "list the named tasks, each solved exactly"),
     "bench": ("carryjax.bench.__main__", "measure carryjax's speed against its peers"),
+    "digests": ("carryjax.run.digests", "record or check a sweep's arrays' SHA-256 digests"),
 }
 DEVICES = "--xla_force_host_platform_device_count=2"
 
