@@ -1,7 +1,7 @@
 """The two-robot carry environment, as pure functions (gymnax 1.0 signature).
 
 Two robots on a lattice carry one object to a target while staying close to each other
-and away from two obstacles (paper Sec. II and IV; every number in ``../shared/SPEC.md``).
+and away from two obstacles (paper Sec. II and IV; every rule and number in ``docs/task.md``).
 
 Positions live on the lattice: robot ``i`` is at integer cell ``cells[i] = (cx, cy)`` and
 at position ``cell * cells[i]`` in map units. Every geometric test (reach, separation,
@@ -121,7 +121,7 @@ class EnvParams:
             its ``EnvConfig`` overrides; an explicit argument wins over the task's. The
             start is fixed: ``optimal.with_starts`` adds a task's start distribution.
           start: ``((x1, y1), (x2, y2))`` robot positions in map units, on the lattice.
-          **fields: ``EnvConfig`` fields (map units; see SPEC.md), e.g. ``slip=0.1``.
+          **fields: ``EnvConfig`` fields (map units; see docs/task.md), e.g. ``slip=0.1``.
 
         Raises:
           TypeError: a field is not one of ``EnvConfig``'s.
@@ -435,9 +435,11 @@ def steps_to_reach(params: EnvParams) -> int:
 
     A step moves each robot by at most one cell (L1), so the doubled midpoint
     ``c1 + c2`` by at most 2 with joint actions and 1 with reduced ones (one robot
-    moves), and a success needs ``|c1 + c2 - 2 target|^2 <= reach_q``. Obstacles and
-    separation are penalties, not walls, so no start is cut off from the target: only a
-    step limit shorter than this bound makes every episode fail.
+    moves), and a success needs ``|c1 + c2 - 2 target|^2 <= reach_q``. The bound ignores
+    obstacles and separation: they are penalties, not walls, unless the carry can fail
+    (``params.fail``), where touching them ends the episode in a drop and the shortest
+    success may take longer. A step limit shorter than this bound makes every episode
+    end without a success.
     """
     r = math.isqrt(int(params.reach_q))
     ux, uy = np.meshgrid(np.arange(-r, r + 1), np.arange(-r, r + 1), indexing="ij")
@@ -482,7 +484,8 @@ def check_start(params: EnvParams) -> None:
 
 
 def observation(cells: jax.Array, params: EnvParams) -> jax.Array:
-    """`[10]` float32 ``[x1, y1, x2, y2, x_target, y_target, x_obs1, y_obs1, x_obs2, y_obs2]``.
+    """`[2 (3 + K)]` float32 for ``K`` obstacles (10 with two), in the paper's order
+    ``[x1, y1, x2, y2, x_target, y_target, x_obs1, y_obs1, x_obs2, y_obs2, ...]``.
 
     Positions in map units, each x divided by the width and each y by the height when
     ``params.scale_obs`` (the paper feeds raw positions: ``scale_obs=False``).
@@ -553,7 +556,7 @@ def step(
       action: `[]` int in ``[0, params.n_actions)``.
 
     Returns:
-      obs `[10]` float32, next state, reward `[]` float32, terminated `[]` bool,
+      obs `[2 (3 + K)]` float32, next state, reward `[]` float32, terminated `[]` bool,
       truncated `[]` bool (step limit reached without termination), info with
       ``discount`` `[]` (0 on termination, else ``params.discount``) and, when the carry
       can fail, ``failure`` `[]` bool (the termination was a drop).
@@ -578,7 +581,7 @@ def step_autoreset(
     """``step``, then a reset when the episode ended, for training loops.
 
     The returned ``obs`` and ``state`` start the next episode when the step terminated or
-    truncated; the step's own outcome stays in ``info["final_obs"]`` `[10]` and
+    truncated; the step's own outcome stays in ``info["final_obs"]`` `[2 (3 + K)]` and
     ``info["final_state"]``, which a replay buffer needs.
     """
     # A fixed start draws nothing, so the step's key serves both; a drawn start splits it.

@@ -6,10 +6,13 @@ tabulate every (state, action) outcome once with ``env.transition`` (the same fu
 
     Q(s, a) = (1 - slip) Q0(s, a) + slip * mean_b Q0(s, b),
     Q0(s, a) = r(s, a) + gamma * (1 - terminated(s, a)) * V(s'(s, a)),
-    V(s) = max_a Q(s, a), and V(s) = 0 on terminal (success) states,
+    V(s) = max_a Q(s, a), and V(s) = 0 on terminal states,
 
-until the Bellman residual ``max_s |V_new(s) - V(s)|`` falls below ``tol``. Truncation
-is ignored: this is the infinite-horizon discounted optimum.
+until the Bellman residual ``max_s |V_new(s) - V(s)|`` falls below ``tol``. A terminal
+state is a success, or, when the carry can fail (``params.fail``), a drop
+(``env.is_terminal``); ``terminated(s, a)`` says the step ends in either, and a step
+into a drop earns ``r = -failure_penalty``. Truncation is ignored: this is the
+infinite-horizon discounted optimum.
 
     sol = optimal.solution(params)  # solve, cached per geometry
     path = optimal.greedy_rollout(sol.q, params)  # a Rollout: cells, actions, steps, ...
@@ -43,7 +46,7 @@ class Rollout(NamedTuple):
     cells: jax.Array  # (T + 1, 2, 2) int32 path, padded with the final cells
     actions: jax.Array  # (T,) int32 the policy's actions, -1 after the end
     rewards: jax.Array  # (T,) float32, 0 after the end
-    steps: jax.Array  # () int32 steps to success, -1 if not reached within T
+    steps: jax.Array  # () int32 steps to success, -1 after a drop or if not reached within T
     discounted_return: jax.Array  # () float32
 
     @property
@@ -82,7 +85,8 @@ def lookup(table: jax.Array, cells: jax.Array, params: env.EnvParams) -> jax.Arr
 
 
 def _tabulate(params: env.EnvParams) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
-    """Every (state, action) outcome: next index, reward, terminated `[S, A]`; terminal `[S]`.
+    """Every (state, action) outcome: next index, reward, terminated `[S, A]` (a success,
+    or a drop when the carry can fail); terminal `[S]` (``env.is_terminal``).
 
     Tabulated one block of ``ny * nx * ny`` states (one ``cx1``) at a time, so that the
     intermediates of ``env.transition`` (e.g. every robot against every obstacle) never
@@ -214,7 +218,8 @@ def rollout(
       horizon: static number of steps.
 
     Returns:
-      ``Rollout``; ``steps`` is 0 from a start that is already a success.
+      ``Rollout``; ``steps`` is 0 from a start that is already a success. A start that
+      is already a drop is not taken as an end: the path goes on from it.
     """
     cells0 = jnp.asarray(start, jnp.int32)
     chex.assert_shape(cells0, (2, 2))
@@ -474,8 +479,9 @@ def path_constraints(path: Rollout, params: env.EnvParams) -> jax.Array:
 
 @jax.jit
 def path_lengths(solution: Solution, params: env.EnvParams) -> jax.Array:
-    """`[nx, ny, nx, ny]` int32 steps of the greedy optimal path (``argmax Q*``, no slip)
-    from every state to a success: 0 at a success, -1 where it fails or never succeeds.
+    """`[nx, ny, nx, ny]` int32 steps of the greedy optimal path (``argmax Q*``, ties to
+    the lowest action index, no slip) from every state to a success: 0 at a success, -1
+    where the path ends in a drop (when the carry can fail) or never succeeds.
 
     The same steps as ``greedy_rollout(solution.q, params, start).steps`` for every start
     (without a horizon), by iterating ``L(s) = 1 + L(s')`` along the greedy moves.

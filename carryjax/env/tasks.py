@@ -1,6 +1,6 @@
 """The named carry tasks, in map units: the paper's two and a family of harder ones.
 
-Every task is an ``EnvConfig`` (the defaults are SPEC.md's) with a task's overrides, a
+Every task is an ``EnvConfig`` (the defaults of ``docs/task.md``) with a task's overrides, a
 start, a step limit and a start distribution. ``carryjax.env`` builds the lattice
 parameters from them (``env.EnvParams.create(task=name)``; ``env.TASKS`` and
 ``env.EnvConfig`` are these) and ``optimal.with_starts`` adds a drawn start's table.
@@ -21,7 +21,8 @@ import numpy as np
 
 @dataclasses.dataclass(frozen=True)
 class EnvConfig:
-    """The task's geometry, rewards and modes in map units: every default is SPEC.md's.
+    """The task's geometry, rewards and modes in map units; ``docs/task.md`` gives each
+    default and whether it is the paper's or ours.
 
     ``EnvParams.from_config`` turns it, with a start and a step limit, into the lattice
     parameters the pure functions take.
