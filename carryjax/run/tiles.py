@@ -26,8 +26,8 @@ import numpy as np
 TILE = 8  # most runs stepped together in one vmap
 
 # A tile-step's fixed work, in lanes: about 26 us a tile-step plus 22.5 us a lane on one
-# thread of the 2-core AMD EPYC (the bench workload, tiles of 1 to 8 runs;
-# docs/performance.md, "Eighth round").
+# thread of a 2-core AVX2 AMD EPYC (the bench workload, tiles of 1 to 8 runs;
+# docs/performance.md, "What limits it").
 OVERHEAD = 1.16
 
 
