@@ -1,5 +1,5 @@
 """Tests for ``carryjax.learn.dqn`` and ``carryjax.learn.networks``: every expected number is worked
-out here in plain Python from SPEC.md's DQN table, never with the module's own helpers."""
+out here in plain Python from docs/task.md's DQN table, never with the module's own helpers."""
 
 from __future__ import annotations
 
@@ -14,11 +14,11 @@ import pytest
 from carryjax.learn import dqn
 from carryjax.learn.networks import QNetwork, _pairwise_sum, opaque_relu
 
-GAMMA = 0.98  # SPEC: discount
+GAMMA = 0.98  # docs/task.md: discount
 
 # ------------------------------------------------------------------------- epsilon
 
-EPS_BUDGET = 500  # SPEC: the easy task's 500 episodes
+EPS_BUDGET = 500  # docs/task.md: the easy task's 500 episodes
 
 
 @pytest.mark.parametrize(

@@ -1,4 +1,4 @@
-"""Tests for ``carryjax.env``: every expected number comes from SPEC.md, computed here by hand.
+"""Tests for ``carryjax.env``: every expected number comes from docs/task.md, computed here by hand.
 
 Expected rewards are plain Python floats (``math.sqrt`` in map units), never the env's own
 helpers, so a wrong sign, radius, comparison or axis in ``env.py`` shows up as a mismatch.
@@ -19,7 +19,7 @@ from hypothesis import strategies as st
 from carryjax import env
 from carryjax.env import optimal
 
-# Moves, SPEC order, written out again here so the tests do not trust env.MOVES.
+# Moves, docs/task.md's order, written out again here so the tests do not trust env.MOVES.
 UP, DOWN, LEFT, RIGHT, STOP = range(5)
 MOVE_DELTAS = {UP: (0, 1), DOWN: (0, -1), LEFT: (-1, 0), RIGHT: (1, 0), STOP: (0, 0)}
 
@@ -33,7 +33,7 @@ reward_terms = jax.jit(jax.vmap(env.reward_terms, in_axes=(0, 0, None)))
 KEY = jax.random.key(0)
 DEFAULT = env.EnvParams.create()
 PENALTY = env.EnvParams.create(bounds="penalty")
-# The SPEC's non-square check: nx = 11 cells along x, ny = 15 along y.
+# The non-square check: nx = 11 cells along x, ny = 15 along y.
 NON_SQUARE = env.EnvParams.create(
     width=5.0,
     height=7.0,
@@ -64,7 +64,7 @@ def step_cells(cells, action: int, params: env.EnvParams = DEFAULT) -> list[list
 
 
 def midpoint_distance(cells, target=(6.0, 6.0), cell=0.5) -> float:
-    """SPEC's d: distance in map units from the robots' midpoint to the target."""
+    """docs/task.md's d: distance in map units from the robots' midpoint to the target."""
     (x1, y1), (x2, y2) = [(cell * cx, cell * cy) for cx, cy in cells]
     return math.sqrt(((x1 + x2) / 2 - target[0]) ** 2 + ((y1 + y2) / 2 - target[1]) ** 2)
 
@@ -84,7 +84,7 @@ def hand_reward(
     penalty_bounds=False,
     cell=0.5,
 ) -> float:
-    """SPEC.md's reward, in map units and Python floats."""
+    """docs/task.md's reward, in map units and Python floats."""
     if midpoint_distance(next_cells, target, cell) <= 0.5:
         return 1000.0
     points = [(cell * cx, cell * cy) for cx, cy in next_cells]
@@ -636,7 +636,7 @@ def test_property__reward_is_the_sum_of_its_terms(params, start, actions):
     np.testing.assert_allclose(reward[~terminated], shaped[~terminated], rtol=RTOL, atol=ATOL)
     if params.bounds == "clamp":
         np.testing.assert_array_equal(terms["out_of_map"], 0.0)
-    # And against the SPEC formula, computed by hand.
+    # And against docs/task.md's formula, computed by hand.
     for t in range(n):
         expected = hand_reward(
             before[t].tolist(),
@@ -890,7 +890,7 @@ def test_valid_start__is_no_obstacle_no_separation_penalty_and_no_success():
         -1,
     ).reshape(-1, 2, 2)
     got = np.asarray(jax.jit(jax.vmap(env.valid_start, (0, None)))(grid, NON_SQUARE))
-    # By hand, SPEC's radii in cells: obstacle (2, 12) within 1, separation above 4,
+    # By hand, the default radii in cells: obstacle (2, 12) within 1, separation above 4,
     # midpoint within 1 of the target (8, 2).
     obstacle = ((grid - np.array([2, 12])) ** 2).sum(-1).min(-1) <= 1
     separated = ((grid[:, 0] - grid[:, 1]) ** 2).sum(-1) > 16
@@ -902,7 +902,7 @@ def test_valid_start__is_no_obstacle_no_separation_penalty_and_no_success():
 def test_steps_to_reach__lower_bound_per_action_set():
     assert env.steps_to_reach(env.make_task("easy")) == 7
     assert env.steps_to_reach(env.make_task("easy", action_set="reduced")) == 14
-    assert env.steps_to_reach(env.make_task("hard")) <= 11  # SPEC: the optimum takes 11
+    assert env.steps_to_reach(env.make_task("hard")) <= 11  # docs/task.md: the optimum takes 11
     assert env.target_reachable(DEFAULT) and env.target_reachable(NON_SQUARE)
 
 

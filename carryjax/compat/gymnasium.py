@@ -55,7 +55,7 @@ def _step(
 class CarryJaxEnv(gymnasium.Env):
     """The two-robot carry task with Gymnasium's interface.
 
-    Observations are `[2 (3 + K)]` float32 (SPEC.md order; 10 on the paper's map),
+    Observations are `[2 (3 + K)]` float32 (docs/task.md order; 10 on the paper's map),
     actions ints in ``[0, n_actions)``, rewards floats; ``info`` holds the
     ``executed_action`` (differs from the chosen one under slip noise) and, when the
     carry can fail, ``failure`` (the termination was a drop).

@@ -15,7 +15,7 @@ gymnax's hooks directly.
 ``LegacyCarryEnv`` returns the pre-1.0 five values ``(obs, state, reward, done, info)``
 with ``done = terminated | truncated``, which gymnax-based libraries written before
 gymnax 1.0 expect (rejax 0.1.3 among them). Such a library sees a truncation as a
-terminal state, unlike carryjax's trainer, which bootstraps through it (SPEC.md).
+terminal state, unlike carryjax's trainer, which bootstraps through it (docs/task.md).
 """
 
 from __future__ import annotations

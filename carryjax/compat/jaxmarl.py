@@ -14,7 +14,7 @@ agent sees the whole `[10]` observation and gets the team reward. ``step`` is Ja
 it splits the key, steps, and resets where ``dones["__all__"]``.
 
 JaxMARL's ``dones`` joins termination and truncation. carryjax's trainer bootstraps
-through a truncation (SPEC.md), so both parts stay in ``infos`` (``"terminated"``,
+through a truncation (docs/task.md), so both parts stay in ``infos`` (``"terminated"``,
 ``"truncated"``, ``"discount"``, each `[]`). ``CTRolloutManager``'s default global reward
 sums the agents' rewards, twice the team reward here; set
 ``manager.global_reward = lambda r: r["robot_1"]`` for the team reward itself.
