@@ -306,6 +306,48 @@ def test_add__wrong_trailing_shape_or_dtype_raises(field, shape, dtype):
         replay.add(replay.init(), batch)
 
 
+def test_add__a_transition_of_the_wrong_cell_shape_raises_naming_the_field_and_shape():
+    replay = buffer.make_buffer(capacity=10, batch_size=2)
+    batch = make_batch([1, 2])._replace(cells=jnp.zeros((2, 3, 2), jnp.int8))
+    with pytest.raises(AssertionError) as err:
+        replay.add(replay.init(), batch)
+    message = str(err.value)
+    assert "has shape (2, 3, 2) but expected (2, 2, 2)" in message
+    assert "[add: Transition.cells]" in message
+
+
+def test_add__rows_of_unequal_length_raise_naming_the_leaf_and_the_batch_axis():
+    replay = buffer.make_buffer(capacity=10, batch_size=2)
+    batch = make_batch([1, 2])._replace(reward=jnp.zeros(3, jnp.float32))
+    with pytest.raises(AssertionError, match=r"'reward'.*\(3,\) != \(2,\)"):
+        replay.add(replay.init(), batch)
+
+
+def test_add_and_sample__a_buffer_of_another_capacity_raises_naming_it():
+    other = buffer.make_buffer(capacity=10, batch_size=2).init()
+    with pytest.raises(AssertionError, match=r"BufferState\.data") as err:
+        jax.eval_shape(SAMPLER.sample, other, jax.random.key(0), 0)
+    assert "(10,) != (100,). [BufferState.data: leading (100,)]" in str(err.value)
+    with pytest.raises(AssertionError, match=r"BufferState\.data"):
+        jax.eval_shape(SAMPLER.add, other, make_batch([1]))
+    few = SAMPLER.init()._replace(size=jnp.zeros(3, jnp.int32))  # counters with a run axis
+    with pytest.raises(AssertionError, match=r"BufferState\.size"):
+        jax.eval_shape(SAMPLER.sample, few, jax.random.key(0), 0)
+
+
+def test_sample__batch_is_batch_size_rows_of_the_storage_layout():
+    replay = buffer.make_buffer(capacity=16, batch_size=5, prioritised=True)
+    shapes = jax.eval_shape(replay.sample, replay.init(), jax.random.key(0), 1)
+    assert [x.shape for x in shapes] == [(5, 2, 2), (5,), (5,), (5, 2, 2), (5,)]
+    batch, idx, prob = jax.eval_shape(
+        lambda s, k: buffer.sample_prioritised(s, k, 5), replay.init(), jax.random.key(0)
+    )
+    assert jax.tree.map(lambda x: (x.shape, x.dtype), batch) == jax.tree.map(
+        lambda x: (x.shape, x.dtype), shapes
+    )
+    assert idx.shape == prob.shape == (5,)
+
+
 def test_to_transition__casts_to_compact_dtypes_and_keeps_batch_dims():
     cells = jnp.array([[[-14, 28], [0, 5]]] * 6, jnp.int32).reshape(2, 3, 2, 2)
     t = buffer.to_transition(cells, jnp.full((2, 3), 24), jnp.ones((2, 3)), cells, jnp.ones((2, 3)))

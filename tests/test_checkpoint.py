@@ -60,11 +60,25 @@ def test_fingerprint_of__depends_on_configs_and_seeds_in_order():
     assert base != checkpoint.fingerprint_of([SMALL, SMALL], [0, 1])
 
 
-def test_fingerprint_of__a_paper_arm_keeps_the_hash_its_stored_runs_carry():
-    # The clamp arm of sweeps/paper.toml on seeds 0-9, as written into its run.json by
-    # the code before the task family, the learners and the replay options added fields:
-    # at their defaults those fields leave the hash, so finished runs still resume.
+def test_fingerprint_of__a_paper_arm_hashes_every_field_of_its_config():
+    # The clamp arm of sweeps/paper.toml on seeds 0-9: the hash of its whole config
+    # (dataclasses.asdict), fields at their defaults included. A change here orphans every
+    # stored checkpoint and run.json; before the identity shim went it was 659e0df9...
     cfg = config.TrainConfig(schedule="easy")
     assert checkpoint.fingerprint_of([cfg] * 10, range(10)) == (
-        "659e0df96bba4566ee93f10a0265f1fefac1b14d6e7819ae3deadc6765128d1a"
+        "e91f10c45190c0c501d2be62d28eb03a0dbc2921f63024c7281286f6ef19e2d9"
     )
+    explicit = config.apply_overrides(cfg, ["dqn.per_alpha=0.6"])  # the default, spelt out
+    assert checkpoint.fingerprint_of([explicit], [0]) == checkpoint.fingerprint_of([cfg], [0])
+    other = config.apply_overrides(cfg, ["dqn.per_alpha=0.7"])  # inert under random sampling
+    assert checkpoint.fingerprint_of([other], [0]) != checkpoint.fingerprint_of([cfg], [0])
+
+
+def test_read_checkpoint__another_fingerprint_raises_naming_the_file(state, tmp_path):
+    path = tmp_path / "old.npz"
+    checkpoint.save_checkpoint(path, state, {}, "written-by-an-older-carryjax")
+    with pytest.raises(io.CorruptFileError) as err:
+        checkpoint.read_checkpoint(path, checkpoint.fingerprint_of([SMALL], [0]))
+    message = str(err.value)
+    assert message.startswith(f"{path}: ") and "older carryjax" in message
+    assert "\n" not in message

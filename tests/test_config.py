@@ -3,6 +3,7 @@ line that names the full dotted key the user wrote (``dqn.lrr``, not ``lrr``).""
 
 from __future__ import annotations
 
+import dataclasses
 import re
 
 import numpy as np
@@ -225,57 +226,14 @@ def test_stages__take_start_and_max_steps_from_env_tasks():
         assert (stage.start, stage.max_steps) == tuple(env.TASKS[name])[:2]
 
 
-def test_train_config__identity_is_unchanged():
-    # Arm directory names hash this dict: a change renames every stored run.
-    assert config.identity(config.TrainConfig()) == {
-        "env": {
-            "width": 7.0,
-            "height": 7.0,
-            "cell": 0.5,
-            "target": (6.0, 6.0),
-            "obstacles": ((4.0, 5.0), (3.0, 3.0)),
-            "reach_radius": 0.5,
-            "max_separation": 2.0,
-            "obstacle_radius": 0.5,
-            "success_reward": 1000.0,
-            "shaping_scale": 100.0,
-            "separation_scale": 2.0,
-            "obstacle_penalty": 1.0,
-            "out_of_map_penalty": 50.0,
-            "slip": 0.0,
-            "discount": 0.98,
-            "bounds": "clamp",
-            "action_set": "joint",
-            "scale_obs": True,
-        },
-        "dqn": {
-            "hidden": (16, 32),
-            "lr": 0.001,
-            "batch_size": 50,
-            "capacity": 100000,
-            "learning_starts": 1000,
-            "eps_start": 1.0,
-            "eps_end": 0.1,
-            "eps_fraction": 0.1,
-            "sampling": "random",
-        },
-        "easy": {
-            "start": ((2.0, 5.0), (3.0, 6.0)),
-            "episodes": 500,
-            "max_steps": 2000,
-            "target_period": 100,
-        },
-        "hard": {
-            "start": ((2.0, 4.0), (2.0, 5.0)),
-            "episodes": 3000,
-            "max_steps": 10000,
-            "target_period": 1000,
-        },
-        "schedule": "hard",
-        "n_envs": 1,
-        "chunk_steps": 5000,
-        "eval_horizon": 200,
-    }
+def test_train_config__every_field_is_in_asdict_which_names_a_run():
+    # Arm directories and fingerprints hash dataclasses.asdict(config): every field,
+    # those at their defaults too (no shim leaves any out any more).
+    assert not hasattr(config, "identity") and not hasattr(config, "ADDED_FIELDS")
+    named = dataclasses.asdict(config.TrainConfig())
+    assert set(named) == {f.name for f in dataclasses.fields(config.TrainConfig)}
+    assert named["dqn"]["per_alpha"] == 0.6 and named["auto"]["bands"] == ()
+    assert named["env"]["fail"] is False and named["hard"]["env_steps"] == 0
 
 
 def test_validate__checks_an_equal_config_once():
@@ -312,7 +270,7 @@ def test_stage_task__fixes_start_step_limit_and_env():
     assert params.fail and params.obstacles.shape == (6, 2)
     assert int(params.max_steps) == env.TASKS["wall"].max_steps
     np.testing.assert_array_equal(params.start, [[4, 2], [5, 2]])
-    assert config.identity(cfg)["hard"]["task"] == "wall"  # a task arm has a name of its own
+    assert dataclasses.asdict(cfg)["hard"]["task"] == "wall"  # a task arm has a name of its own
 
 
 @pytest.mark.parametrize(
@@ -326,14 +284,6 @@ def test_stage_task__bad_task_raises_one_line(overrides, phrase):
     with pytest.raises(config.ConfigError, match=phrase) as err:
         config.apply_overrides(config.TrainConfig(), overrides)
     assert "\n" not in str(err.value)
-
-
-def test_identity__new_sampling_fields_at_defaults_leave_a_runs_name_unchanged():
-    cfg = config.apply_overrides(config.TrainConfig(), ["dqn.sampling=revised"])
-    assert "success_k" not in config.identity(cfg)["dqn"]
-    assert "per_alpha" not in config.identity(cfg)["dqn"]
-    dosed = config.apply_overrides(cfg, ["dqn.success_k=3"])
-    assert config.identity(dosed)["dqn"]["success_k"] == 3
 
 
 # --------------------------------- the automatic curriculum and env-step budgets
@@ -359,20 +309,6 @@ def test_apply_overrides__bad_auto_or_step_budget_raises_one_line_naming_it(over
     message = str(err.value)
     assert "\n" not in message and names_key(message, key), message
     assert phrase in message, message
-
-
-def test_identity__auto_and_step_budgets_at_defaults_leave_every_name_unchanged():
-    plain = config.identity(config.TrainConfig())
-    assert "auto" not in plain and "env_steps" not in plain["hard"]
-    for overrides in (["schedule=curriculum"], ["schedule=easy", "dqn.eps_carry=True"]):
-        named = config.identity(config.apply_overrides(config.TrainConfig(), overrides))
-        assert "auto" not in named and "env_steps" not in named["easy"]
-    budget = config.apply_overrides(config.TrainConfig(), ["hard.env_steps=300000"])
-    assert config.identity(budget)["hard"]["env_steps"] == 300_000
-    auto = config.apply_overrides(config.TrainConfig(schedule="auto"), ["auto.stages=3"])
-    assert config.identity(auto)["auto"] == {"stages": 3}
-    # schedule="auto" at auto's defaults differs from "hard" by its schedule alone
-    assert config.identity(config.TrainConfig(schedule="auto"))["schedule"] == "auto"
 
 
 def test_apply_overrides__auto_keys_and_step_budgets_from_the_command_line_and_toml():

@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 from carryjax.learn import config, evaluate, records, runspec, train
-from carryjax.run import fit, io
+from carryjax.run import fit, io, progress
 
 M = 60  # length of every fit's per-episode metric arrays
 SMALL = [
@@ -487,6 +487,36 @@ def test_progress_total__counts_steps_only_when_every_stage_has_a_step_budget():
     assert fit.progress_total([steps, no_band_budget]) == (
         "ep", steps.total_episodes + no_band_budget.total_episodes
     )  # fmt: skip
+
+
+def test_progress_bar__draws_on_stderr_and_a_disabled_one_draws_nothing_but_keeps_its_unit(
+    capsys,
+):
+    shown = progress.bar(10, "episodes", "ep")
+    shown.update(4)
+    shown.close()
+    drawn = capsys.readouterr()
+    assert "episodes" in drawn.err and "4/10" in drawn.err and drawn.out == ""
+    assert shown.unit == "ep" and shown.smoothing == progress.SMOOTHING
+    hidden = progress.bar(10, "env steps", "step", enabled=False, smoothing=0.05)
+    hidden.update(3)
+    hidden.close()
+    assert hidden.unit == "step" and capsys.readouterr() == ("", "")
+
+
+@pytest.mark.parametrize(
+    ("given", "label", "enabled"),
+    [(True, "episodes", True), ("group 1/3", "group 1/3", True), (False, "episodes", False)],
+)
+def test_fit_progress__its_bar_is_progress_bar_labelled_by_the_caller_or_its_unit(
+    monkeypatch, given, label, enabled
+):
+    made = []
+    monkeypatch.setattr(fit, "progress_bar", lambda *args, **kw: made.append((args, kw)) or "bar")
+    assert fit._progress(given, [EASY, EASY]) == "bar"
+    assert made == [((2 * EASY.total_episodes, label, "ep"), {"enabled": enabled})]
+    caller = _Bar("step")
+    assert fit._progress(caller, [EASY]).bar is caller and len(made) == 1  # the caller's own
 
 
 class _Bar:

@@ -139,6 +139,54 @@ def test_load_results__missing_files_raise_one_line_naming_them(smoke_runs, tmp_
     assert f"{key}/params.npz" in str(err.value) and len(str(err.value).splitlines()) == 1
 
 
+def _run_json(change=lambda c: None) -> dict:
+    meta = json.loads(json.dumps(results.run_metadata(CFG, (0,), {}, ["cpu:0"])))
+    change(meta["config"])
+    return meta
+
+
+def test_check_run_config__this_carryjaxs_config_passes():
+    results.check_run_config("run.json", _run_json())
+
+
+@pytest.mark.parametrize(
+    ("change", "says"),
+    [
+        (lambda c: c["env"].pop("fail"), "an older carryjax (config lacks env.fail)"),
+        (lambda c: c.pop("auto"), "an older carryjax (config lacks auto)"),
+        (lambda c: c.update(auto=3), "an older carryjax (config lacks auto)"),
+        (
+            lambda c: [c["dqn"].pop(k) for k in ("learner", "success_k", "per_alpha", "per_beta")],
+            "an older carryjax (config lacks dqn.learner, dqn.success_k, dqn.per_alpha and 1 more)",
+        ),
+        (lambda c: c["hard"].update(lr=1.0), "another carryjax (config has hard.lr, unknown here)"),
+        (lambda c: c.clear(), "an older carryjax (config lacks env, dqn, easy and 6 more)"),
+    ],
+)
+def test_check_run_config__another_carryjaxs_config_raises_one_line_saying_what_to_do(change, says):
+    with pytest.raises(results.OldRunError) as err:
+        results.check_run_config("runs/x/arm/run.json", _run_json(change))
+    assert str(err.value) == (
+        f"runs/x/arm/run.json: written by {says}; rerun the sweep into a new directory"
+    )
+    assert isinstance(err.value, results.MissingResults)  # `figures` and `report` exit 2
+    with pytest.raises(results.OldRunError, match="no config"):
+        results.check_run_config("run.json", {"seeds": [0]})
+
+
+def test_load_results__an_arm_of_an_older_carryjax_raises_naming_its_run_json(tmp_path):
+    key = "easy-clamp-random-joint-cb5eb2"
+    summary = {"name": "old", "seeds": [0], "ablations": [], "arms": {key: []}, "groups": []}
+    io.atomic_write_json(tmp_path / "sweep.json", summary)
+    io.atomic_write_json(tmp_path / key / "run.json", _run_json(lambda c: c["dqn"].pop("learner")))
+    with pytest.raises(results.OldRunError) as err:
+        results.load_results(tmp_path)
+    assert str(err.value) == (
+        f"{tmp_path / key / 'run.json'}: written by an older carryjax (config lacks "
+        "dqn.learner); rerun the sweep into a new directory"
+    )
+
+
 def test_arm_order__paper_order_then_the_rest():
     summary = {
         "ablations": [

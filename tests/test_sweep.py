@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 from carryjax.learn import config, records, runspec
-from carryjax.run import fit, io, sweep
+from carryjax.run import fit, io, results, sweep
 
 SWEEPS = Path(__file__).resolve().parents[1] / "sweeps"
 CHUNK_EVENT = "/jax/core/compile/backend_compile_duration"
@@ -159,6 +159,108 @@ def test_groups__paper_grid_is_three_programs():
     assert all(len(s) == 1 for s in statics)
     assert len(set().union(*statics)) == 3
     assert sum(len(g) for g in groups) == len(parsed.arms)
+
+
+# Every field of an arm's config names its directory (dataclasses.asdict): a change to
+# TrainConfig's fields or defaults renames every stored run. Before the identity shim
+# went (fields added since the first grid left out at their defaults) these ended in
+# 5e1833, cb5eb2, 2f3b44, 3a3909, 12c9ae, 3fd7ca and d96f56.
+PAPER_ARMS = {
+    ("bounds", "penalty"): "easy-penalty-random-joint-ee65fc",
+    ("bounds", "clamp"): "easy-clamp-random-joint-3e2b96",
+    ("sampling", "random"): "hard-clamp-random-joint-a473a6",
+    ("sampling", "revised"): "hard-clamp-revised-joint-71196a",
+    ("curriculum", "curriculum"): "curriculum-clamp-random-joint-926df2",
+    ("curriculum", "normal"): "hard-clamp-random-joint-a473a6",
+    ("actions", "joint"): "curriculum-clamp-random-joint-926df2",
+    ("actions", "reduced"): "curriculum-clamp-random-reduced-73cc33",
+    ("combined", "combined"): "curriculum-clamp-revised-joint-595c86",
+}
+
+
+def test_parse_sweep__paper_arms_are_named_by_every_field_of_their_config():
+    assert labelled(sweep.load_sweep(SWEEPS / "paper.toml")) == PAPER_ARMS
+    plain = sweep.parse_sweep(PAIR).arms
+    # a field at its default, spelt out, names the same arm; any other value another
+    spelt = sweep.parse_sweep(PAIR.replace("[[ablation]]", '"dqn.per_eps" = 1e-6\n[[ablation]]'))
+    assert list(spelt.arms) == list(plain)
+    inert = sweep.parse_sweep(PAIR.replace("[[ablation]]", '"dqn.per_eps" = 1e-5\n[[ablation]]'))
+    assert not set(inert.arms) & set(plain)
+
+
+def test_run_sweep__one_bar_for_the_sweep_from_progress_bar_smoothed_for_many_groups(
+    tmp_path, monkeypatch
+):
+    made = []
+
+    def stop(*args, **kwargs):
+        made.append((args, kwargs))
+        raise KeyboardInterrupt  # before any group runs
+
+    monkeypatch.setattr(sweep, "progress_bar", stop)
+    with pytest.raises(KeyboardInterrupt):
+        sweep.run_sweep(sweep.parse_sweep(PAIR), tmp_path / "out", progress=False)
+    assert made == [((12, "pair", "ep"), {"enabled": False, "smoothing": 0.05})]
+
+
+# --------------------------------------------------------- old run directories
+
+
+def _old_run_dir(out: Path, arm: sweep.Arm, name: str, change) -> Path:
+    """An arm directory as an older carryjax left it: ``arm``'s run.json under ``name``,
+    its config changed by ``change``, and stand-ins for its arrays."""
+    meta = {"arm": name, "fingerprint": "old", **results.run_metadata(
+        arm.config, (0,), arm.overrides, ["cpu:0"])}  # fmt: skip
+    change(meta["config"])
+    io.atomic_write_json(out / name / "run.json", meta)
+    for array in ("results.npz", "params.npz"):
+        io.atomic_savez(out / name / array, {"seeds": np.arange(1)})
+    return out / name / "run.json"
+
+
+def _files(directory: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(directory)): p.read_bytes() for p in directory.rglob("*")
+            if p.is_file()}  # fmt: skip
+
+
+OLD_RUNS = [
+    pytest.param(
+        lambda c: c["dqn"].pop("per_alpha"),
+        "an older carryjax (config lacks dqn.per_alpha)",
+        id="lacks-a-field",
+    ),
+    pytest.param(lambda c: c.pop("auto"), "an older carryjax (config lacks auto)", id="no-section"),
+    pytest.param(
+        lambda c: c["dqn"].update(double=True),
+        "another carryjax (config has dqn.double, unknown here)",
+        id="unknown-field",
+    ),
+    pytest.param(lambda c: None, "an older carryjax (arm easy-clamp-random-joint-", id="old-name"),
+]
+
+
+@pytest.mark.parametrize(("change", "phrase"), OLD_RUNS)
+def test_main__an_old_run_directory_exits_2_naming_its_run_json_and_writes_nothing(
+    tmp_path, monkeypatch, capsys, change, phrase
+):
+    def no_fit(*args, **kwargs):
+        raise AssertionError("an old run directory must stop the sweep before any fit")
+
+    monkeypatch.setattr(sweep, "_run_group", no_fit)
+    monkeypatch.setattr(sweep, "_run_in_workers", no_fit)
+    (tmp_path / "pair.toml").write_text(PAIR)
+    out = tmp_path / "runs"
+    arm = next(iter(sweep.parse_sweep(PAIR).arms.values()))
+    old_name = arm.key.rsplit("-", 1)[0] + "-5e1833"  # its name before the shim went
+    run_json = _old_run_dir(out, arm, old_name, change)
+    before = _files(out)
+    code = sweep.main([str(tmp_path / "pair.toml"), "--out", str(out), "--no-progress",
+                       "--workers", "0", "--bench", str(tmp_path / "no-bench.json")])  # fmt: skip
+    error = capsys.readouterr().err.splitlines()[-1]
+    assert code == 2
+    assert error.startswith(f"error: {run_json}: written by {phrase}"), error
+    assert error.endswith("; rerun the sweep into a new directory"), error
+    assert _files(out) == before  # nothing removed, nothing written (no sweep.json)
 
 
 # ------------------------------------------------------------------- grouping

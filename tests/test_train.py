@@ -5,6 +5,8 @@ functions of ``make_train`` and ``make_spec``. Lockstep fits are in test_fit.py.
 
 from __future__ import annotations
 
+import re
+
 import chex
 import jax
 import jax.extend.core
@@ -179,6 +181,81 @@ def test_init__state_shapes():
     chex.assert_shape(state.episodes_in_flight.ret, (n_envs,))
     assert state.buffer.data.cells.shape == (STEPPED.dqn.capacity, 2, 2)
     assert state.stage.shape == () and state.stage.dtype == jnp.int32
+
+
+# ------------------------------------------- shapes and dtypes, checked at trace time
+
+THREE_ENVS = config.apply_overrides(EASY, ["n_envs=3"])
+THREE_STAGES = small("auto", "auto.stages=2", "auto.episodes=5")  # band, band, hard
+
+
+def _shapes(cfg: config.TrainConfig, max_episodes: int | None = None):
+    """The trainer, and the shapes of a first state and the spec of ``cfg`` (no compile)."""
+    trainer = train.make_train(cfg, max_episodes=max_episodes)
+    spec = runspec.make_spec(cfg)
+    return trainer, jax.eval_shape(trainer.init, jax.random.PRNGKey(0), spec), spec
+
+
+WRONG_STATES = [
+    pytest.param(
+        lambda: _shapes(THREE_ENVS, 40)[1],
+        "TrainState.constraints_in_flight",
+        "(3, 4)",
+        id="n_envs",
+    ),
+    pytest.param(lambda: _shapes(EASY, 60)[1], "TrainState.metrics", "(60, 8)", id="episodes"),
+    pytest.param(
+        lambda: _shapes(EASY)[1].replace(key=jax.ShapeDtypeStruct((), jax.random.key(0).dtype)),
+        "TrainState.key",
+        "()",
+        id="typed-key",
+    ),
+    pytest.param(
+        lambda: _shapes(EASY)[1].replace(active=jax.ShapeDtypeStruct((), jnp.int32)),
+        "TrainState.active",
+        "int32",
+        id="active-dtype",
+    ),
+    pytest.param(
+        lambda: _shapes(EASY)[1].replace(stage_steps=jax.ShapeDtypeStruct((3,), jnp.int32)),
+        "TrainState.stage_steps",
+        "(3,)",
+        id="stage-count",
+    ),
+]
+
+
+@pytest.mark.parametrize(("wrong_state", "field", "shape"), WRONG_STATES)
+def test_step__a_state_of_another_shape_raises_naming_the_field_and_its_shape(
+    wrong_state, field, shape
+):
+    trainer, _, spec = _shapes(EASY, 40)
+    with pytest.raises(AssertionError, match=re.escape(field)) as err:
+        jax.eval_shape(trainer.step, wrong_state(), spec)
+    assert shape in str(err.value)
+
+
+def test_step__a_spec_of_another_stage_count_or_dtype_raises_naming_it():
+    trainer, state, spec = _shapes(EASY)
+    three = runspec.make_spec(THREE_STAGES)  # (3,) per-stage numbers for a 2-stage state
+    with pytest.raises(AssertionError, match=re.escape("TrainState.stage_steps")):
+        jax.eval_shape(trainer.step, state, three)
+    as_float = spec.replace(episodes=spec.episodes.astype(jnp.float32))
+    with pytest.raises(AssertionError, match=re.escape("RunSpec.episodes")):
+        jax.eval_shape(trainer.step, state, as_float)
+
+
+def test_run_chunk__states_of_another_run_count_than_the_specs_raise_naming_the_run_axis():
+    trainer, _, spec = _shapes(EASY)
+    keys = jnp.stack([jax.random.PRNGKey(0)] * 2)
+    states = jax.eval_shape(jax.vmap(trainer.init), keys, runspec.stack([spec] * 2))
+    with pytest.raises(AssertionError, match=re.escape("RunSpec (runs,)")) as err:
+        jax.eval_shape(trainer.run_chunk, states, runspec.stack([spec] * 3), jnp.int32(5))
+    assert "(3,) != (2,)" in str(err.value)
+    with pytest.raises(AssertionError, match="n_steps"):
+        jax.eval_shape(trainer.run_chunk, states, runspec.stack([spec] * 2), jnp.zeros(2, int))
+    fits = jax.eval_shape(trainer.run_chunk, states, runspec.stack([spec] * 2), jnp.int32(5))
+    assert jax.tree.structure(fits) == jax.tree.structure(states)
 
 
 # ------------------------------------------------------ factorised learners (IQL, VDN)

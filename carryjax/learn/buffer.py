@@ -77,6 +77,31 @@ def _is_layout_leaf(x: object) -> bool:
     return isinstance(x, tuple) and len(x) == 2 and isinstance(x[0], tuple)
 
 
+def _check_rows(rows: Transition, n: int, what: str) -> None:
+    """Checks at trace time (nothing computed) that every field of ``rows`` is ``n`` rows of
+    its ``_LAYOUT`` shape and dtype, as flashbax checks what is added: one leading axis
+    ``(n,)`` on every leaf (``chex.assert_tree_shape_prefix``), then each field's trailing
+    shape and dtype.
+
+    Raises:
+      AssertionError: (chex) naming ``what``, the field and its shape or dtype.
+    """
+    chex.assert_tree_shape_prefix(rows, (n,), custom_message=f"{what}: leading ({n},)")
+    for name, (shape, dtype) in zip(Transition._fields, _LAYOUT, strict=True):
+        leaf = getattr(rows, name)
+        chex.assert_shape(leaf, (n, *shape), custom_message=f"{what}.{name}")
+        chex.assert_type(leaf, dtype, custom_message=f"{what}.{name}")
+
+
+def _check_state(state: BufferState, capacity: int, success_capacity: int) -> None:
+    """Checks at trace time that ``state`` (no run axis) is a buffer of these capacities."""
+    _check_rows(state.data, capacity, "BufferState.data")
+    _check_rows(state.success, success_capacity, "BufferState.success")
+    for name in ("size", "pos", "success_size", "success_pos"):
+        chex.assert_shape(getattr(state, name), (), custom_message=f"BufferState.{name}")
+        chex.assert_type(getattr(state, name), jnp.int32, custom_message=f"BufferState.{name}")
+
+
 def _zeros(n: int) -> Transition:
     """``n`` all-zero transitions: leaves with leading axis ``[n]``."""
     return jax.tree.map(
@@ -225,18 +250,10 @@ def make_buffer(
           AssertionError: (chex) a leaf's shape or dtype does not match ``Transition``.
           ValueError: ``B > capacity``.
         """
-        chex.assert_rank(batch.terminated, 1)
+        chex.assert_rank(batch.terminated, 1, custom_message="add: Transition.terminated (B,)")
         n_rows = batch.terminated.shape[0]
-        chex.assert_tree_shape_prefix(batch, (n_rows,))
-        jax.tree.map(
-            lambda leaf, layout: (
-                chex.assert_shape(leaf, (n_rows, *layout[0])),
-                chex.assert_type(leaf, layout[1]),
-            ),
-            batch,
-            _LAYOUT,
-            is_leaf=_is_layout_leaf,
-        )
+        _check_rows(batch, n_rows, "add: Transition")  # at trace time, as flashbax does
+        _check_state(state, capacity, success_capacity)
         if n_rows > capacity:
             # Rows would collide in one scatter and which one wins is unspecified.
             raise ValueError(f"add: batch of {n_rows} transitions exceeds capacity={capacity}")
@@ -253,7 +270,7 @@ def make_buffer(
         # successes than slots only the last success_capacity are written, so no two
         # writes share a slot. Every other row goes out of bounds and is dropped.
         term = batch.terminated if success is None else success
-        chex.assert_shape(term, (n_rows,))
+        chex.assert_shape(term, (n_rows,), custom_message="add: success")
         n_success = jnp.sum(term, dtype=jnp.int32)
         rank = jnp.cumsum(term, dtype=jnp.int32) - 1
         keep = term & (rank >= n_success - success_capacity)
@@ -293,7 +310,8 @@ def make_buffer(
           A ``Transition`` with leaves `[batch_size, ...]`. An empty buffer (``size ==
           0``) yields all-zero rows; gate training with ``can_sample``.
         """
-        chex.assert_shape(revised, ())
+        chex.assert_shape(revised, (), custom_message="sample: revised")
+        _check_state(state, capacity, success_capacity)
         k = jnp.asarray(revised).astype(jnp.int32)
         # One draw for every index, two words each (see ``carryjax.env.rng``). An
         # empty range gives index 0; empty buffers are zeroed below. Success row j
@@ -315,7 +333,9 @@ def make_buffer(
             rows = jnp.where(mask, success_store[success_idx], rows)
             return jnp.where(has_data, rows, jnp.zeros_like(rows))
 
-        return jax.tree.map(gather, state.data, state.success)
+        batch = jax.tree.map(gather, state.data, state.success)
+        _check_rows(batch, batch_size, "sample: Transition")
+        return batch
 
     def can_sample(state: BufferState) -> jax.Array:
         """`[]` bool: at least ``min_size`` transitions are stored."""
@@ -334,11 +354,14 @@ def sample_prioritised(
       ``(batch, idx, prob)``: leaves `[batch_size, ...]` (all zero from an empty
       buffer), `[batch_size]` int32 slots and float32 draw probabilities.
     """
+    chex.assert_shape(state.size, (), custom_message="BufferState.size")
     idx, prob = per.sample(state.priority, key, state.size, batch_size)
     has_data = state.size > 0
     batch = jax.tree.map(
         lambda store: jnp.where(has_data, store[idx], jnp.zeros_like(store[idx])), state.data
     )
+    _check_rows(batch, batch_size, "sample_prioritised: Transition")  # at trace time
+    chex.assert_shape([idx, prob], (batch_size,), custom_message="sample_prioritised: idx, prob")
     return batch, idx, prob
 
 

@@ -177,41 +177,6 @@ def stage_env_config(env_cfg: EnvConfig, stage: StageConfig) -> EnvConfig:
     return env.TASKS[stage.task].config(env_cfg) if stage.task else env_cfg
 
 
-# Fields added after the paper grid was first stored, with their defaults: ``identity``
-# leaves them out at these values, so a run's identity (its directory name) is unchanged.
-ADDED_FIELDS = {
-    "env": {"fail": False, "failure_penalty": 100.0, "object_radius": 0.0},
-    "dqn": {
-        "learner": "central",
-        "success_k": -1,
-        "per_alpha": 0.6,
-        "per_beta": 0.4,
-        "per_eps": 1e-6,
-        "eps_carry": False,
-    },
-    "easy": {"task": "", "env_steps": 0},
-    "hard": {"task": "", "env_steps": 0},
-    "auto": {"stages": 2, "episodes": 100, "env_steps": 0, "bands": ()},
-}
-# Sections added whole since: left out of ``identity`` when every field holds its default.
-ADDED_SECTIONS = ("auto",)
-
-
-def identity(cfg: TrainConfig) -> dict[str, Any]:
-    """``dataclasses.asdict(cfg)`` without the ``ADDED_FIELDS`` that hold their defaults
-    (and an ``ADDED_SECTIONS`` section left empty): what names a run (``sweep``'s arm
-    directories hash it)."""
-    out = dataclasses.asdict(cfg)
-    for section, defaults in ADDED_FIELDS.items():
-        for name, default in defaults.items():
-            if out[section][name] == default:
-                del out[section][name]
-    for section in ADDED_SECTIONS:
-        if not out[section]:
-            del out[section]
-    return out
-
-
 # ------------------------------------------------------------------------ overrides
 
 

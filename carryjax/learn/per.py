@@ -175,6 +175,9 @@ def update(
     state: PERState, idx: jax.Array, td: jax.Array, spec: PERSpec, do: jax.Array
 ) -> PERState:
     """Priorities ``|td| + eps`` at the learned-from slots ``idx`` (`[B]`), where ``do``."""
+    chex.assert_rank(idx, 1, custom_message="per.update: idx (B,)")  # at trace time
+    chex.assert_equal_shape([idx, td], custom_message="per.update: idx and td")
+    chex.assert_shape(do, (), custom_message="per.update: do")
     priority = jnp.abs(td) + spec.eps
     # the old leaves where not ``do``: a select on B values, not on the whole tree
     old = state.tree[idx + state.tree.shape[0] // 2]

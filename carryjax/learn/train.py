@@ -46,12 +46,17 @@ from carryjax.learn.runspec import RunSpec, static_of
 
 @struct.dataclass
 class TrainState:
-    params: Any  # network parameters
-    target_params: Any
-    opt_state: Any
-    buffer: buffer.BufferState
-    env_state: env.EnvState  # leaves with leading (n_envs,)
-    episodes_in_flight: Episodes
+    """One run's whole state (``fit`` stacks runs on a leading axis). Shapes of one run:
+    the network maps obs_dim = 2 * (3 + n_obstacles) inputs through ``hidden`` to A
+    actions (or two heads of 5 moves); P is its weights' count, A the action set's size.
+    ``step`` checks the shapes (and ``run_chunk`` the run axis) at trace time."""
+
+    params: Any  # {"params": {"Dense_i": {"kernel": (in, out), "bias": (out,)}}} float32
+    target_params: Any  # the shapes and dtypes of params: the target network's weights
+    opt_state: Any  # (ScaleByAdamState(count () int32, mu (P,), nu (P,) float32), EmptyState())
+    buffer: buffer.BufferState  # data (capacity, ...) and success (success_capacity, ...) rings
+    env_state: env.EnvState  # cells (n_envs, 2, 2) int32 [env, robot, (x, y)], time (n_envs,)
+    episodes_in_flight: Episodes  # leaves (n_envs,) float32 / int32 running sums
     key: jax.Array  # (2,) uint32
     stage: jax.Array  # () int32 current stage; n_stages once finished
     stage_episodes: jax.Array  # () int32 episodes finished in this stage
@@ -190,8 +195,81 @@ def optimizer(spec: RunSpec) -> optax.GradientTransformation:
     return optax.flatten(optax.adam(spec.lr))
 
 
+def _check_spec(spec: RunSpec) -> int:
+    """Checks a run's ``RunSpec`` (no run axis) at trace time: shapes and dtypes only,
+    nothing computed. Returns the program's stage count.
+
+    Raises:
+      AssertionError: (chex) naming the field and its shape or dtype.
+    """
+    chex.assert_rank(spec.episodes, 1, custom_message="RunSpec.episodes")
+    n_stages = spec.episodes.shape[0]
+    per_stage = {
+        "start": ((n_stages, 2, 2), jnp.int32),
+        "max_steps": ((n_stages,), jnp.int32),
+        "episodes": ((n_stages,), jnp.int32),
+        "target_period": ((n_stages,), jnp.int32),
+        "v_start": ((n_stages,), jnp.float32),
+        "optimal_steps": ((n_stages,), jnp.int32),
+        "lr": ((), jnp.float32),
+        "revised": ((), jnp.bool_),
+        "eps_start": ((), jnp.float32),
+        "eps_end": ((), jnp.float32),
+        "eps_fraction": ((), jnp.float32),
+        "learning_starts": ((), jnp.int32),
+    }
+    for name, (shape, dtype) in per_stage.items():
+        x = getattr(spec, name)
+        chex.assert_shape(x, shape, custom_message=f"RunSpec.{name}")
+        chex.assert_type(x, dtype, custom_message=f"RunSpec.{name}")
+    chex.assert_rank(spec.v_star, 4, custom_message="RunSpec.v_star (nx, ny, nx, ny)")
+    return n_stages
+
+
+def _check_state(program: Program, state: TrainState, n_stages: int) -> None:
+    """Checks one run's ``TrainState`` (no run axis) against ``program`` at trace time:
+    shapes and dtypes only, nothing computed (the buffer's are ``buffer.add``'s and
+    ``sample``'s to check, which know its capacity).
+
+    Raises:
+      AssertionError: (chex) naming the field and its shape or dtype.
+    """
+    n_envs, n_episodes = program.n_envs, program.max_episodes
+    counter = ((), jnp.int32)
+    layout = {
+        "key": ((2,), jnp.uint32),
+        "stage": counter,
+        "stage_episodes": counter,
+        "stage_steps": ((n_stages,), jnp.int32),
+        "episodes": counter,
+        "updates": counter,
+        "total_updates": counter,
+        "env_steps": counter,
+        "lane_steps": counter,
+        "failed_episode": counter,
+        "active": ((), jnp.bool_),
+        "metrics": ((n_episodes, len(METRICS)), jnp.float32),
+        "constraints_in_flight": ((n_envs, len(CONSTRAINTS)), jnp.int32),
+        "constraints": ((n_episodes, len(CONSTRAINTS)), jnp.float32),
+    }
+    for name, (shape, dtype) in layout.items():
+        x = getattr(state, name)
+        chex.assert_shape(x, shape, custom_message=f"TrainState.{name}")
+        chex.assert_type(x, dtype, custom_message=f"TrainState.{name}")
+    for name in ("env_state", "episodes_in_flight"):  # a leading (n_envs,) on every leaf
+        chex.assert_tree_shape_prefix(
+            getattr(state, name), (n_envs,), custom_message=f"TrainState.{name} (n_envs,)"
+        )
+    chex.assert_shape(state.env_state.cells, (n_envs, 2, 2), custom_message="EnvState.cells")
+    chex.assert_type(state.env_state.cells, jnp.int32, custom_message="EnvState.cells")
+    chex.assert_trees_all_equal_shapes_and_dtypes(
+        state.params, state.target_params, custom_message="TrainState.target_params"
+    )
+
+
 def init(program: Program, key: chex.PRNGKey, spec: RunSpec) -> TrainState:
     """A run's first state: fresh weights from ``key``, every env at stage 0's start."""
+    _check_spec(spec)
     net_key, run_key = jax.random.split(key)
     start_key = None
     if spec.start_table is not None:  # a drawn start; a fixed one draws nothing
@@ -240,6 +318,7 @@ def step(
     is left out where no run of the vmap learns: a ``lax.cond`` on a predicate shared by
     the runs stays a branch under vmap (not both sides and a select).
     """
+    _check_state(program, state, _check_spec(spec))  # at trace time: nothing computed
     # One split per step for every subkey (carryjax.env.rng: the words of jax.random.split).
     n_envs = program.n_envs
     keys = rng.split(state.key, 2 + 2 * n_envs)
@@ -534,7 +613,14 @@ def run_chunk(
 
         return jax.lax.while_loop(cond, body, (jnp.int32(0), s))[1]
 
+    # At trace time (nothing computed): one run axis on every leaf of states and specs;
+    # ``step`` checks each run's shapes.
+    chex.assert_rank(states.active, 1, custom_message="TrainState.active of a stack of runs")
     n_runs = states.active.shape[0]
+    chex.assert_tree_shape_prefix(states, (n_runs,), custom_message="TrainState (runs,)")
+    chex.assert_tree_shape_prefix(specs, (n_runs,), custom_message="RunSpec (runs,)")
+    chex.assert_shape(n_steps, (), custom_message="n_steps")
+    chex.assert_type(n_steps, int, custom_message="n_steps")
     if tile is None or (tile >= n_runs and start == 0):
         return steps(states, specs)
     if count is None:

@@ -8,6 +8,7 @@ it, instead of being resumed from.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 from collections.abc import Sequence
 from pathlib import Path
@@ -53,7 +54,9 @@ def read_checkpoint(path: Path, fingerprint: str) -> dict[str, np.ndarray]:
     """
     arrays = io.load_npz(path)
     if str(arrays.get("fingerprint")) != fingerprint:
-        raise io.CorruptFileError(f"{path}: checkpoint belongs to another config or seed set")
+        raise io.CorruptFileError(
+            f"{path}: checkpoint belongs to another config or seed set (or an older carryjax)"
+        )
     return arrays
 
 
@@ -83,7 +86,7 @@ def load_checkpoint(path: Path, like: TrainState, fingerprint: str) -> tuple[Tra
 
 
 def fingerprint_of(configs: Sequence[config.TrainConfig], seeds: Sequence[int]) -> str:
-    """A hash of the runs' configs (``config.identity``: a field added since keeps old
-    hashes at its default) and seeds: a checkpoint or result is of these runs."""
-    text = repr([config.identity(c) for c in configs]) + repr(list(seeds))
+    """A hash of the runs' configs (every field, ``dataclasses.asdict``) and seeds: a
+    checkpoint or result is of these runs."""
+    text = repr([dataclasses.asdict(c) for c in configs]) + repr(list(seeds))
     return hashlib.sha256(text.encode()).hexdigest()

@@ -16,7 +16,6 @@ on the tile, the device count or the layout.
 from __future__ import annotations
 
 import dataclasses
-import sys
 import time
 from collections.abc import Callable, Sequence
 from functools import partial
@@ -29,7 +28,6 @@ import numpy as np
 from jax.experimental import multihost_utils
 from jax.sharding import NamedSharding
 from jax.sharding import PartitionSpec as P
-from tqdm.auto import tqdm
 
 from carryjax.learn import config, evaluate, records, runspec, train
 from carryjax.run import cache, tiles
@@ -40,6 +38,7 @@ from carryjax.run.checkpoint import (
     save_checkpoint,
     to_host,
 )
+from carryjax.run.progress import bar as progress_bar
 
 _RUN_AXIS = "run"  # the vmap over a device's runs in the all-starts rate (the mesh's is "runs")
 TILE = tiles.TILE  # most runs stepped together in one vmap; see ``fit``'s ``tile``
@@ -223,7 +222,7 @@ def fit(
       seeds: one integer seed per run (the run's key is ``PRNGKey(seed)``).
       checkpoint: file to write after every chunk and to resume from if it exists.
       devices: JAX devices to shard the runs over (default: all).
-      progress: show a tqdm bar (a string is used as its label), or a bar of the
+      progress: show a bar (``carryjax.run.progress``; a string is its label), or a bar of the
         caller's (anything with ``update(n)``), which ``fit`` advances and leaves open.
       max_episodes: length of the metric arrays (default: the largest budget).
       on_chunk: called with the chunk number after each chunk (and its checkpoint).
@@ -545,9 +544,7 @@ def _progress(progress: bool | str | Any, configs: Sequence[config.TrainConfig])
         return _Borrowed(progress)
     unit, total = progress_total(configs)
     label = progress if isinstance(progress, str) else {"step": "env steps", "ep": "episodes"}[unit]
-    bar = tqdm(total=total, desc=label, unit=unit, disable=progress is False, file=sys.stderr)
-    bar.unit = unit  # a disabled tqdm keeps no unit of its own
-    return bar
+    return progress_bar(total, label, unit, enabled=progress is not False)
 
 
 class _Counted(NamedTuple):

@@ -188,6 +188,61 @@ class MissingResults(RuntimeError):
     """The results directory is missing or incomplete; the message is one line."""
 
 
+class OldRunError(MissingResults):
+    """A run.json written by another carryjax: its config's fields are not this one's
+    (its arm's name and fingerprint hash every field, so it can be neither resumed nor
+    named as this code names it); the message is one line naming the file."""
+
+
+RERUN = "rerun the sweep into a new directory"
+
+
+def check_run_config(path: Path | str, run: dict) -> None:
+    """Raise ``OldRunError`` unless the ``config`` of a run.json (``run``, read from
+    ``path``) has exactly the fields of this carryjax's ``TrainConfig``.
+
+    Raises:
+      OldRunError: e.g. ``runs/x/arm/run.json: written by an older carryjax (config
+        lacks dqn.foo); rerun the sweep into a new directory``.
+    """
+    written = run.get("config") if isinstance(run, dict) else None
+    if not isinstance(written, dict):
+        raise OldRunError(f"{path}: written by an older carryjax (no config); {RERUN}")
+    lacks, unknown = _field_diff(dataclasses.asdict(config.TrainConfig()), written, "")
+    if lacks:
+        raise OldRunError(
+            f"{path}: written by an older carryjax (config lacks {_names(lacks)}); {RERUN}"
+        )
+    if unknown:
+        raise OldRunError(
+            f"{path}: written by another carryjax (config has {_names(unknown)}, unknown "
+            f"here); {RERUN}"
+        )
+
+
+def _field_diff(want: dict, have: dict, where: str) -> tuple[list[str], list[str]]:
+    """The dotted keys of ``want`` that ``have`` lacks (a whole section by its name) and
+    those of ``have`` that ``want`` does not know, section by section."""
+    lacks, unknown = [], []
+    for key, value in want.items():
+        if key not in have:
+            lacks.append(f"{where}{key}")
+        elif isinstance(value, dict):
+            if not isinstance(have[key], dict):
+                lacks.append(f"{where}{key}")  # a section written as a plain value
+                continue
+            sub_lacks, sub_unknown = _field_diff(value, have[key], f"{where}{key}.")
+            lacks, unknown = lacks + sub_lacks, unknown + sub_unknown
+    unknown += [f"{where}{key}" for key in have if key not in want]
+    return lacks, unknown
+
+
+def _names(keys: list[str], most: int = 3) -> str:
+    """``keys`` joined, the first ``most`` of them and how many more."""
+    shown = ", ".join(keys[:most])
+    return shown if len(keys) <= most else f"{shown} and {len(keys) - most} more"
+
+
 @dataclasses.dataclass
 class ArmData:
     """One arm's results, its failed seeds already removed."""
@@ -313,6 +368,7 @@ def load_results(directory: Path | str) -> Results:
 def _load_arm(arm_dir: Path, key: str, summary: dict, color: str, hint: str) -> ArmData:
     """One arm's files, its failed seeds removed (each with a note on stderr)."""
     run = io.load_json(_require(arm_dir / "run.json", hint))
+    check_run_config(arm_dir / "run.json", run)
     results = io.load_npz(_require(arm_dir / "results.npz", hint))
     for name in REQUIRED:
         if name not in results:

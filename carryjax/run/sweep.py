@@ -22,7 +22,10 @@ Results, under ``runs/<sweep>/``:
   <arm>/results.npz      arrays [seed, episode], [seed, chunk, stage], [seed, stage], [seed]
   <arm>/params.npz       final network weights, [seed, ...] per layer
   <arm>/run.json         config, seeds, versions, devices, compile and run wall times
-A killed sweep resumes from its last chunk: rerun the same command.
+A killed sweep resumes from its last chunk: rerun the same command. A directory an
+older carryjax wrote (a run.json whose config lacks a field, has one unknown here, or
+names its arm otherwise: arm names hash every field) is refused, exit 2, before
+anything is written: rerun the sweep into a new directory.
 """
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import hashlib
+import json
 import subprocess
 import sys
 import threading
@@ -42,10 +46,11 @@ from typing import Any
 
 import jax
 import numpy as np
-from tqdm.auto import tqdm
 
 from carryjax.learn import config, curriculum, runspec
 from carryjax.run import cache, checkpoint, fit, io, results, utilisation, workers
+from carryjax.run.progress import SWEEP_SMOOTHING
+from carryjax.run.progress import bar as progress_bar
 from carryjax.run.workers import at_once, default_workers, pays_off
 
 SWEEP_KEYS = ("name", "seeds", "first_seed", "base", "ablation")
@@ -77,8 +82,9 @@ class Sweep:
 
 
 def _arm_key(cfg: config.TrainConfig) -> str:
-    """Readable and unique: the four ablated factors, plus a hash of everything."""
-    digest = hashlib.sha256(repr(config.identity(cfg)).encode()).hexdigest()[:6]
+    """Readable and unique: the four ablated factors, plus a hash of every field of the
+    config (``dataclasses.asdict``: a field added to ``TrainConfig`` renames every arm)."""
+    digest = hashlib.sha256(repr(dataclasses.asdict(cfg)).encode()).hexdigest()[:6]
     e = cfg.env
     return f"{cfg.schedule}-{e.bounds}-{cfg.dqn.sampling}-{e.action_set}-{digest}"
 
@@ -170,6 +176,35 @@ def groups(sweep: Sweep) -> list[list[Arm]]:
 # ------------------------------------------------------------------------- running
 
 
+def _check_old_runs(sweep: Sweep, out: Path) -> None:
+    """Raise ``results.OldRunError`` naming the first run.json under ``out`` that another
+    carryjax wrote: its config lacks a field of this one's or has one it does not know
+    (``results.check_run_config``), or it is an arm of ``sweep`` under the name an older
+    carryjax gave it (names hash every field of the config since). Only the run.json
+    files are read; nothing is written."""
+    if not out.is_dir():
+        return
+    keys = {_config_json(dataclasses.asdict(a.config)): k for k, a in sweep.arms.items()}
+    for meta in sorted(out.glob("*/run.json")):
+        try:
+            run = io.load_json(meta)
+        except io.CorruptFileError:
+            continue  # a damaged arm's group runs again (``_arm_done``)
+        results.check_run_config(meta, run)
+        name = meta.parent.name
+        key = keys.get(_config_json(run["config"]))
+        if run.get("arm") == name and key not in (None, name):
+            raise results.OldRunError(
+                f"{meta}: written by an older carryjax (arm {key} under its old name); "
+                f"{results.RERUN}"
+            )
+
+
+def _config_json(cfg: dict[str, Any]) -> str:
+    """A config as run.json holds it (tuples as lists), as one comparable string."""
+    return json.dumps(cfg, sort_keys=True)
+
+
 def _fingerprint(arm: Arm, seeds: tuple[int, ...]) -> str:
     return checkpoint.fingerprint_of([arm.config] * len(seeds), seeds)
 
@@ -221,6 +256,7 @@ def run_sweep(
         part), with the same bits; 0 fits them in this process.
     """
     out = Path(out)
+    _check_old_runs(sweep, out)  # before anything is written
     out.mkdir(parents=True, exist_ok=True)
     if workers > 0:  # each worker's device is its process's only CPU device
         device_names = [f"{jax.devices('cpu')[0]} of worker {w}" for w in range(workers)]
@@ -233,8 +269,8 @@ def run_sweep(
     unit, total = fit.progress_total(
         [a.config for arms in arm_groups for a in arms for _ in sweep.seeds]
     )
-    bar = _SharedBar(tqdm(total=total, desc=sweep.name, unit=unit, disable=not progress,
-                          file=sys.stderr, smoothing=0.05), unit)  # fmt: skip
+    shown = progress_bar(total, sweep.name, unit, enabled=bool(progress), smoothing=SWEEP_SMOOTHING)
+    bar = _SharedBar(shown, unit)
 
     def run(g: int, arms: list[Arm], check: Callable[[], None]) -> dict[str, Any]:
         def chunk_done(n: int) -> None:
@@ -285,7 +321,7 @@ def run_sweep(
 class _SharedBar:
     """One progress bar for the whole sweep, advanced by every group's thread."""
 
-    def __init__(self, bar: tqdm, unit: str) -> None:
+    def __init__(self, bar: Any, unit: str) -> None:
         self._bar, self._lock = bar, threading.Lock()
         self.unit = unit  # what the groups count into it ("step" or "ep")
 
@@ -538,6 +574,9 @@ def main(argv: list[str] | None = None, prog: str = "python -m carryjax sweep") 
         )  # fmt: skip
     except io.CorruptFileError as err:
         print(f"error: {err}; delete it to recompute it from the start", file=sys.stderr)
+        return 2
+    except results.OldRunError as err:
+        print(f"error: {err}", file=sys.stderr)
         return 2
     print(f"sweep {sweep.name} done in {summary['wall_seconds']:.1f} s -> {out}")
     if args.rate_after is not None:
