@@ -52,17 +52,19 @@ lint: $(STAMP)
 	$(BIN)/lint-imports
 
 # Both grids: the paper's seeds 0-9 and the replication's 10-19 (same arms), then the
-# figures and REPORT.md with each claim's verdict in both side by side. The full rate is
-# measured before the paper grid and again after it (about two minutes each): the paper
-# grid's utilisation divides by their mean, the replication grid's by the second. The
-# figures are `make figures`' (a sub-make, so that it sees the runs this recipe made): an
-# agents or difficulty sweep already in runs/ keeps its section in REPORT.md. The last line
-# says how many of the paper grid's arrays match the digests in sweeps/paper.sha256
+# figures and REPORT.md with each claim's verdict in both side by side. No benchmark runs:
+# each sweep prints its wall time, steps and cores' busy share, and sweep.json keeps each
+# program's steps, compile and run seconds. Its utilisation comes afterwards, from a full
+# rate of the same CPU: `python -m carryjax bench --rate` measures one (about 45 s on 2 cores,
+# into runs/rate.json), then `python -m carryjax bench --utilisation runs/paper --rate
+# runs/rate.json` prints it (default --rate figures/bench.json, `make bench`'s report).
+# The figures are `make figures`' (a sub-make, so that it sees the runs this recipe made):
+# an agents or difficulty sweep already in runs/ keeps its section in REPORT.md. The last
+# line says how many of the paper grid's arrays match the digests in sweeps/paper.sha256
 # (recorded on a 2-core AMD EPYC with AVX-512; another CPU model gives other bits).
 sweep: $(STAMP)
-	$(BIN)/python -m carryjax bench --rate --out runs/rate.json
-	$(BIN)/python -m carryjax sweep sweeps/paper.toml --bench runs/rate.json --rate-after runs/rate-after.json
-	$(BIN)/python -m carryjax sweep sweeps/replication.toml --bench runs/rate-after.json
+	$(BIN)/python -m carryjax sweep sweeps/paper.toml
+	$(BIN)/python -m carryjax sweep sweeps/replication.toml
 	$(MAKE) --no-print-directory figures
 	@$(BIN)/python -m carryjax digests runs/paper --check sweeps/paper.sha256
 

@@ -22,7 +22,7 @@ import pytest
 from carryjax.analysis import figures
 from carryjax.bench import flops, workload
 from carryjax.learn import runspec, train
-from carryjax.run import fit, utilisation
+from carryjax.run import fit, results, utilisation
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -90,7 +90,7 @@ def test_bench__rate_writes_the_full_rate_a_sweep_reads(tmp_path):
     assert rate["workers"] == 2, "on a CPU host measured as a sweep runs: a worker a device"
     assert rate["steps_per_run"] == workload.QUICK.rate_steps
     assert 0 < rate["updates_share"] < 1  # the first learning_starts steps skip the update
-    assert utilisation.full_rate_of(out, 2) == rate["env_steps_per_s"] > 0
+    assert utilisation.full_rate_of(out, 2, results.cpu_id()) == rate["env_steps_per_s"] > 0
     assert f"full rate {rate['env_steps_per_s']:,.0f} environment steps/s" in proc.stdout
 
 

@@ -3,6 +3,8 @@
     python -m carryjax.bench            # full run
     python -m carryjax.bench --quick    # tiny sizes, for a smoke test
     python -m carryjax.bench --no-peers # carryjax only
+    python -m carryjax.bench --rate     # the full rate alone -> runs/rate.json
+    python -m carryjax.bench --utilisation runs/paper [--rate REPORT]  # measures nothing
 
 Measured in one run, on the paper's settings (MLP 16 -> 32, batch 50, one update per
 environment step, one env per run, hard task):
@@ -13,7 +15,8 @@ environment step, one env per run, hard task):
   host devices, with the compile time apart from the run time (``training``);
 - the full rate a sweep's utilisation divides by (``training.bench_rate``, alone with
   ``--rate``): two tiles of runs a device, each 40,000 steps long so that nearly every
-  step updates, as in a sweep's runs;
+  step updates, as in a sweep's runs (``--utilisation DIR [--rate REPORT]`` measures
+  nothing: it divides a finished sweep's steps by a report's full rate);
 - the same training workload in rejax (DQN, through ``carryjax.compat.gymnax``), in
   Stable-Baselines3 (DQN, through ``carryjax.compat.gymnasium``, one process per core)
   and in a plain sequential numpy DQN loop (``numpy_dqn``), each peer in its own

@@ -96,7 +96,7 @@ def run(sizes: workload.Sizes, *, with_peers: bool, python: str, quick: bool) ->
 def run_rate(sizes: workload.Sizes, *, quick: bool = False) -> dict[str, Any]:
     """Only the full rate on all of this host's devices (``training.bench_rate``, what a
     sweep's utilisation divides by), about two minutes: a report of the same schema with
-    its ``rate`` row alone, for ``python -m carryjax sweep --bench``."""
+    its ``rate`` row alone, for ``python -m carryjax bench --utilisation DIR --rate``."""
     t_start = time.perf_counter()
     with _fresh_cache():
         rate = training.bench_rate(sizes, len(jax.devices()))

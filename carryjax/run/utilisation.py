@@ -1,17 +1,18 @@
 """How busy a sweep kept the machine: its steps against the full rate, and its CPU.
 
-    u = utilisation.of(groups, wall, rate_before, rate_after)  # sweep.json's figures
-    utilisation.full_rate_of("runs/rate.json", n_devices)       # a --rate report's rate
-    utilisation.line(summary, "runs/rate.json")                 # what a sweep prints
+    utilisation.of(groups)                               # sweep.json's steps and compile
+    utilisation.line(summary)                            # what a sweep prints at its end
+    utilisation.of_sweep("runs/paper", "figures/bench.json")  # bench --utilisation's line
 
 The utilisation is the environment steps a sweep needed over its wall seconds times the
 full rate: ``bench.training.bench_rate``, the same code stepping every lane and learning,
-measured on the same devices (on a CPU host in worker processes, as a sweep runs). This
-machine's speed drifts by more than a tenth within minutes, so a rate measured once
-before a sweep can be off by as much as the gap to the goal: a sweep given a second
-rate, measured right after it (``sweep --rate-after``), divides by the mean of the two
-and also records the figure against each. The share of the cores' time the sweep's
-processes ran (``cpu_busy``) needs no rate: it shows idle cores whatever the drift.
+measured on as many devices of the same CPU (on a CPU host in worker processes, as a
+sweep runs). A sweep runs no benchmark: the utilisation is computed afterwards from its
+sweep.json and a bench report (``python -m carryjax bench --utilisation DIR [--rate
+REPORT]``). This machine's speed drifts by more than a tenth within minutes, so a rate
+measured at another time can be off by as much as the gap to the goal. The share of the
+cores' time the sweep's processes ran (``cpu_busy``, in sweep.json) needs no rate: it
+shows idle cores whatever the drift.
 """
 
 from __future__ import annotations
@@ -20,7 +21,13 @@ import resource
 from pathlib import Path
 from typing import Any
 
-from carryjax.run import io, results
+from carryjax.run import io
+
+MEASURE = "python -m carryjax bench --rate"  # measures a full rate, into runs/rate.json
+
+
+class NoRate(Exception):
+    """Why a sweep's utilisation cannot be computed, in one line."""
 
 
 def cpu_seconds() -> float:
@@ -30,38 +37,31 @@ def cpu_seconds() -> float:
     return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
 
 
-def of(
-    group_entries: list[dict[str, Any]],
-    wall: float,
-    rate_before: float | None,
-    rate_after: float | None = None,
-) -> dict[str, Any]:
-    """A sweep's figures for sweep.json.
-
-    The environment steps it needed over wall seconds x the full rate (the mean of the
-    rates measured before and after it, those given; None without one), the same past
-    its compile (``compile_of``) against that rate and against each rate alone, and the
-    lane-steps it computed (idle lanes of busy tiles included) against the steps needed.
-    Groups done before this sweep started count with the steps they recorded.
-    """
-    env_steps = sum(int(g.get("env_steps", 0)) for g in group_entries)
-    compile_seconds = compile_of(group_entries)
-    rates = [r for r in (rate_before, rate_after) if r]
-    rate = sum(rates) / len(rates) if rates else None
-
-    def share(seconds: float, full_rate: float | None) -> float | None:
-        return env_steps / full_rate / seconds if full_rate and seconds > 0 else None
-
+def of(group_entries: list[dict[str, Any]]) -> dict[str, Any]:
+    """A sweep's steps for sweep.json: the environment steps it needed, the lane-steps it
+    computed (idle lanes of busy tiles included) and its compile seconds (``compile_of``).
+    Groups done before this sweep started count with the steps they recorded."""
     return {
-        "env_steps": env_steps,
+        "env_steps": sum(int(g.get("env_steps", 0)) for g in group_entries),
         "lane_steps": sum(int(g.get("lane_steps", 0)) for g in group_entries),
-        "full_rate": rate,
-        "full_rate_before": rate_before,
-        "full_rate_after": rate_after,
-        "compile_seconds": compile_seconds,
-        "utilisation": share(wall, rate),
-        "utilisation_past_compile": share(wall - compile_seconds, rate),
-        "utilisation_past_compile_each": [share(wall - compile_seconds, r) for r in rates],
+        "compile_seconds": compile_of(group_entries),
+    }
+
+
+def against(summary: dict[str, Any], full_rate: float) -> dict[str, Any]:
+    """A sweep.json's steps over its wall seconds x ``full_rate``, and the same past its
+    compile (None if the compile took the whole wall)."""
+    steps = of(summary["groups"])
+
+    def share(seconds: float) -> float | None:
+        return steps["env_steps"] / full_rate / seconds if seconds > 0 else None
+
+    wall = summary["wall_seconds"]
+    return {
+        **steps,
+        "full_rate": full_rate,
+        "utilisation": share(wall),
+        "utilisation_past_compile": share(wall - steps["compile_seconds"]),
     }
 
 
@@ -87,45 +87,78 @@ def cpu_busy(cpu: float, wall: float, n_cores: int) -> dict[str, Any]:
     return {"cpu_seconds": cpu, "cpu_busy": cpu / (wall * n_cores) if wall > 0 else None}
 
 
-def full_rate_of(bench: Path | str, n_devices: int) -> float | None:
+def full_rate_of(bench: Path | str, n_devices: int, cpu_id: str | None) -> float:
     """The full rate (``bench.training.bench_rate``: env steps per second, every lane busy
-    and learning) of a ``make bench`` or ``--rate`` report on ``n_devices`` devices, or
-    None when the report is missing, has none (schema 1 reports) or was measured on
-    another CPU (``results.cpu_id``: rates differ several times between CPUs, even
-    under one model name), or says not which (reports from before ``cpu_id``)."""
+    and learning) of a ``make bench`` or ``--rate`` report on ``n_devices`` devices of the
+    CPU ``cpu_id`` (``results.cpu_id``: rates differ several times between CPUs, even
+    under one model name).
+
+    Raises:
+      NoRate: the report is missing, has no rate (schema 1 reports), was measured on
+        another CPU or says not which (reports from before ``cpu_id``; None: the sweep's
+        CPU is unknown), or on another device count.
+      io.CorruptFileError: the report is not whole.
+    """
     path = Path(bench)
     if not path.is_file():
-        return None
+        raise NoRate(f"{path}: no such bench report ({MEASURE} measures a full rate)")
     report = io.load_json(path)
-    if not results.measured_here(report.get("machine", {})):
-        return None
+    measured_on = report.get("machine", {}).get("cpu_id")
+    if cpu_id is None or measured_on != cpu_id:
+        raise NoRate(
+            f"{path}: measured on {measured_on or 'a CPU it does not name'}, the sweep ran on "
+            f"{cpu_id or 'a CPU its sweep.json does not name'}; {MEASURE} on the sweep's CPU "
+            "measures a rate of it"
+        )
     rate = report.get("rate") or {}
-    return rate.get("env_steps_per_s") if rate.get("devices") == n_devices else None
+    if not rate.get("env_steps_per_s"):
+        raise NoRate(f"{path}: no full rate in it ({MEASURE} measures one)")
+    if rate.get("devices") != n_devices:
+        raise NoRate(
+            f"{path}: a full rate on {rate.get('devices')} devices, the sweep ran on "
+            f"{n_devices} ({MEASURE} measures one on all of them)"
+        )
+    return float(rate["env_steps_per_s"])
 
 
-def line(summary: dict[str, Any], bench: Path | str) -> str:
-    """The sweep's closing line: its utilisation, CPU and lane-steps."""
-    steps, lanes = summary["env_steps"], summary["lane_steps"]
+def of_sweep(run_dir: Path | str, bench: Path | str) -> str:
+    """``bench --utilisation``'s line: the sweep of ``run_dir`` (its sweep.json, or that
+    file) against the full rate of the report ``bench`` on the sweep's CPU and devices.
+
+    Raises:
+      NoRate: either file is missing, or the report has no rate of the sweep's CPU and
+        devices (``full_rate_of``).
+      io.CorruptFileError: either file is not whole.
+    """
+    path = Path(run_dir)
+    path = path if path.is_file() else path / "sweep.json"
+    if not path.is_file():
+        raise NoRate(f"{path}: no such file (a finished sweep writes it)")
+    summary = io.load_json(path)
+    cpu_id = summary.get("machine", {}).get("cpu_id")
+    rate = full_rate_of(bench, len(summary.get("devices", [])), cpu_id)
+    return line(summary, rate, bench)
+
+
+def line(
+    summary: dict[str, Any], full_rate: float | None = None, bench: Path | str | None = None
+) -> str:
+    """A sweep.json's CPU and lane-steps (what a sweep prints at its end) and, given the
+    full rate (from the report ``bench``), its utilisation before them."""
+    u = of(summary["groups"])
+    steps, lanes = u["env_steps"], u["lane_steps"]
     computed = f"{lanes:,} lane-steps computed for {steps:,} environment steps needed"
     busy = summary.get("cpu_busy")
     if busy is not None:
         computed = f"cores busy {busy:.0%} ({summary['cpu_seconds']:.1f} CPU s); {computed}"
-    if summary["utilisation"] is None:
-        n = len(summary["devices"])
-        return (
-            f"{computed}; utilisation unknown: {bench} has no full rate of this CPU on {n} "
-            "devices (python -m carryjax.bench --rate measures one)"
-        )
-    past = summary["utilisation_past_compile"]  # None if the compile took the whole wall
+    if full_rate is None:
+        return computed
+    u = against(summary, full_rate)
+    if u["utilisation"] is None:  # a sweep of no wall seconds
+        return computed
+    past = u["utilisation_past_compile"]  # None if the compile took the whole wall
     past_text = (
-        "" if past is None else f", {past:.0%} past the {summary['compile_seconds']:.1f} s compile"
+        "" if past is None else f", {past:.0%} past the {u['compile_seconds']:.1f} s compile"
     )
-    before, after = summary["full_rate_before"], summary["full_rate_after"]
-    if before and after:
-        each = " and ".join(f"{u:.0%}" for u in summary["utilisation_past_compile_each"] if u)
-        each = f": {each} past the compile" if past is not None and each else ""
-        source = f", the mean of {before:,.0f} from {bench} and {after:,.0f} after{each}"
-    else:
-        source = f" from {bench}" if before else " measured after the sweep"
-    rate = f"full rate {summary['full_rate']:,.0f} steps/s{source}"
-    return f"utilisation {summary['utilisation']:.0%}{past_text} ({rate}); {computed}"
+    rate = f"full rate {full_rate:,.0f} steps/s from {bench}"
+    return f"utilisation {u['utilisation']:.0%}{past_text} ({rate}); {computed}"
