@@ -255,12 +255,36 @@ def test_main__an_old_run_directory_exits_2_naming_its_run_json_and_writes_nothi
     run_json = _old_run_dir(out, arm, old_name, change)
     before = _files(out)
     code = sweep.main([str(tmp_path / "pair.toml"), "--out", str(out), "--no-progress",
-                       "--workers", "0", "--bench", str(tmp_path / "no-bench.json")])  # fmt: skip
+                       "--workers", "0"])  # fmt: skip
     error = capsys.readouterr().err.splitlines()[-1]
     assert code == 2
     assert error.startswith(f"error: {run_json}: written by {phrase}"), error
     assert error.endswith("; rerun the sweep into a new directory"), error
     assert _files(out) == before  # nothing removed, nothing written (no sweep.json)
+
+
+def test_main__prints_its_wall_time_cores_busy_and_steps_and_runs_no_benchmark(
+    tmp_path, monkeypatch, capsys
+):
+    def no_process(*args, **kwargs):
+        raise AssertionError("a sweep starts no benchmark")
+
+    summary = {
+        "name": "pair", "wall_seconds": 8.3, "cpu_seconds": 12.0, "cpu_busy": 0.75,
+        "groups": [{"env_steps": 4000, "lane_steps": 5000, "compile_seconds": 2.0}],
+    }  # fmt: skip
+    monkeypatch.setattr(sweep, "run_sweep", lambda *args, **kwargs: summary)
+    monkeypatch.setattr("subprocess.run", no_process)
+    monkeypatch.setattr("subprocess.Popen", no_process)
+    (tmp_path / "pair.toml").write_text(PAIR)
+    out = tmp_path / "runs"
+    assert sweep.main([str(tmp_path / "pair.toml"), "--out", str(out), "--no-progress",
+                       "--workers", "0"]) == 0  # fmt: skip
+    assert capsys.readouterr().out.splitlines() == [
+        f"sweep pair done in 8.3 s -> {out}",
+        "cores busy 75% (12.0 CPU s); 5,000 lane-steps computed for 4,000 environment steps "
+        f"needed (utilisation: python -m carryjax bench --utilisation {out})",
+    ]
 
 
 # ------------------------------------------------------------------- grouping
@@ -291,6 +315,9 @@ def test_run_sweep__writes_per_arm_results_seed_by_episode(grid):
     assert summary["name"] == "grid" and len(summary["groups"]) == 2
     assert set(summary["arms"]) == set(parsed.arms)
     assert summary["cpu_seconds"] > 0 and 0 < summary["cpu_busy"] <= 1.0
+    # No rate, so no utilisation: bench --utilisation computes it from these afterwards.
+    assert summary["env_steps"] == sum(g["env_steps"] for g in summary["groups"]) > 0
+    assert not [k for k in summary if k.startswith(("utilisation", "full_rate"))]
     for key, arm in parsed.arms.items():
         results = io.load_npz(grid.out / key / "results.npz")
         n_seeds, n_episodes = len(parsed.seeds), arm.config.total_episodes

@@ -1,4 +1,4 @@
-"""Tests for ``carryjax.run.workers`` (issue 19): a sweep over worker processes gives every run
+"""Tests for ``carryjax.run.workers``: a sweep over worker processes gives every run
 the bits of the one-process sweep, whatever the parts; parts merge back in run order;
 an interrupted sweep resumes from the parts' checkpoints; a damaged one is named.
 
@@ -10,10 +10,14 @@ one-device programs from the session's compilation cache after their first compi
 from __future__ import annotations
 
 import resource
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import jax
 import numpy as np
+import psutil
 import pytest
 from test_sweep import GRID, TIMINGS
 
@@ -85,15 +89,6 @@ def test_queue__every_run_in_one_part_runs_k_mod_p_the_most_runs_first():
     assert {(p.n_stages, p.max_episodes) for p in parts} == {
         (runspec.n_stages([cfg]), cfg.total_episodes)
     }
-
-
-def test_dispenser__each_part_once_in_queue_order_to_whoever_asks_first():
-    parts = workers.part_queue([_job(6, 3), _job(2, 1, index=1)], n_workers=2)
-    dispenser = workers._Dispenser(parts)
-    taken = [dispenser.take(0), dispenser.take(1), dispenser.take(1)]
-    assert taken == [0, 1, 2]
-    assert dispenser.take(0) is None and dispenser.take(1) is None, "all taken: the end"
-    assert dispenser.workers == {(0, 0): 0, (0, 1): 1, (1, 0): 1}
 
 
 def test_worker_env__one_device_one_thread_and_the_other_flags_kept():
@@ -231,3 +226,78 @@ def test_sweep_main__workers_must_be_a_count(given, tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()[-1]
     assert "--workers" in err and given in err, err
     assert not (tmp_path / "sweep.json").exists()
+
+
+# ------------------------------------------------------------- what survives a kill
+
+
+@pytest.mark.slow
+def test_fit_groups__finished_parts_are_kept_by_the_driver_and_read_back(tmp_path, monkeypatch):
+    job = workers.GroupJob(0, (EASY, EASY), (0, 1), 2, tmp_path, 0.0)
+    first = workers.fit_groups([job], 2)
+    kept = sorted(p.name for p in tmp_path.glob("*.done.pkl"))
+    assert kept == ["group-0-part-0-of-2.done.pkl", "group-0-part-1-of-2.done.pkl"]
+
+    def refit(parts, *args):
+        raise AssertionError(f"refitted {[(p.group, p.k) for p in parts]}")
+
+    monkeypatch.setattr(workers, "_fit_local", refit)
+    again = workers.fit_groups([job], 2)
+    for name in ("env_steps", "updates", "all_starts_success"):
+        np.testing.assert_array_equal(
+            getattr(again.results[0], name), getattr(first.results[0], name)
+        )
+    np.testing.assert_array_equal(
+        again.results[0].metrics["discounted_return"], first.results[0].metrics["discounted_return"]
+    )
+    # Other runs under the same file names: the kept results are not theirs.
+    other = workers.GroupJob(0, (LONG, LONG), (0, 1), 2, tmp_path, 0.0)
+    with pytest.raises(AssertionError, match=r"refitted \[\(0, 0\), \(0, 1\)\]"):
+        workers.fit_groups([other], 2)
+
+
+# Long enough that the driver is killed with parts still running (4 parts, 2 workers).
+KILLED = GRID2.replace('"easy.episodes" = 6', '"easy.episodes" = 40')
+
+
+def _sweep_command(sweep_file: Path, out: Path, *extra: str) -> list[str]:
+    return [sys.executable, "-m", "carryjax", "sweep", str(sweep_file), "--out", str(out),
+            "--workers", "2", "--no-progress", "--checkpoint-every", "0", *extra]  # fmt: skip
+
+
+def kill_after_first_part(command: list[str], out: Path, timeout: float = 600) -> list[int]:
+    """Start the sweep, ``kill -9`` its driver once a part's result is kept; returns the
+    process ids of the driver's children at the kill."""
+    proc = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + timeout
+    while not list((out / ".checkpoints").glob("*.done.pkl")):
+        assert proc.poll() is None, f"the sweep ended before a part finished: {proc.returncode}"
+        assert time.monotonic() < deadline, "no part finished in time"
+        time.sleep(0.2)
+    children = [c.pid for c in psutil.Process(proc.pid).children(recursive=True)]
+    proc.kill()
+    proc.wait()
+    return children
+
+
+@pytest.mark.slow
+def test_sweep__a_driver_killed_with_sigkill_resumes_bit_identical(tmp_path):
+    sweep_file = tmp_path / "killed.toml"
+    sweep_file.write_text(KILLED)
+    whole = tmp_path / "whole"
+    sweep.run_sweep(sweep.parse_sweep(KILLED), whole, progress=False)
+    out = tmp_path / "out"
+    children = kill_after_first_part(_sweep_command(sweep_file, out), out)
+    assert not list(out.glob("*/results.npz")), "killed before any group was written"
+    deadline = time.monotonic() + 30
+    while any(psutil.pid_exists(p) and psutil.Process(p).status() != "zombie" for p in children):
+        assert time.monotonic() < deadline, "the workers outlived their driver"
+        time.sleep(0.2)
+    done = subprocess.run(_sweep_command(sweep_file, out), capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr[-2000:]
+    for key in sweep.parse_sweep(KILLED).arms:
+        for name in ("results.npz", "params.npz"):
+            x, y = io.load_npz(out / key / name), io.load_npz(whole / key / name)
+            for array in sorted(set(x) - set(TIMINGS)):
+                np.testing.assert_array_equal(x[array], y[array], err_msg=f"{key}/{name}:{array}")
+    assert list((out / ".checkpoints").iterdir()) == []

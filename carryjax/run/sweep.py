@@ -1,6 +1,7 @@
 """The paper's ablation grid as declarative sweeps, run as a handful of jitted programs.
 
-    python -m carryjax sweep sweeps/paper.toml [--out runs/paper] [--distributed]
+    python -m carryjax sweep sweeps/paper.toml [--out runs/paper] [--workers N]
+    RAY_ADDRESS=auto python -m carryjax sweep sweeps/paper.toml --backend ray
 
 A sweep file names ablations; each ablation names arms; an arm is the sweep's ``[base]``
 overrides plus its own, applied to ``TrainConfig()`` (keys as in ``--set``). Arms that
@@ -9,8 +10,9 @@ baseline and the curriculum ablation's "normal") run once. Arms whose programs h
 same static shape (``runspec.Static``) form a group and run as one program vmapped over
 arms x seeds. On a CPU host every group's runs are cut in parts that worker processes,
 one per core, each with one device and one XLA thread, take from one queue as they
-become free (``carryjax.run.workers``, ``--workers``): a worker compiles its next part while
-the others run, and no core idles while a part waits. With ``--workers 0`` (and on other
+become free (``carryjax.run.workers``, ``--workers``: a process pool here, or Ray tasks
+across a cluster with ``--backend ray``): a worker compiles its next part while the
+others run, and no core idles while a part waits. With ``--workers 0`` (and on other
 backends) the groups run in this process at once, a thread each, sharded over every JAX
 device, and with ``--distributed`` over every process of a ``jax.distributed`` cluster,
 one group after another.
@@ -34,7 +36,6 @@ import argparse
 import dataclasses
 import hashlib
 import json
-import subprocess
 import sys
 import threading
 import time
@@ -239,8 +240,8 @@ def run_sweep(
     on_chunk=None,
     checkpoint_every: float = 30.0,
     concurrent: bool = True,
-    full_rate: float | None = None,
     workers: int = 0,
+    backend: str = "local",
 ) -> dict[str, Any]:
     """Run every group not already done, write results, return the sweep's summary.
 
@@ -248,12 +249,11 @@ def run_sweep(
       concurrent: run the groups at once, a thread each (one after another if False,
         and always under ``jax.distributed``, where every process must make its
         collectives in one order).
-      full_rate: environment steps per second of this code with every lane busy on
-        these devices (``utilisation.full_rate_of`` a ``--rate`` report); with it the
-        summary holds the sweep's utilisation (``utilisation.of``).
       workers: if above 0, the runs are fitted in this many worker processes of one CPU
         device each (``carryjax.run.workers``; ``devices`` and ``concurrent`` then play no
         part), with the same bits; 0 fits them in this process.
+      backend: where the worker processes run: "local" (a process pool on this machine)
+        or "ray" (Ray tasks on ``RAY_ADDRESS``'s cluster, else a local Ray instance).
     """
     out = Path(out)
     _check_old_runs(sweep, out)  # before anything is written
@@ -290,7 +290,7 @@ def run_sweep(
                 raise ValueError("workers: worker processes need a single-process sweep")
             summary_groups = _run_in_workers(
                 sweep, out, arm_groups, device_names, bar=bar, on_chunk=on_chunk,
-                checkpoint_every=checkpoint_every,
+                checkpoint_every=checkpoint_every, backend=backend,
             )  # fmt: skip
         else:
             n_threads = len(arm_groups) if concurrent and jax.process_count() == 1 else 1
@@ -307,7 +307,7 @@ def run_sweep(
         "arms": {k: [list(x) for x in a.labels] for k, a in sweep.arms.items()},
         "groups": summary_groups,
         "wall_seconds": wall,
-        **utilisation.of(summary_groups, wall, full_rate),
+        **utilisation.of(summary_groups),
         **utilisation.cpu_busy(utilisation.cpu_seconds() - cpu_start, wall, default_workers()),
         "versions": results.versions(),
         "devices": device_names,
@@ -366,6 +366,7 @@ def _run_in_workers(
     bar: Any,
     on_chunk: Any,
     checkpoint_every: float,
+    backend: str,
 ) -> list[dict[str, Any]]:
     """Every group not already done, over one worker process per name in
     ``device_names`` (``carryjax.run.workers``); the groups' entries of sweep.json, in order."""
@@ -383,7 +384,7 @@ def _run_in_workers(
     t0 = time.perf_counter()
     fitted = workers.fit_groups(
         jobs, len(device_names), bar=bar, on_chunk=on_chunk,
-        cache_dir=jax.config.jax_compilation_cache_dir,
+        cache_dir=jax.config.jax_compilation_cache_dir, backend=backend,
     )  # fmt: skip
     wall = time.perf_counter() - t0
     for job in jobs:
@@ -397,9 +398,11 @@ def _run_in_workers(
 
 
 def _checkpoints_of(out: Path, g: int) -> list[Path]:
-    """Group ``g``'s checkpoints in either mode: the whole group's and its parts'."""
+    """Group ``g``'s checkpoints in either mode: the whole group's, its parts' and the
+    parts' finished results (``workers.done_path``)."""
     ckpt_dir = out / ".checkpoints"
-    return [ckpt_dir / f"group-{g}.npz", *ckpt_dir.glob(f"group-{g}-part-*.npz")]
+    parts = [*ckpt_dir.glob(f"group-{g}-part-*.npz"), *ckpt_dir.glob(f"group-{g}-part-*.done.pkl")]
+    return [ckpt_dir / f"group-{g}.npz", *parts]
 
 
 def _group_runs(sweep: Sweep, arms: list[Arm]) -> tuple[list[config.TrainConfig], list[int]]:
@@ -514,21 +517,15 @@ def _parser(prog: str = "python -m carryjax sweep") -> argparse.ArgumentParser:
         default=None,
         metavar="N",
         help="worker processes of one CPU device each (default: one per CPU core on a CPU "
-        "host; 0: every run in this process over its devices)",
+        "host, one per CPU of the cluster with --backend ray; 0: every run in this "
+        "process over its devices)",
     )
     parser.add_argument(
-        "--bench",
-        type=Path,
-        default=Path("figures/bench.json"),
-        help="a `make bench` report of this machine: its full step rate gives the utilisation",
-    )
-    parser.add_argument(
-        "--rate-after",
-        type=Path,
-        default=None,
-        metavar="REPORT",
-        help="measure the full rate again when the sweep ends (python -m carryjax.bench --rate "
-        "--out REPORT): the utilisation then divides by the mean of the two rates",
+        "--backend",
+        choices=workers.BACKENDS,
+        default="local",
+        help="where the worker processes run: a process pool on this machine (local) or "
+        "Ray tasks on the cluster of RAY_ADDRESS, else a local Ray instance (ray)",
     )
     parser.add_argument(
         "--checkpoint-every",
@@ -545,8 +542,6 @@ def main(argv: list[str] | None = None, prog: str = "python -m carryjax sweep") 
     args = parser.parse_args(argv)
     if args.workers is not None and args.workers < 0:
         parser.error(f"--workers must be 0 or more, not {args.workers}")
-    if args.rate_after is not None and args.distributed:
-        parser.error("--rate-after measures this host alone: not with --distributed")
     cache.enable()  # a repeated sweep loads its programs instead of compiling them
     try:
         sweep = load_sweep(args.sweep)
@@ -555,8 +550,17 @@ def main(argv: list[str] | None = None, prog: str = "python -m carryjax sweep") 
         return 2
     if args.distributed:
         jax.distributed.initialize()
+    if args.backend == "ray" and (args.distributed or args.workers == 0):
+        parser.error("--backend ray runs worker processes: not with --distributed or --workers 0")
     n_workers = args.workers
-    if n_workers is None:
+    if args.backend == "ray":
+        try:
+            cluster = workers.ray_workers()  # connects, or says why it cannot
+        except RuntimeError as err:
+            print(f"error: {err}", file=sys.stderr)
+            return 2
+        n_workers = cluster if n_workers is None else n_workers
+    elif n_workers is None:
         n_workers = default_workers() if pays_off() and not args.sequential else 0
     out = args.out or Path("runs") / sweep.name
     n_groups = len(groups(sweep))
@@ -565,12 +569,10 @@ def main(argv: list[str] | None = None, prog: str = "python -m carryjax sweep") 
         f"{n_groups} programs -> {out}",
         file=sys.stderr,
     )
-    n_devices = n_workers or jax.device_count()
     try:
         summary = run_sweep(
             sweep, out, progress=not args.no_progress, checkpoint_every=args.checkpoint_every,
-            concurrent=not args.sequential, workers=n_workers,
-            full_rate=utilisation.full_rate_of(args.bench, n_devices),
+            concurrent=not args.sequential, workers=n_workers, backend=args.backend,
         )  # fmt: skip
     except io.CorruptFileError as err:
         print(f"error: {err}; delete it to recompute it from the start", file=sys.stderr)
@@ -579,36 +581,8 @@ def main(argv: list[str] | None = None, prog: str = "python -m carryjax sweep") 
         print(f"error: {err}", file=sys.stderr)
         return 2
     print(f"sweep {sweep.name} done in {summary['wall_seconds']:.1f} s -> {out}")
-    if args.rate_after is not None:
-        summary = rate_after(summary, out, args.rate_after, n_devices)
-        if summary is None:
-            return 1
-    print(utilisation.line(summary, args.bench))
-    return 0
-
-
-def rate_after(
-    summary: dict[str, Any], out: Path, report: Path, n_devices: int
-) -> dict[str, Any] | None:
-    """The full rate measured again right after the sweep (``python -m carryjax.bench
-    --rate --out report``) and the sweep's summary against both rates, rewritten to
-    ``out/sweep.json``; None, with the reason on stderr, if the bench failed (the
-    sweep's results and its sweep.json of the rate before stay as written)."""
-    print(f"sweep {summary['name']}: the full rate again -> {report}", file=sys.stderr)
-    command = [sys.executable, "-m", "carryjax.bench", "--rate", "--out", str(report)]
-    code = subprocess.run(command).returncode
-    after = utilisation.full_rate_of(report, n_devices) if code == 0 else None
-    if after is None:
-        print(
-            f"error: the full rate after the sweep ({' '.join(command[1:])}) "
-            f"{f'exited with code {code}' if code else 'measured no rate of these devices'}; "
-            "the sweep's results are written",
-            file=sys.stderr,
-        )
-        return None
-    again = utilisation.of(
-        summary["groups"], summary["wall_seconds"], summary["full_rate_before"], after
+    # No rate here: a sweep runs no benchmark. Its utilisation comes from its sweep.json.
+    print(
+        f"{utilisation.line(summary)} (utilisation: python -m carryjax bench --utilisation {out})"
     )
-    summary = {**summary, **again}
-    io.atomic_write_json(out / "sweep.json", summary)
-    return summary
+    return 0

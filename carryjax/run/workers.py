@@ -1,41 +1,42 @@
-"""A sweep's runs over worker processes of one CPU device and one XLA thread each.
+"""A sweep's parts fitted in worker processes: a process pool here, Ray across machines.
 
-    fitted = workers.fit_groups(jobs, n_workers=2, bar=bar)  # in the sweep's process
-    fitted.results[g], fitted.part_workers[g]                 # {group: FitResult}, who ran
-    python -m carryjax.run.workers JOB_FILE RESULT_FILE            # what each worker runs
-    workers.at_once([task, ...])  # fits in threads, the rest stopped when one fails
+    fitted = workers.fit_groups(jobs, n_workers=2, bar=bar)                # this machine
+    fitted = workers.fit_groups(jobs, n_workers=8, backend="ray")          # a Ray cluster
+    fitted.results[g], fitted.part_workers[g]   # {group: FitResult}, the worker of each part
+    workers.at_once([task, ...])  # fits in threads of this process, the rest stopped on a failure
 
 Why processes: XLA:CPU gives a process at least one pool thread per device, and a
 program whose device cannot fill them keeps them all busy anyway (one run stepped alone
 on one of two devices held 1.9 cores for one core's work). A sweep's groups end in tails
 of a few slow runs, so in one process those tails take the cores from the groups still
-running. A worker started here has one CPU device and ``PJRT_NPROC=1``: one pool thread.
+running. Each worker here has one CPU device and ``PJRT_NPROC=1``, one pool thread: the
+pool's initializer sets them (``worker_env``) before the worker's JAX starts a backend.
 
 Each group's runs are dealt to parts in turn (run ``i`` to part ``i mod p``, ``p`` the
 fewer of the workers and the group's seeds, so every part holds some of each arm), and
-every group's parts wait in one queue, the largest first (``part_queue``). A worker asks for
-the next part when it has none, fits it (``fit.fit``, with the group's stage count and
-episode length) and asks again, so no worker idles while a part waits, and the parts
-that run long leave the short ones to the other workers. A worker fits one part at a
-time: as threads on its one pool thread, its parts took more CPU for the same chunks
-(in the paper grid twice the system time, 2 to 7% more CPU seconds). ``merge`` puts a
+every group's parts wait in one queue, the largest first (``part_queue``), taken by
+whichever worker is free: ``concurrent.futures.ProcessPoolExecutor`` (spawn) on this
+machine, or Ray tasks of one CPU each (``backend="ray"``, on the cluster of
+``RAY_ADDRESS``, else a local one). A worker fits one part at a time; ``merge`` puts a
 group's parts back in run order. A run's numbers do not depend on its neighbours, tile,
-device or worker (``carryjax.run.fit``), so they are the bits of the one-process sweep. Each
-part checkpoints on its own (``group-<g>-part-<k>-of-<p>.npz``), whichever worker fits
-it; a killed sweep resumes from them when rerun with the same number of workers.
+device or worker (``carryjax.run.fit``), so they are the bits of the one-process sweep.
+
+What survives a kill: each part checkpoints on its own as it runs
+(``group-<g>-part-<k>-of-<p>.npz``, where the worker runs), and the driver writes each
+finished part's result beside them as it arrives (``...-of-<p>.done.pkl``, atomically),
+so a rerun with the same number of workers fits only the parts not finished, from their
+last checkpoints.
 """
 
 from __future__ import annotations
 
 import concurrent.futures as concurrent_futures
 import dataclasses
+import multiprocessing
 import os
 import pickle
-import queue
-import subprocess
-import sys
-import tempfile
 import threading
+import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -44,7 +45,9 @@ import jax
 import numpy as np
 
 from carryjax.learn import runspec
-from carryjax.run import cache, fit, io
+from carryjax.run import cache, checkpoint, fit, io
+
+BACKENDS = ("local", "ray")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -61,7 +64,7 @@ class GroupJob:
 
 
 @dataclasses.dataclass(frozen=True)
-class _Part:
+class Part:
     """What a worker fits of one group: runs ``k::p`` of it."""
 
     group: int
@@ -75,15 +78,9 @@ class _Part:
     checkpoint_every: float
 
 
-@dataclasses.dataclass(frozen=True)
-class _WorkerJob:
-    parts: tuple[_Part, ...]
-    unit: str  # what the progress bar counts ("step" or "ep")
-    cache_dir: str | None  # JAX's persistent compilation cache, as the parent's
-
-
 class Stopped(Exception):
-    """A task of ``at_once`` stopped because another failed or the caller was interrupted."""
+    """A fit (a task of ``at_once``, or a part in a pool worker) stopped because another
+    failed or the caller was interrupted."""
 
 
 def at_once(tasks: Sequence[Callable[[Callable[[], None]], Any]], n_threads: int = 0) -> list:
@@ -133,7 +130,7 @@ def n_parts(n_workers: int, n_arm_seeds: int) -> int:
     return min(n_workers, n_arm_seeds)
 
 
-def part_queue(jobs: Sequence[GroupJob], n_workers: int) -> list[_Part]:
+def part_queue(jobs: Sequence[GroupJob], n_workers: int) -> list[Part]:
     """Every group's parts (its runs dealt to ``p = n_parts(...)`` parts, runs ``k::p``),
     in the order the workers take them: the most runs first (the longest, before any run
     has stepped), ties in group and part order. Taken in this order by whichever worker
@@ -145,28 +142,11 @@ def part_queue(jobs: Sequence[GroupJob], n_workers: int) -> list[_Part]:
         max_episodes = job.max_episodes or max(c.total_episodes for c in job.configs)
         for k in range(p):
             ckpt = job.checkpoint_dir and checkpoint_path(job.checkpoint_dir, job.index, k, p)
-            parts.append(_Part(
+            parts.append(Part(
                 job.index, k, p, tuple(job.configs[k::p]), tuple(job.seeds[k::p]),
                 n_stages, max_episodes, ckpt, job.checkpoint_every,
             ))  # fmt: skip
     return sorted(parts, key=lambda part: -len(part.seeds))  # stable: ties keep their order
-
-
-class _Dispenser:
-    """The queue's parts handed out one at a time, to whichever worker asks first."""
-
-    def __init__(self, parts: Sequence[_Part]) -> None:
-        self._parts, self._next, self._lock = list(parts), 0, threading.Lock()
-        self.workers: dict[tuple[int, int], int] = {}  # (group, k) -> the worker fitting it
-
-    def take(self, worker: int) -> int | None:
-        """The index in the queue of ``worker``'s next part, or None once all are taken."""
-        with self._lock:
-            if self._next == len(self._parts):
-                return None
-            i, self._next = self._next, self._next + 1
-            self.workers[self._parts[i].group, self._parts[i].k] = worker
-            return i
 
 
 def merge(parts: Sequence[Any]) -> Any:
@@ -225,12 +205,38 @@ def worker_env(base: dict[str, str] | None = None) -> dict[str, str]:
     return env
 
 
+WORKER_VARIABLES = ("XLA_FLAGS", "PJRT_NPROC", "JAX_PLATFORMS")
+
+
 class Fitted(NamedTuple):
     """What ``fit_groups`` returns."""
 
     results: dict[int, Any]  # group -> its fit.FitResult, the parts merged
     part_workers: dict[int, list[int]]  # group -> [k] the worker that fitted part k
     part_compile_seconds: dict[int, list[float]]  # group -> [k] part k's compile seconds
+
+
+def done_path(part: Part) -> Path | None:
+    """Where the driver keeps ``part``'s finished result: beside its checkpoint."""
+    return None if part.checkpoint is None else part.checkpoint.with_suffix(".done.pkl")
+
+
+def _load_done(part: Part) -> Any | None:
+    """``part``'s result as the driver saved it, if it is there and of these runs."""
+    path = done_path(part)
+    if path is None or not path.is_file():
+        return None
+    saved = pickle.loads(path.read_bytes())
+    if saved["fingerprint"] != checkpoint.fingerprint_of(part.configs, part.seeds):
+        return None
+    return saved["result"]
+
+
+def _save_done(part: Part, result: Any) -> None:
+    path = done_path(part)
+    if path is not None:
+        fingerprint = checkpoint.fingerprint_of(part.configs, part.seeds)
+        io.atomic_write_bytes(path, pickle.dumps({"fingerprint": fingerprint, "result": result}))
 
 
 def fit_groups(
@@ -240,174 +246,206 @@ def fit_groups(
     bar: Any = None,
     on_chunk: Callable[[int], None] | None = None,
     cache_dir: str | None = None,
+    backend: str = "local",
 ) -> Fitted:
-    """Fit every job's runs over ``n_workers`` worker processes, the parts of
-    ``part_queue`` handed to whichever worker asks first.
+    """Fit every job's runs over ``n_workers`` workers, the parts of ``part_queue`` taken
+    by whichever worker is free; parts finished by an earlier, killed call are read back.
 
     Args:
       bar: advanced by the workers' progress: anything with ``update(n)`` and a ``unit``,
         what it counts ("step" or "ep", ``fit.progress_total``); None: no progress.
-      on_chunk: called with a part's chunk number after each of its chunks; if it raises,
-        every worker is stopped (their checkpoints stay) and the exception is raised here.
+      on_chunk: called with a part's chunk number after each of its chunks (``local``;
+        Ray reports parts as they finish); if it raises, every worker is stopped (their
+        checkpoints stay) and the exception is raised here.
+      backend: "local" (a process pool on this machine) or "ray" (``ray_workers``).
 
     Raises:
       The first exception a worker's fit raised (the others are stopped), or
-      RuntimeError naming a worker that died without a result.
+      RuntimeError naming a worker that died.
     """
+    if backend not in BACKENDS:
+        raise ValueError(f"backend: {backend!r} is not one of {', '.join(BACKENDS)}")
     parts = part_queue(jobs, n_workers)
-    dispenser = _Dispenser(parts)
-    unit = bar.unit if bar is not None else "ep"  # what the workers count, if anyone reads it
-    with tempfile.TemporaryDirectory(prefix="carryjax-workers-") as tmp:
-        procs, readers, failures = [], [], []
-        lock = threading.Lock()
-
-        def read(w: int, proc: subprocess.Popen) -> None:
-            for line in proc.stdout:
-                kind, _, value = line.strip().partition(" ")
-                try:
-                    if kind == "next":  # the worker is free: its next part, or the end
-                        i = dispenser.take(w)
-                        proc.stdin.write("end\n" if i is None else f"part {i}\n")
-                        proc.stdin.flush()
-                    elif kind == "progress" and bar is not None:
-                        with lock:
-                            bar.update(int(value))
-                    elif kind == "chunk" and on_chunk is not None:
-                        on_chunk(int(value))
-                except OSError:  # the worker died as it asked: its exit code tells
-                    break
-                except BaseException as err:  # noqa: BLE001 (re-raised by fit_groups)
-                    failures.append(err)
-                    _stop(procs)
-                    return
-            if proc.wait() != 0:  # a failed worker: the others stop too (checkpoints stay)
-                _stop(procs)
-
-        try:
-            job_file = Path(tmp) / "job.pkl"  # every worker's: the whole queue
-            job_file.write_bytes(pickle.dumps(_WorkerJob(tuple(parts), unit, cache_dir)))
-            for w in range(min(n_workers, len(parts))):
-                result = Path(tmp) / f"result-{w}.pkl"
-                proc = subprocess.Popen(
-                    [sys.executable, "-m", "carryjax.run.workers", str(job_file), str(result)],
-                    stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=worker_env(),
-                )  # fmt: skip
-                procs.append((proc, result))
-                readers.append(threading.Thread(target=read, args=(w, proc), daemon=True))
-                readers[-1].start()
-            for t in readers:
-                t.join()
-            for proc, _ in procs:
-                proc.wait()
-        except BaseException:  # Ctrl-C: stop the workers, keep their checkpoints
-            _stop(procs)
-            raise
-        if failures:
-            raise failures[0]
-        outs = [pickle.loads(path.read_bytes()) if path.is_file() else None for _, path in procs]
-        errors = [out["error"] for out in outs if out is not None and "error" in out]
-        if errors:  # a worker's own error first: the others were stopped because of it
-            raise errors[0]
-        for w, ((proc, _), out) in enumerate(zip(procs, outs, strict=True)):
-            if out is None:
-                raise RuntimeError(
-                    f"sweep worker {w} exited with code {proc.returncode} and no result; "
-                    "its checkpoints are kept: rerun the sweep to resume"
-                )
-        results: dict[int, list[Any]] = {}
-        for out in outs:
-            for part, result in out["parts"]:
-                results.setdefault(part.group, [None] * part.p)[part.k] = result
-    part_workers = {
-        g: [dispenser.workers[g, k] for k in range(len(rs))] for g, rs in results.items()
-    }
+    fitted: dict[tuple[int, int], tuple[Any, int]] = {}
+    todo = []
+    for part in parts:
+        result = _load_done(part)
+        if result is None:
+            todo.append(part)
+        else:  # finished before a kill: its worker is unknown, counted as worker 0
+            fitted[part.group, part.k] = (result, 0)
+    unit = bar.unit if bar is not None else "ep"
+    if todo:
+        run = _fit_local if backend == "local" else _fit_ray
+        run(todo, n_workers, unit, cache_dir, bar, on_chunk, fitted)
+    results: dict[int, list[Any]] = {}
+    workers: dict[int, list[int]] = {}
+    for part in parts:  # queue order: a group's parts in k order within it
+        result, worker = fitted[part.group, part.k]
+        results.setdefault(part.group, [None] * part.p)[part.k] = result
+        workers.setdefault(part.group, [0] * part.p)[part.k] = worker
     compiles = {g: [r.compile_seconds for r in rs] for g, rs in results.items()}
-    return Fitted({g: merge(rs) for g, rs in results.items()}, part_workers, compiles)
+    return Fitted({g: merge(rs) for g, rs in results.items()}, workers, compiles)
 
 
-def _stop(procs: list) -> None:
-    for proc, _ in procs:
-        if proc.poll() is None:
-            proc.terminate()
-        if proc.stdin is not None:
-            proc.stdin.close()
+# ----------------------------------------------------------------- this machine: a pool
+
+_events: Any = None  # in a worker: the queue of (kind, value) to the driver
+_stop: Any = None  # in a worker: set by the driver to stop every fit after its chunk
 
 
-# -------------------------------------------------------------------- the worker side
+def _start_worker(env: dict[str, str], events: Any, stop: Any, driver: int) -> None:
+    """A pool worker's initializer: one CPU device and one XLA thread (before its JAX
+    starts a backend), the driver's queue and stop flag, and an end with the driver."""
+    global _events, _stop
+    os.environ.update({k: env[k] for k in WORKER_VARIABLES})
+    jax.config.update("jax_platforms", env["JAX_PLATFORMS"])
+    _events, _stop = events, stop
+
+    def watch() -> None:  # the driver killed (kill -9 included): end, checkpoints kept
+        while os.getppid() == driver:
+            time.sleep(0.5)
+        os._exit(3)
+
+    threading.Thread(target=watch, daemon=True).start()
 
 
-class _PipeBar:
-    """The progress bar of a worker's fits: counts written to stdout for the parent."""
+class _QueueBar:
+    """A worker's progress bar: counts sent to the driver's queue."""
 
     def __init__(self, unit: str) -> None:
-        self.unit, self._lock = unit, threading.Lock()
+        self.unit = unit
 
     def update(self, n: int) -> None:
         if n:
-            self.emit(f"progress {n}")
-
-    def emit(self, line: str) -> None:
-        with self._lock:
-            sys.stdout.write(line + "\n")
-            sys.stdout.flush()
+            _events.put(("progress", n))
 
 
-def _run(job: _WorkerJob, take: Callable[[], int | None], bar: _PipeBar) -> list[tuple[_Part, Any]]:
-    """Fit the parts ``take()`` names (indices into ``job.parts``), one at a time, until
-    it says None."""
-    if job.cache_dir:
-        cache.enable(job.cache_dir)
-    fitted = []
-    while (i := take()) is not None:
-        part = job.parts[i]
-        fitted.append((part, fit.fit(
-            part.configs, part.seeds, checkpoint=part.checkpoint, progress=bar,
-            max_episodes=part.max_episodes, on_chunk=lambda n: bar.emit(f"chunk {n}"),
-            checkpoint_every=part.checkpoint_every, n_stages=part.n_stages,
-        )))  # fmt: skip
-    return fitted
+def _fit_part(part: Part, unit: str, cache_dir: str | None) -> tuple[Any, int]:
+    """Fit one part in a pool worker; returns its result and the worker's process id."""
+    if cache_dir:
+        cache.enable(cache_dir)
+
+    def chunk_done(n: int) -> None:
+        _events.put(("chunk", n))
+        if _stop.is_set():
+            raise Stopped
+
+    result = fit.fit(
+        part.configs, part.seeds, checkpoint=part.checkpoint, progress=_QueueBar(unit),
+        max_episodes=part.max_episodes, on_chunk=chunk_done,
+        checkpoint_every=part.checkpoint_every, n_stages=part.n_stages,
+    )  # fmt: skip
+    return result, os.getpid()
 
 
-def _parent_lines() -> queue.Queue:
-    """The parent's answers on stdin, line by line. Its end (the pipe closed: the sweep's
-    process ended, however it ended) ends this worker (the parts' last checkpoints stay
-    for a resume)."""
-    lines: queue.Queue = queue.Queue()
+def _fit_local(parts, n_workers, unit, cache_dir, bar, on_chunk, fitted) -> None:
+    """``parts`` on a spawn-context process pool of ``n_workers``, into ``fitted``."""
+    context = multiprocessing.get_context("spawn")
+    events, stop = context.Queue(), context.Event()
+    failures: list[BaseException] = []
 
-    def read() -> None:
-        for line in sys.stdin:
-            lines.put(line.strip())
-        os._exit(3)
+    def relay() -> None:  # the workers' progress and chunks, in the driver
+        while (event := events.get()) is not None:
+            kind, value = event
+            try:
+                if kind == "progress" and bar is not None:
+                    bar.update(value)
+                elif kind == "chunk" and on_chunk is not None and not failures:
+                    on_chunk(value)
+            except BaseException as err:  # noqa: BLE001 (raised again below)
+                failures.append(err)
+                stop.set()
 
-    threading.Thread(target=read, daemon=True).start()
-    return lines
-
-
-def main(argv: list[str]) -> int:
-    """``argv``: the job file, and the file to pickle ``{"parts": [(part, FitResult)]}``
-    or ``{"error": exception}`` into."""
-    lines = _parent_lines()
-    job: _WorkerJob = pickle.loads(Path(argv[0]).read_bytes())
-    bar = _PipeBar(job.unit)
-
-    def take() -> int | None:
-        bar.emit("next")
-        kind, _, value = lines.get().partition(" ")
-        return int(value) if kind == "part" else None
-
+    relay_thread = threading.Thread(target=relay, daemon=True)
+    relay_thread.start()
+    initargs = (worker_env(), events, stop, os.getpid())
+    pool = concurrent_futures.ProcessPoolExecutor(
+        min(n_workers, len(parts)), mp_context=context, initializer=_start_worker,
+        initargs=initargs,
+    )  # fmt: skip
+    pids: dict[int, int] = {}  # process id -> worker number, in order of first result
     try:
-        out = {"parts": _run(job, take, bar)}
-        code = 0
-    except Exception as err:  # noqa: BLE001 (raised again in the parent)
-        out, code = {"error": err}, 1
+        futures = {pool.submit(_fit_part, part, unit, cache_dir): part for part in parts}
+        for future in concurrent_futures.as_completed(futures):
+            part = futures[future]
+            try:
+                result, pid = future.result()
+            except concurrent_futures.process.BrokenProcessPool:
+                stop.set()
+                raise RuntimeError(
+                    "a sweep worker died; its checkpoints are kept: rerun the sweep to resume"
+                ) from None
+            except Stopped:
+                continue
+            except BaseException:
+                stop.set()
+                raise
+            _save_done(part, result)
+            fitted[part.group, part.k] = (result, pids.setdefault(pid, len(pids)))
+    except BaseException:  # Ctrl-C or a failure: the other workers stop after their chunk
+        stop.set()
+        raise
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+        events.put(None)
+        relay_thread.join()
+    if failures:
+        raise failures[0]
+
+
+# ------------------------------------------------------------------ many machines: Ray
+
+
+def ray_workers() -> int:
+    """The CPUs of the Ray cluster (``RAY_ADDRESS``, else a local instance started here)."""
+    return int(_ray().cluster_resources().get("CPU", 1))
+
+
+def _ray() -> Any:
+    """Ray, connected (once) to ``RAY_ADDRESS``'s cluster or a local instance."""
     try:
-        data = pickle.dumps(out)
-    except Exception:  # noqa: BLE001 (an exception that does not pickle: its message)
-        err = out["error"]
-        data = pickle.dumps({"error": RuntimeError(f"{type(err).__name__}: {err}")})
-    io.atomic_write_bytes(Path(argv[1]), data)
-    return code
+        import ray
+    except ImportError:
+        raise RuntimeError(
+            "backend ray: Ray is not installed (make extras, or pip install -r "
+            "requirements-extras.lock)"
+        ) from None
+    if not ray.is_initialized():
+        address = os.environ.get("RAY_ADDRESS") or None
+        ray.init(address=address, include_dashboard=False, log_to_driver=False)
+    return ray
 
 
-if __name__ == "__main__":
-    sys.exit(main(sys.argv[1:]))
+def _fit_part_ray(part: Part, cache_dir: str | None) -> tuple[Any, str]:
+    """Fit one part in a Ray task; returns its result and where it ran."""
+    if cache_dir:
+        cache.enable(cache_dir)
+    result = fit.fit(
+        part.configs, part.seeds, checkpoint=part.checkpoint, progress=False,
+        max_episodes=part.max_episodes, checkpoint_every=part.checkpoint_every,
+        n_stages=part.n_stages,
+    )  # fmt: skip
+    return result, f"{os.uname().nodename}:{os.getpid()}"
+
+
+def _fit_ray(parts, n_workers, unit, cache_dir, bar, on_chunk, fitted) -> None:
+    """``parts`` as Ray tasks of one CPU each, saved by the driver as they finish."""
+    ray = _ray()
+    env = {k: worker_env()[k] for k in WORKER_VARIABLES}
+    task = ray.remote(num_cpus=1, runtime_env={"env_vars": env})(_fit_part_ray)
+    pending = {task.remote(part, cache_dir): part for part in parts}
+    where: dict[str, int] = {}
+    try:
+        while pending:
+            done, _ = ray.wait(list(pending), num_returns=1)
+            part = pending.pop(done[0])
+            result, worker = ray.get(done[0])
+            _save_done(part, result)
+            fitted[part.group, part.k] = (result, where.setdefault(worker, len(where)))
+            if bar is not None:
+                bar.update(fit.progress_total(part.configs)[1])
+    except BaseException:
+        for ref in pending:
+            ray.cancel(ref, force=True)
+        raise
