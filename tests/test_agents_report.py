@@ -9,17 +9,17 @@ import numpy as np
 import pytest
 
 from carryjax import env
-from carryjax.analysis import claims, figures, stats
-from carryjax.analysis.report import agents as agents_report
+from carryjax.analysis import claims, figures, report, stats
+from carryjax.analysis.report import agents, text
 from carryjax.env import optimal
 from carryjax.run import sweep
 
 # --------------------------------------------------------------------- verdicts
 
 
-def _metrics(rng, steps, greedy, starts, value, reached=None) -> agents_report.ArmMetrics:
+def _metrics(rng, steps, greedy, starts, value, reached=None) -> agents.ArmMetrics:
     n = len(steps)
-    return agents_report.ArmMetrics(
+    return agents.ArmMetrics(
         seeds=np.arange(n), greedy_fraction=np.asarray(greedy, float),
         all_starts=np.asarray(starts, float), value_error=np.asarray(value, float),
         q_error=np.zeros(n), steps_to_joint=np.asarray(steps, float),
@@ -42,16 +42,16 @@ def two_tasks():
                         0.93 + 0 * base, 40 + noise() / 1e3),
     }  # fmt: skip
     return [
-        agents_report.Task("agents", arms, 951.5, 900.0),
-        agents_report.Task("agents_far", arms, 757.4, 700.0),
+        agents.Task("agents", arms, 951.5, 900.0),
+        agents.Task("agents_far", arms, 757.4, 700.0),
     ]
 
 
 def test_family__every_hypothesis_on_every_task_as_a_claim(two_tasks):
-    family = agents_report.family(two_tasks)
-    assert len(family) == 2 * len(agents_report.HYPOTHESES)
+    family = agents.family(two_tasks)
+    assert len(family) == 2 * len(agents.HYPOTHESES)
     assert [c.id for c in family[:2]] == ["hard: vdn-reduced-steps", "hard: iql-reduced-steps"]
-    assert family[len(agents_report.HYPOTHESES)].id == "far: vdn-reduced-steps"
+    assert family[len(agents.HYPOTHESES)].id == "far: vdn-reduced-steps"
     a, b = family[0].measure(None, None)
     assert (a.label, b.label) == ("VDN", "reduced 5+5")
     np.testing.assert_array_equal(b.censored, np.arange(10) >= 3)
@@ -60,7 +60,7 @@ def test_family__every_hypothesis_on_every_task_as_a_claim(two_tasks):
 
 
 def test_judge__the_claims_rule_paired_and_holm_across_the_family(two_tasks):
-    rows = agents_report.judge(None, two_tasks)
+    rows = agents.judge(None, two_tasks)
     by_id = {r.claim.id: r for r in rows}
     # VDN needs half of reduced's steps: beyond the 20% margin, in the direction stated.
     assert by_id["hard: vdn-reduced-steps"].verdict == "reproduced"
@@ -82,7 +82,7 @@ def test_judge__the_claims_rule_paired_and_holm_across_the_family(two_tasks):
 
 
 def test_section__a_table_per_task_and_one_row_per_claim(two_tasks):
-    rows = agents_report.judge(None, two_tasks)
+    rows = agents.judge(None, two_tasks)
     res = type(
         "R",
         (),
@@ -92,12 +92,12 @@ def test_section__a_table_per_task_and_one_row_per_claim(two_tasks):
             "arm": lambda self, ab, label: _FakeArm(),
         },
     )()
-    lines = agents_report.section(res, two_tasks, rows)
+    lines = agents.section(res, two_tasks, rows)
     text = "\n".join(lines)
     assert sum(x.startswith("| VDN |") for x in lines) == 2  # one arm table per task
     assert "### The family's far task, one stage" in text
     claim_rows = [x for x in lines if x.startswith("| hard: ") or x.startswith("| far: ")]
-    assert len(claim_rows) == 2 * len(agents_report.HYPOTHESES)
+    assert len(claim_rows) == 2 * len(agents.HYPOTHESES)
     assert "**reproduced** | **reproduced** (<1e-4) |" in claim_rows[0]
     assert f"Holm-adjusted verdicts of the {len(rows)} claims:" in text
 
@@ -122,16 +122,16 @@ def joint_solution():
 def test_q_errors__zero_for_the_exact_q_of_each_decomposition(joint_solution):
     solution, valid = joint_solution
     q_star = np.asarray(solution.q)[None]  # one "seed"
-    value, q_err = agents_report.q_errors("central", q_star, solution, valid)
+    value, q_err = agents.q_errors("central", q_star, solution, valid)
     np.testing.assert_allclose([value[0], q_err[0]], 0.0, atol=1e-4)
     pair = q_star.reshape(*q_star.shape[:-1], 5, 5)
     # IQL heads equal to the partner-optimal marginals: no error, V = max of each head.
     iql = np.concatenate([pair.max(-1), pair.max(-2)], axis=-1)
-    value, q_err = agents_report.q_errors("iql", iql, solution, valid)
+    value, q_err = agents.q_errors("iql", iql, solution, valid)
     np.testing.assert_allclose([value[0], q_err[0]], 0.0, atol=1e-3)
     # VDN with Q2 = 0 and Q1 = Q*(s, a1, STOP): its error is that of the sum.
     vdn = np.concatenate([pair[..., :, 4], np.zeros_like(pair[..., 0, :])], axis=-1)
-    value, q_err = agents_report.q_errors("vdn", vdn, solution, valid)
+    value, q_err = agents.q_errors("vdn", vdn, solution, valid)
     want = np.abs(pair[..., :, 4:5] - pair)[0][valid].mean()
     np.testing.assert_allclose(q_err[0], want, rtol=1e-5)
 
@@ -166,11 +166,11 @@ def test_main__writes_the_section_and_the_figure_from_a_sweep(tmp_path, capsys):
     (tmp_path / "agents.toml").write_text(TINY)
     runs = tmp_path / "runs"
     sweep.run_sweep(sweep.load_sweep(tmp_path / "agents.toml"), runs, progress=False)
-    assert agents_report.main([str(runs), "--out", str(tmp_path / "out")]) == 0
+    assert figures.agents_main([str(runs), "--out", str(tmp_path / "out")]) == 0
     text = (tmp_path / "out" / "AGENTS.md").read_text()
-    for h in agents_report.HYPOTHESES:
+    for h in agents.HYPOTHESES:
         assert f"| hard: {h.id} | {h.text} |" in text
-    for label in agents_report.LABELS.values():
+    for label in agents.LABELS.values():
         assert f"| {label} |" in text
     assert (tmp_path / "out" / "fig_agents.png").stat().st_size > 10_000
     # The figures command puts the same section into REPORT.md (--agents).
@@ -178,11 +178,17 @@ def test_main__writes_the_section_and_the_figure_from_a_sweep(tmp_path, capsys):
     assert figures.main([str(runs), "--out", str(report_out), "--agents", str(runs)]) == 0
     report_text = (report_out / "REPORT.md").read_text()
     assert text.strip() in report_text and (report_out / "fig_agents.png").is_file()
-    assert agents_report.main([str(tmp_path / "missing")]) == 2
+    assert figures.agents_main([str(tmp_path / "missing")]) == 2
     assert "error:" in capsys.readouterr().err
 
 
 def test_machine_text__names_the_cpu_and_counts_the_devices():
     summary = {"machine": {"cpu": "Some CPU", "cores": 2}, "devices": ["cpu:0", "cpu:1"]}
-    assert agents_report.machine_text(summary) == "Some CPU, 2 JAX devices"
-    assert agents_report.machine_text({"devices": ["gpu:0"]}) == "unknown CPU, 1 JAX device"
+    assert text.machine_text(summary) == "Some CPU, 2 JAX devices"
+    assert text.machine_text({"devices": ["gpu:0"]}) == "unknown CPU, 1 JAX device"
+
+
+def test_report_command__each_study_runs_through_the_figures_module(tmp_path, capsys):
+    for study in report.STUDIES:  # missing results: its own one-line error, exit 2
+        assert report.main([study, str(tmp_path / "missing")]) == 2
+        assert "error:" in capsys.readouterr().err

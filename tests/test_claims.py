@@ -1,9 +1,11 @@
 """The claims' metrics and the verdict rule."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
-from carryjax.analysis import claims
+from carryjax.analysis import claims, stats
 from carryjax.learn import config
 from carryjax.run import io, results
 
@@ -164,3 +166,71 @@ def test_stage_steps__under_step_budgets_are_the_recorded_env_steps_of_each_stag
         np.ones(2, bool), [], np.zeros(2), "tab:blue",
     )  # fmt: skip
     np.testing.assert_array_equal(claims._stage_steps(arm), recorded)
+
+
+def _bounds_arm(key: str, label: str, final, converged_eval: int | None) -> results.ArmData:
+    """A bounds arm (easy task only) of 10 seeds as ``results.load_results`` gives it: its
+    final greedy / V* ``final`` `[S]`, and five evaluations that hold 0.9 V* from
+    ``converged_eval`` on (None: never, so every run is censored)."""
+    overrides = {"schedule": "easy"} | ({"env.bounds": "penalty"} if label == "penalty" else {})
+    cfg = config.apply_overrides(config.TrainConfig(), overrides)
+    n = len(final)
+    steps = np.tile(np.arange(1, 6) * 1000, (n, 1)) + np.arange(n)[:, None] * 10
+    frac = np.full((n, 5), 0.2)
+    if converged_eval is not None:
+        frac[:, converged_eval:] = 0.95
+    arrays = {
+        "seeds": np.arange(n),
+        "eval_env_steps": steps,
+        "eval_greedy_fraction": frac[..., None],
+        "metrics_env_steps": steps,
+        "env_steps": steps[:, -1] + 100,
+        "final_greedy_fraction": np.asarray(final, np.float64)[:, None],
+    }
+    return results.ArmData(key, [("bounds", label)], cfg, {}, arrays, np.ones(n, bool), [],
+                           np.array([951.5]), "tab:blue")  # fmt: skip
+
+
+def _bounds_only(clamp_seeds: int = 10) -> results.Results:
+    """The results of a custom sweep that ran the bounds ablation alone."""
+    rng = np.random.default_rng(0)
+    final = 0.3 + rng.normal(0, 0.05, 10)  # penalty's; clamp's a little better (p > 0)
+    clamp = _bounds_arm("c", "clamp", final + 0.06 + rng.normal(0, 0.02, 10), 1)
+    clamp.results = {k: v[:clamp_seeds] for k, v in clamp.results.items()}
+    penalty = _bounds_arm("p", "penalty", final, None)
+    summary = {"ablations": [{"name": "bounds", "arms": {"clamp": "c", "penalty": "p"}}]}
+    return results.Results(Path("runs/bounds"), summary, {"c": clamp, "p": penalty})
+
+
+def test_evaluate_claims__a_sweep_of_one_ablation_leaves_the_others_not_run():
+    res = _bounds_only()
+    rows = claims.evaluate_claims(res)
+    assert [r.claim.id for r in rows] == [c.id for c in claims.CLAIMS]
+    present = [r for r in rows if r.claim.id.startswith("bounds-")]
+    absent = [r for r in rows if not r.claim.id.startswith("bounds-")]
+    assert len(present) == 3 and len(absent) == len(claims.CLAIMS) - 3
+    # The other ablations' claims (and the paths', with no arm on the hard task; and
+    # actions-time's) were not run: no test, raw and adjusted, outside Holm's family.
+    for r in absent:
+        assert (r.verdict, r.adjusted) == (claims.NOT_RUN, claims.NOT_RUN), r.claim.id
+        assert np.isnan(r.p) and np.isnan(r.p_adjusted) and r.diff is None
+    # The bounds claims read as they do judged on their own: the same rows, Holm's
+    # adjustment across those three alone.
+    alone = claims.evaluate_claims(res, family=tuple(r.claim for r in present))
+    assert [r.verdict for r in present] == ["reproduced"] * 3
+    for got, want in zip(present, alone, strict=True):
+        assert (got.verdict, got.adjusted, got.diff, got.n) == (
+            want.verdict, want.adjusted, want.diff, want.n)  # fmt: skip
+        assert got.p == want.p and got.p_adjusted == want.p_adjusted
+    np.testing.assert_array_equal(
+        [r.p_adjusted for r in present], stats.holm([r.p for r in present])
+    )
+
+
+def test_evaluate_claims__an_arm_run_without_a_usable_seed_is_inconclusive_not_not_run():
+    rows = claims.evaluate_claims(_bounds_only(clamp_seeds=0))
+    by_id = {r.claim.id: r for r in rows}
+    for claim_id in ("bounds-converge", "bounds-fast"):  # the comparisons with clamp
+        assert (by_id[claim_id].verdict, by_id[claim_id].adjusted) == ("inconclusive",) * 2
+    assert by_id["bounds-penalty"].verdict == "reproduced"  # penalty against 0.9 V*
+    assert by_id["sampling-stable"].verdict == claims.NOT_RUN

@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from carryjax.analysis import stats
-from carryjax.analysis.report import difficulty as difficulty_report
+from carryjax.analysis import figures, stats
+from carryjax.analysis.report import difficulty
 from carryjax.learn import config, runspec
 from carryjax.run import results, sweep
 
@@ -22,15 +22,15 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def test_interval__iqm_drops_the_quartiles_and_brackets_it():
     skewed = np.array([0.0] * 8 + [1.0, 100.0])  # mean 10.1, IQM 0: the outliers trimmed
-    got = difficulty_report.interval(skewed)
+    got = difficulty.interval(skewed)
     assert got.point == 0.0
     assert got.lo <= got.point <= got.hi <= 100.0
-    flat = difficulty_report.interval(np.full(10, 0.7))
+    flat = difficulty.interval(np.full(10, 0.7))
     assert (flat.point, flat.lo, flat.hi) == pytest.approx((0.7, 0.7, 0.7))
     # Same numbers as the project's bootstrap (stats.iqm_ci: 2,000 resamples, seed 0).
     values = np.random.default_rng(3).normal(0.8, 0.1, size=10)
     ref = stats.iqm_ci(values)
-    assert tuple(difficulty_report.interval(values)) == pytest.approx(tuple(ref))
+    assert tuple(difficulty.interval(values)) == pytest.approx(tuple(ref))
     assert ref.lo < np.mean(values) < ref.hi
 
 
@@ -56,7 +56,7 @@ def test_cell_of__censored_runs_counted_and_valued_at_their_budget():
         [0.1, 0.95, 0.20, 0.95, 0.30],  # reaches it, never holds it: censored
         [0.0, 0.10, 0.20, 0.30, 0.40],  # never reaches it: censored
     ])  # fmt: skip
-    cell = difficulty_report.cell_of(_arm(frac, steps, [5200, 5100, 5300], [0.97, 0.3, 0.4]))
+    cell = difficulty.cell_of(_arm(frac, steps, [5200, 5100, 5300], [0.97, 0.3, 0.4]))
     np.testing.assert_array_equal(cell.censored, [False, True, True])
     np.testing.assert_array_equal(cell.steps, [2000, 5100, 5300])  # censored: the run's total
     np.testing.assert_allclose(cell.greedy, [0.97, 0.3, 0.4], rtol=1e-6)
@@ -65,16 +65,16 @@ def test_cell_of__censored_runs_counted_and_valued_at_their_budget():
 # --------------------------------------------------------------------- verdicts
 
 
-def _cell(greedy, steps, censored=None) -> difficulty_report.Cell:
+def _cell(greedy, steps, censored=None) -> difficulty.Cell:
     greedy, steps = np.asarray(greedy, float), np.asarray(steps, float)
     censored = np.zeros(len(steps), bool) if censored is None else np.asarray(censored)
-    return difficulty_report.Cell(np.arange(len(steps)), greedy, steps, censored,
+    return difficulty.Cell(np.arange(len(steps)), greedy, steps, censored,
                                   np.full(len(steps), 60_000.0))  # fmt: skip
 
 
-def _level(name: str, cells: dict) -> difficulty_report.Level:
+def _level(name: str, cells: dict) -> difficulty.Level:
     labels = {m: m for m in cells}
-    return difficulty_report.Level(name, f"level {name}", "hard", 951.5, cells, labels)
+    return difficulty.Level(name, f"level {name}", "hard", 951.5, cells, labels)
 
 
 @pytest.fixture(scope="module")
@@ -101,7 +101,7 @@ def levels():
 
 
 def test_family__every_comparison_on_both_metrics_all_censored_left_untested(levels):
-    family, untested = difficulty_report.family(levels)
+    family, untested = difficulty.family(levels)
     assert len(family) == 6 * 2 + 2 * 2 - 1  # easy: 6 comparisons; hard: revised, auto
     assert untested == ["hard: revised vs random (steps)"]
     first = family[0]
@@ -117,12 +117,12 @@ def test_family__every_comparison_on_both_metrics_all_censored_left_untested(lev
     half = lambda n: _cell(np.zeros(10), np.full(10, 6e4), np.arange(10) < n)
     for n_a, n_b, tested in ((6, 10, False), (6, 6, False), (5, 10, True), (6, 5, True)):
         lvl = _level("x", {"random": half(n_b), "revised": half(n_a)})
-        ids = [c.id for c in difficulty_report.family([lvl])[0]]
+        ids = [c.id for c in difficulty.family([lvl])[0]]
         assert ("x: revised vs random (steps)" in ids) == tested, (n_a, n_b)
 
 
 def test_judge__verdicts_by_the_claims_rule_holm_across_the_whole_study(levels):
-    rows, untested = difficulty_report.judge(levels)
+    rows, untested = difficulty.judge(levels)
     by_id = {r.claim.id: r for r in rows}
     assert len(rows) == 15 and len(untested) == 1
     assert all(r.paired for r in rows)
@@ -135,7 +135,7 @@ def test_judge__verdicts_by_the_claims_rule_holm_across_the_whole_study(levels):
     assert by_id["easy: dose vs random (steps)"].adjusted == "opposite"
     assert by_id["easy: revised vs random (greedy)"].adjusted == "no meaningful effect"
     assert by_id["hard: auto vs random (greedy)"].adjusted == "reproduced"
-    reading = difficulty_report.readings(levels, rows)
+    reading = difficulty.readings(levels, rows)
     assert list(reading) == levels[0].comparisons()
     assert levels[0].comparisons()[-1] == ("combo", "dose")  # the partner by default
     assert reading["per", "random"]["easy"] == "helps"
@@ -153,7 +153,7 @@ def test_judge__holm_turns_a_lone_raw_verdict_inconclusive_in_a_large_family():
         lvl = _level("x", {"random": _cell(base, np.full(10, 1e4)),
                            "revised": _cell(base + 0.035 + rng.normal(0, 0.03, 10),
                                             np.full(10, 1e4))})  # fmt: skip
-        row = difficulty_report.judge([lvl])[0][0]
+        row = difficulty.judge([lvl])[0][0]
         if row.verdict == "reproduced" and 0.005 < row.p < 0.05:
             rows = (lvl, row)
             break
@@ -172,7 +172,7 @@ def test_judge__holm_turns_a_lone_raw_verdict_inconclusive_in_a_large_family():
                 },
             )
         )
-    rows = difficulty_report.judge([lvl] + fillers)[0]
+    rows = difficulty.judge([lvl] + fillers)[0]
     row = next(r for r in rows if r.claim.id == "x: revised vs random (greedy)")
     assert row.verdict == "reproduced" and row.p == alone.p
     assert row.adjusted == "inconclusive" and row.p_adjusted > 0.05
@@ -188,11 +188,11 @@ def _res(tmp_path: Path, name: str = "difficulty"):
 
 
 def test_section__both_measures_per_level_the_verdicts_and_a_sentence_per_method(tmp_path, levels):
-    rows, untested = difficulty_report.judge(levels)
-    text = "\n".join(difficulty_report.section(_res(tmp_path), levels, rows, untested))
+    rows, untested = difficulty.judge(levels)
+    text = "\n".join(difficulty.section(_res(tmp_path), levels, rows, untested))
     assert text.startswith("## Where the paper's methods matter")
     assert text.count("`sweeps/difficulty.toml` (results") == 1  # the sweep named in sweep.json
-    again = difficulty_report.section(_res(tmp_path, "regime"), levels, rows, untested)
+    again = difficulty.section(_res(tmp_path, "regime"), levels, rows, untested)
     assert "`sweeps/regime.toml` (results" in again[2]
     assert "2 difficulty levels x 6 methods x 10 seeds" in text and "321 s" in text
     assert "| hard | " in text and "(10/10 never)" in text and "(2/10 never)" in text
@@ -207,8 +207,8 @@ def test_section__both_measures_per_level_the_verdicts_and_a_sentence_per_method
 
 
 def test_figures__each_written_as_png_and_pdf(tmp_path, levels):
-    difficulty_report.figure_greedy(levels, tmp_path)
-    difficulty_report.figure_steps(levels, tmp_path)
+    figures.fig_difficulty_greedy(levels, tmp_path)
+    figures.fig_difficulty_steps(levels, tmp_path)
     for name in ("fig_difficulty_greedy", "fig_difficulty_steps"):
         png, pdf = (tmp_path / f"{name}.{ext}" for ext in ("png", "pdf"))
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
@@ -218,12 +218,12 @@ def test_figures__each_written_as_png_and_pdf(tmp_path, levels):
 def test_splice__replaces_its_section_or_goes_before_the_caveats(tmp_path):
     report = tmp_path / "REPORT.md"
     report.write_text("# R\n\n## A\n\na\n\n## Caveats\n\nc\n")
-    new = [difficulty_report.HEADING, "", "first", ""]
-    difficulty_report.splice(report, new)
+    new = [difficulty.HEADING, "", "first", ""]
+    difficulty.splice(report, new)
     assert report.read_text() == (
         "# R\n\n## A\n\na\n\n## Where the paper's methods matter\n\nfirst\n\n## Caveats\n\nc\n"
     )
-    difficulty_report.splice(report, [difficulty_report.HEADING, "", "second", ""])
+    difficulty.splice(report, [difficulty.HEADING, "", "second", ""])
     text = report.read_text()
     assert "second" in text and "first" not in text and text.count("## Where") == 1
     assert text.endswith("## Caveats\n\nc\n")
@@ -238,7 +238,7 @@ def test_difficulty_toml__levels_x_the_six_methods_x_ten_seeds_at_equal_step_bud
     assert len(study.ablations) >= 4
     tasks = []
     for ablation in study.ablations:
-        assert tuple(ablation.arms) == difficulty_report.METHODS, ablation.name
+        assert tuple(ablation.arms) == difficulty.METHODS, ablation.name
         arms = {m: study.arms[key].config for m, key in ablation.arms.items()}
         budgets = {m: sum(s.env_steps for s in c.stages) for m, c in arms.items()}
         assert len(set(budgets.values())) == 1 and min(budgets.values()) > 0, budgets
@@ -297,7 +297,7 @@ def test_main__writes_the_page_the_figures_and_the_report_section_from_a_sweep(t
     report = tmp_path / "REPORT.md"
     report.write_text("# R\n\n## Caveats\n\nc\n")
     out = tmp_path / "out"
-    assert difficulty_report.main([str(runs), "--out", str(out), "--report", str(report)]) == 0
+    assert figures.difficulty_main([str(runs), "--out", str(out), "--report", str(report)]) == 0
     text = (out / "DIFFICULTY.md").read_text()
     assert "2 difficulty levels x 6 methods x 3 seeds" in text
     assert "| paper | `hard` |" in text and "| corner | `far` |" in text
@@ -307,13 +307,13 @@ def test_main__writes_the_page_the_figures_and_the_report_section_from_a_sweep(t
     assert text.strip() in report.read_text() and report.read_text().endswith("c\n")
     # The budget of every method on a level is the same, a curriculum's stages counted.
     res = results.load_results(runs)
-    for level in difficulty_report.measure(res):
+    for level in difficulty.measure(res):
         assert {float(c.env_steps.max()) for c in level.cells.values()} == {1500.0}
-    assert difficulty_report.main([str(tmp_path / "missing")]) == 2
+    assert figures.difficulty_main([str(tmp_path / "missing")]) == 2
     assert "error:" in capsys.readouterr().err
 
 
 def test_regime_levels__random_mostly_censored_and_a_curriculum_mostly_not(levels):
-    assert difficulty_report.regime_levels(levels) == ["hard"]  # random 10/10, auto 2/10
-    text = "\n".join(difficulty_report._regime_lines(levels[:1]))
+    assert difficulty.regime_levels(levels) == ["hard"]  # random 10/10, auto 2/10
+    text = "\n".join(difficulty._regime_lines(levels[:1]))
     assert text.endswith("at most half of a curriculum arm's runs: none of the levels.\n")

@@ -3,13 +3,14 @@ writers' markdown."""
 
 import re
 import shutil
+import types
 
 import numpy as np
 import pytest
 import smoke
 
 from carryjax.analysis import claims, stats
-from carryjax.analysis.report import paper as report
+from carryjax.analysis.report import paper
 from carryjax.run import results
 
 VERDICTS = tuple(f"**{v}**" for v in claims.VERDICTS)
@@ -25,7 +26,7 @@ def failed_report(smoke_runs, tmp_path_factory) -> tuple[str, str]:
     res = results.load_results(runs)
     rows = claims.evaluate_claims(res)
     out = tmp_path_factory.mktemp("report")
-    return report.write_report(res, rows, [], out, paths=None).read_text(), key
+    return paper.write_report(res, rows, [], out, paths=None).read_text(), key
 
 
 def _claim_rows(text: str) -> dict[str, list[str]]:
@@ -70,29 +71,29 @@ def test_report__failed_run_listed_and_its_claims_count_one_seed_less(failed_rep
 def test_report__says_so_when_nothing_was_excluded(smoke_runs, tmp_path):
     res = results.load_results(smoke_runs)
     rows = claims.evaluate_claims(res)
-    text = report.write_report(res, rows, [], tmp_path, paths=None).read_text()
+    text = paper.write_report(res, rows, [], tmp_path, paths=None).read_text()
     assert "None: every run's loss and weights stayed finite." in text
     assert "excluded: `" not in text
 
 
 def test_fmt__significant_digits_by_magnitude():
-    assert report._fmt(1234.5) == "1234"
-    assert report._fmt(12.34) == "12.3"
-    assert report._fmt(0.12345) == "0.123"
-    assert report._fmt(0.0) == "0"
-    assert report._fmt(0.001234) == "1.23e-03"
-    assert report._fmt(float("nan")) == "n/a"
+    assert paper._fmt(1234.5) == "1234"
+    assert paper._fmt(12.34) == "12.3"
+    assert paper._fmt(0.12345) == "0.123"
+    assert paper._fmt(0.0) == "0"
+    assert paper._fmt(0.001234) == "1.23e-03"
+    assert paper._fmt(float("nan")) == "n/a"
 
 
 def test_ci__point_and_interval_or_percent():
     ci = stats.Interval(np.float64(0.05), np.float64(-0.02), np.float64(0.125))
-    assert report._ci(ci) == "0.05 [-0.02, 0.125]"
-    assert report._ci(ci, pct=True) == "+5.0% [-2.0%, +12.5%]"
-    assert report._ci(None) == "n/a"
+    assert paper._ci(ci) == "0.05 [-0.02, 0.125]"
+    assert paper._ci(ci, pct=True) == "+5.0% [-2.0%, +12.5%]"
+    assert paper._ci(None) == "n/a"
 
 
 def test_cell__escapes_the_column_bar():
-    assert report._cell("a | b") == "a \\| b"
+    assert paper._cell("a | b") == "a \\| b"
 
 
 def _row(claim_id: str, verdict: str, adjusted: str) -> claims.Row:
@@ -107,20 +108,20 @@ def test_grids_section__both_grids_side_by_side_and_the_flips_counted():
              _row("sampling-stable", "opposite", "inconclusive")]  # fmt: skip
     second = [_row("bounds-fast", "opposite", "reproduced"),
               _row("sampling-stable", "opposite", "reproduced")]  # fmt: skip
-    grid = report.Grid(type("R", (), {"summary": {"seeds": [10, 11]}})(), second)
-    lines = report._grids_section(first, grid)
+    grid = paper.Grid(type("R", (), {"summary": {"seeds": [10, 11]}})(), second)
+    lines = paper._grids_section(first, grid)
     table = [x for x in lines if x.startswith("| bounds-fast") or x.startswith("| sampling-")]
     assert table[0].endswith("| raw |") and table[1].endswith("| adjusted |")
     assert "Raw verdicts flip in 1 of 2 claims; Holm-adjusted verdicts in 1 of 2." in lines
     same = [_row("bounds-fast", "opposite", "reproduced")] * 2
-    lines = report._grids_section(same[:1] + first[1:], report.Grid(grid.res, same))
+    lines = paper._grids_section(same[:1] + first[1:], paper.Grid(grid.res, same))
     assert "Raw verdicts flip in 0 of 2 claims; Holm-adjusted verdicts in 1 of 2." in lines
-    assert "No replication grid" in report._grids_section(first, None)[2]
+    assert "No replication grid" in paper._grids_section(first, None)[2]
 
 
 def test_count_line__every_verdict_counted():
     rows = [_row("bounds-fast", "reproduced", "inconclusive")] * 2
-    assert report._count_line(rows, "raw") == (
+    assert paper._count_line(rows, "raw") == (
         "- Raw verdicts of the 2 claims: 2 reproduced, 0 no meaningful effect, 0 opposite, "
         "0 inconclusive."
     )
@@ -131,11 +132,11 @@ def test_report__the_agents_section_after_the_final_policies(smoke_runs, tmp_pat
     res = results.load_results(smoke_runs)
     rows = claims.evaluate_claims(res)
     section = ["## The robots as two agents: a section", "", "| hard: vdn-reduced-steps |"]
-    text = report.write_report(res, rows, [], tmp_path, paths=None, agents=section).read_text()
+    text = paper.write_report(res, rows, [], tmp_path, paths=None, agents=section).read_text()
     at = text.index(section[0])
     assert text.index("## Final policies") < at < text.index("## Caveats")
     assert section[2] in text
-    plain = report.write_report(res, rows, [], tmp_path, paths=None).read_text()
+    plain = paper.write_report(res, rows, [], tmp_path, paths=None).read_text()
     assert section[0] not in plain and plain == text.replace("\n\n" + "\n".join(section), "")
 
 
@@ -143,9 +144,32 @@ def test_report__the_agents_section_after_the_final_policies(smoke_runs, tmp_pat
 def test_report__names_the_command_with_every_folder_it_read(smoke_runs, tmp_path):
     res = results.load_results(smoke_runs)
     rows = claims.evaluate_claims(res)
-    text = report.write_report(
+    text = paper.write_report(
         res, rows, [], tmp_path, paths=None, agents=["## agents"], agents_dir="runs/agents"
     ).read_text()
     assert f"Written by `python -m carryjax figures {res.directory} --agents runs/agents`" in text
-    plain = report.write_report(res, rows, [], tmp_path, paths=None).read_text()
+    plain = paper.write_report(res, rows, [], tmp_path, paths=None).read_text()
     assert f"Written by `python -m carryjax figures {res.directory}`." in plain
+
+
+def test_header__cites_the_paper_by_title_and_author_and_the_task_by_its_page():
+    res = types.SimpleNamespace(directory="runs/x", arms={}, summary={"name": "x", "seeds": [0]})
+    line = paper._header(res, "paper grid")[2]
+    assert line.startswith("Written by `python -m carryjax figures runs/x`. Paper: ")
+    title = (
+        "Reinforcement Learning for multi-mobile manipulators cooperation with obstacle avoidance"
+    )
+    assert f'"{title}" (Hotae Lee)' in line
+    assert "every number of the task: `docs/task.md`." in line and "../shared" not in line
+
+
+def test_claims_section__a_claim_not_run_shown_and_counted():
+    not_run = _row("sampling-stable", claims.NOT_RUN, claims.NOT_RUN)
+    not_run = not_run._replace(diff=None, p=np.nan, p_adjusted=np.nan)
+    lines = paper._claims_section([_row("bounds-fast", "reproduced", "reproduced"), not_run], [])
+    row = next(x for x in lines if x.startswith("| sampling-stable |"))
+    assert "| **not run** | **not run** (n/a) |" in row
+    counts = "1 reproduced, 0 no meaningful effect, 0 opposite, 0 inconclusive, 1 not run."
+    assert f"- Raw verdicts of the 2 claims: {counts}" in lines
+    assert f"- Adjusted verdicts of the 2 claims: {counts}" in lines
+    assert any(x.startswith("- Not run ") and x.endswith(": sampling-stable.") for x in lines)

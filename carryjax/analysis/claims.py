@@ -5,7 +5,9 @@ matters, in the claim's own units, fixed here before any data. ``evaluate_claims
 measures both sides (``Side``: per-run values `[S]` or `[S, stage]`, seeds, censored
 runs), bootstraps the difference of their IQMs (paired where the arms share seeds,
 ``carryjax.analysis.stats``) and reads it by ``verdict``; Holm's correction across the family
-gives each claim an adjusted verdict beside the raw one (rule: ``VERDICT_RULE``).
+gives each claim an adjusted verdict beside the raw one (rule: ``VERDICT_RULE``). A
+claim whose arms the sweep did not run (a sweep of some of the ablations) reads
+``NOT_RUN``, raw and adjusted, outside Holm's family.
 """
 
 from __future__ import annotations
@@ -31,6 +33,8 @@ MIN_RUNS = 3  # fewer runs per arm than this: no verdict (inconclusive)
 # as fractions of its budgets (500 and 3,000), so they scale with a sweep's budgets.
 SETTLED = {"easy": 400 / 500, "hard": 2_500 / 3_000}
 VERDICTS = ("reproduced", "no meaningful effect", "opposite", "inconclusive")
+# The verdict of a claim whose arms the sweep did not run: no test, outside Holm's family.
+NOT_RUN = "not run"
 
 
 def smoothing_window(n_episodes: int) -> int:
@@ -148,7 +152,10 @@ def mean_part(arm: results.ArmData, metric: str, task: str, lo: float, hi: float
 
 # ------------------------------------------------------------------------------ claims
 
-Measure = Callable[[results.Results, Context], tuple[Side, Side] | None]
+# A measure gives the claim's two sides; None when they cannot be measured (an arm without
+# a usable seed, paths or timings not computed): inconclusive; NOT_RUN when the sweep did
+# not run the claim's arms.
+Measure = Callable[[results.Results, Context], tuple[Side, Side] | str | None]
 
 
 class Claim(NamedTuple):
@@ -165,9 +172,12 @@ class Claim(NamedTuple):
     time_to_threshold: bool = False  # censored counts shown
 
 
-def _arm_side(res, ablation: str, label: str, per_run: Callable) -> Side | None:
+def _arm_side(res, ablation: str, label: str, per_run: Callable) -> Side | str | None:
+    """The arm's side; NOT_RUN if the sweep has no such arm, None if it kept no seed."""
     arm = res.arm(ablation, label)
-    if arm is None or len(arm.seeds) == 0:
+    if arm is None:
+        return NOT_RUN
+    if len(arm.seeds) == 0:
         return None
     out = per_run(arm)
     values, censored = out if isinstance(out, tuple) else (out, None)
@@ -180,6 +190,8 @@ def between(ablation: str, a: str, b: str, per_run: Callable) -> Measure:
 
     def measure(res: results.Results, _: Context):
         sides = (_arm_side(res, ablation, a, per_run), _arm_side(res, ablation, b, per_run))
+        if NOT_RUN in sides:
+            return NOT_RUN
         return None if None in sides else sides
 
     return measure
@@ -190,15 +202,22 @@ def against(ablation: str, a: str, per_run: Callable, reference: float, name: st
 
     def measure(res: results.Results, _: Context):
         side = _arm_side(res, ablation, a, per_run)
-        return None if side is None else (side, Side(name, None, side.seeds, None, reference))
+        if side is None or side == NOT_RUN:
+            return side
+        return side, Side(name, None, side.seeds, None, reference)
 
     return measure
+
+
+def _paths_run(res: results.Results) -> bool:
+    """Whether the sweep ran an arm the path claims can be read on (``paths.drawable``)."""
+    return any(paths.drawable(arm) for arm in res.arms.values())
 
 
 def _paths_reach(res: results.Results, ctx: Context):
     p = ctx.paths
     if p is None:
-        return None
+        return None if _paths_run(res) else NOT_RUN
     return Side("after", p.after_fraction, p.arm.seeds), Side(
         "before", p.before_fraction, p.arm.seeds
     )
@@ -207,7 +226,7 @@ def _paths_reach(res: results.Results, ctx: Context):
 def _path_constraint(field: str) -> Measure:
     def measure(res: results.Results, ctx: Context):
         if ctx.paths is None or ctx.constraints is None:
-            return None
+            return None if _paths_run(res) else NOT_RUN
         arm = ctx.paths.arm
         learned, _ = ctx.constraints[arm.key]
         values = getattr(learned, field).astype(np.float64)
@@ -219,12 +238,14 @@ def _path_constraint(field: str) -> Measure:
 def _actions_time(res: results.Results, ctx: Context):
     """Per-run env steps (both stages) of each actions arm, scaled in ``evaluate_claims``
     by the controlled per-step timings of ``ctx.timing``."""
+    arms = {label: res.arm("actions", label) for label in ("reduced", "joint")}
+    if None in arms.values():
+        return NOT_RUN
     if ctx.timing is None:
         return None
     sides = []
-    for label in ("reduced", "joint"):
-        arm = res.arm("actions", label)
-        if arm is None or len(arm.seeds) == 0 or label not in ctx.timing:
+    for label, arm in arms.items():
+        if len(arm.seeds) == 0 or label not in ctx.timing:
             return None
         sides.append(Side(label, arm.results["env_steps"].astype(np.float64), arm.seeds))
     return tuple(sides)
@@ -459,7 +480,10 @@ def _time_bootstrap(a: Side, b: Side, timing: dict, seed: int = 0) -> stats.Boot
     return stats.Bootstrap(stats.percentile_interval(point, values), values)
 
 
-def _row(claim: Claim, sides: tuple[Side, Side] | None, ctx: Context) -> Row:
+def _row(claim: Claim, sides: tuple[Side, Side] | str | None, ctx: Context) -> Row:
+    if sides == NOT_RUN:
+        return Row(claim, None, None, None, None, None, (0, 0), False, np.nan, np.nan,
+                   NOT_RUN, np.nan, NOT_RUN)  # fmt: skip
     if sides is None:
         return Row(claim, None, None, None, None, None, (0, 0), False, np.nan, np.nan,
                    "inconclusive", np.nan, "inconclusive")  # fmt: skip
@@ -493,8 +517,10 @@ def evaluate_claims(
 
     Holm's step-down correction is applied to the p-value of each claim's raw verdict
     (one test per claim): a raw verdict keeps its name when its adjusted p-value is below
-    ``ALPHA``, else it reads inconclusive. ``family``: the paper's claims by default;
-    another family (e.g. ``carryjax.analysis.report.agents``'s) is judged by the same rule.
+    ``ALPHA``, else it reads inconclusive. A claim whose arms the sweep did not run reads
+    ``NOT_RUN``, raw and adjusted, and is not in the family (its p-value is NaN: Holm
+    counts only the claims tested). ``family``: the paper's claims by default; another
+    family (e.g. ``carryjax.analysis.report.agents``'s) is judged by the same rule.
     """
     ctx = Context(path_set, constraints, timing)
     rows = [_row(claim, claim.measure(res, ctx), ctx) for claim in family]
@@ -503,6 +529,9 @@ def evaluate_claims(
     adjusted = stats.holm(tested)
     out = []
     for row, p_adj, p_raw in zip(rows, adjusted, decisive, strict=True):
+        if row.verdict == NOT_RUN:
+            out.append(row)
+            continue
         keep = np.isfinite(p_raw) and p_adj < ALPHA
         out.append(row._replace(p_adjusted=p_adj, adjusted=row.verdict if keep else "inconclusive"))
     return out

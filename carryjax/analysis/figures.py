@@ -1,8 +1,12 @@
-"""The paper's figures, drawn from a sweep's results, and the benchmark's bar chart.
+"""Every figure of the analysis (the only module here that imports matplotlib): the
+paper's, drawn from a sweep's results, the studies' (agents, difficulty) and the
+benchmark's bar chart; and the commands that draw them.
 
     python -m carryjax figures runs/paper [--out figures] [--replication runs/replication]
                                [--agents runs/agents] [--difficulty runs/difficulty]
     python -m carryjax figures --bench figures/bench.json [--png figures/bench.png]
+    python -m carryjax report agents runs/agents [--out figures]          # agents_main
+    python -m carryjax report difficulty runs/difficulty [--out figures]  # difficulty_main
 
 The first reads ``runs/<sweep>/`` as written by ``python -m carryjax sweep`` and writes,
 into the output folder, a PNG (150 dpi) and a PDF of each figure, ``paths_after.gif``
@@ -25,7 +29,11 @@ of every figure and statistic, with a printed note and a line in the report. ``-
 adds the agents sweep's section (``carryjax.analysis.report.agents``: ``fig_agents.png``,
 ``AGENTS.md``) to REPORT.md, ``--difficulty`` the difficulty study's
 (``carryjax.analysis.report.difficulty``: ``fig_difficulty_*``, ``DIFFICULTY.md``). The second
-draws ``bench.png`` (``carryjax.analysis.bench_chart``).
+draws ``bench.png`` (``bench_chart``). ``write_agents`` and ``write_difficulty`` write a
+study's page (the study module's ``write``) and draw its figures, for ``--agents`` and
+``--difficulty`` and for ``report STUDY`` (``carryjax.analysis.report`` calls
+``agents_main`` and ``difficulty_main``). Imports go one way: this module imports the
+report modules, none of them imports it.
 """
 
 from __future__ import annotations
@@ -34,7 +42,9 @@ import argparse
 import sys
 import tempfile
 from collections.abc import Sequence
+from io import BytesIO
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 import matplotlib.pyplot as plt
@@ -43,10 +53,7 @@ from matplotlib import animation
 from matplotlib.patches import Circle, Rectangle
 
 from carryjax.analysis import claims, paths, stats
-from carryjax.analysis.bench_chart import bench_chart
-from carryjax.analysis.report import agents as agents_report
-from carryjax.analysis.report import difficulty as difficulty_report
-from carryjax.analysis.report import paper as report
+from carryjax.analysis.report import agents, difficulty, paper, text
 from carryjax.learn import config
 from carryjax.run import io, results
 
@@ -55,15 +62,28 @@ matplotlib.use("Agg")  # files only, never a window; pyplot picks its backend la
 DPI = 150
 # Paper Sec. V-D, one seed on an i5-6200U laptop: seconds for the easy and hard stage.
 PAPER_SECONDS = {"joint": (820.0, 5897.0), "reduced": (556.0, 3297.0)}
+AGENTS_COLORS = {"joint": "tab:blue", "reduced": "tab:orange", "iql": "tab:green", "vdn": "tab:red"}
+DIFFICULTY_COLORS = {
+    "random": "tab:gray",
+    "revised": "tab:blue",
+    "dose": "tab:purple",
+    "per": "tab:orange",
+    "auto": "tab:green",
+    "combo": "tab:red",
+}
+DIFFICULTY_MARKERS = {
+    "random": "o", "revised": "s", "dose": "D", "per": "^", "auto": "v", "combo": "P"
+}  # fmt: skip
 
 
 # ---------------------------------------------------------------------------- helpers
 
 
-def _save(fig, out: Path, name: str) -> None:
+def _save(fig, out: Path, name: str, say: bool = True) -> None:
     io.atomic_write_figure(out, name, fig, DPI)
     plt.close(fig)
-    print(f"wrote {out / name}.png and .pdf", file=sys.stderr)
+    if say:
+        print(f"wrote {out / name}.png and .pdf", file=sys.stderr)
 
 
 def _band(ax, x: np.ndarray, runs: np.ndarray, *, color, label: str, seed: int = 0) -> None:
@@ -465,6 +485,198 @@ def paths_gif(path_set: paths.PathSet, out: Path, fps: int = 3) -> None:
     print(f"wrote {out / 'paths_after.gif'}", file=sys.stderr)
 
 
+# ------------------------------------------------------------------ the studies' figures
+
+
+def fig_agents(tasks: list[agents.Task], path: Path) -> None:
+    """The agents study's figure (``fig_agents.png``): per task a row of four panels: the
+    start's greedy return over env steps (IQM of the seeds, each interpolated onto one
+    grid), and per seed the final greedy / V*, the all-starts success and the steps to the
+    joint arm's return (open: censored)."""
+    fig, axes = plt.subplots(len(tasks), 4, figsize=(20, 4.5 * len(tasks)), squeeze=False)
+    for row, task in zip(axes, tasks, strict=True):
+        _agents_panels(row, task)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def _agents_panels(axes, task: agents.Task) -> None:
+    name, _ = agents.ABLATIONS[task.ablation]
+    metrics, ax = task.metrics, axes[0]
+    top = max(float(m.curve_steps.max()) for m in metrics.values())
+    grid = np.linspace(0, top, 200)
+    for label, m in metrics.items():
+        curves = np.stack(
+            [np.interp(grid, s, f) for s, f in zip(m.curve_steps, m.curve_fraction, strict=True)]
+        )
+        ax.plot(grid / 1e3, stats.iqm(curves), color=AGENTS_COLORS[label],
+                label=agents.LABELS[label])  # fmt: skip
+    ax.set(xlabel="environment steps (k)", ylabel="greedy return / joint V*", ylim=(-0.5, 1.05))
+    ax.set_title(f"{name}: (a) greedy return from the start while training")
+    ax.legend()
+    panels = (
+        ("greedy_fraction", "final greedy return / joint V*", "(b) final policy"),
+        ("all_starts", "success over all valid starts", "(c) from every start"),
+        ("steps_to_joint", "env steps (k)", "(d) steps to the joint arm's return"),
+    )
+    for ax, (metric, ylabel, title) in zip(axes[1:], panels, strict=True):
+        for i, (label, m) in enumerate(metrics.items()):
+            values = getattr(m, metric) / (1e3 if metric == "steps_to_joint" else 1.0)
+            x = i + np.linspace(-0.15, 0.15, len(values))
+            filled = m.reached if metric == "steps_to_joint" else np.ones(len(values), bool)
+            color = AGENTS_COLORS[label]
+            ax.scatter(x[filled], values[filled], color=color, s=18)
+            ax.scatter(x[~filled], values[~filled], facecolors="none", edgecolors=color)
+            ax.hlines(stats.iqm(values), i - 0.3, i + 0.3, color="k", lw=1.5)
+        ax.set_xticks(range(len(metrics)), [agents.LABELS[k] for k in metrics])
+        ax.set(ylabel=ylabel)
+        ax.set_title(f"{name}: {title}")
+
+
+def _difficulty_axes(levels: list[difficulty.Level]):
+    fig, ax = plt.subplots(figsize=(1.6 * len(levels) + 3.5, 4.2))
+    ticks = [f"{lv.name}\n({text.steps_text(lv.budget)} steps)" for lv in levels]
+    ax.set_xticks(range(len(levels)), ticks)
+    ax.set_xlabel("difficulty level (budget in environment steps)")
+    ax.grid(axis="y", alpha=0.3)
+    return fig, ax
+
+
+def _difficulty_offsets(methods: list[str]) -> dict[str, float]:
+    width = 0.5
+    return {m: (i - (len(methods) - 1) / 2) * width / max(len(methods) - 1, 1)
+            for i, m in enumerate(methods)}  # fmt: skip
+
+
+def _difficulty_methods(levels: list[difficulty.Level]) -> list[str]:
+    return [m for m in difficulty.METHODS if any(m in lv.cells for lv in levels)]
+
+
+def fig_difficulty_greedy(
+    levels: list[difficulty.Level], out: Path, name: str = "fig_difficulty_greedy"
+) -> None:
+    """The difficulty study's first figure: x the difficulty level, y the IQM of the final
+    greedy return / V* with its 95% interval, one line per method."""
+    fig, ax = _difficulty_axes(levels)
+    methods = _difficulty_methods(levels)
+    shift = _difficulty_offsets(methods)
+    for m in methods:
+        xs, ys, lo, hi = [], [], [], []
+        for i, lv in enumerate(levels):
+            if m in lv.cells:
+                iv = difficulty.interval(lv.cells[m].greedy)
+                xs.append(i + shift[m]), ys.append(iv.point)
+                lo.append(iv.point - iv.lo), hi.append(iv.hi - iv.point)
+        label = next(lv.labels[m] for lv in levels if m in lv.labels)
+        ax.errorbar(xs, ys, yerr=[lo, hi], color=DIFFICULTY_COLORS[m],
+                    marker=DIFFICULTY_MARKERS[m], ms=5, capsize=3, lw=1.4,
+                    label=label)  # fmt: skip
+    ax.axhline(claims.CONVERGED, color="k", ls=":", lw=1)
+    ax.axhline(1.0, color="k", ls="--", lw=0.8)
+    ax.set_ylabel("final greedy return / V*(start)\n(IQM over seeds, 95% interval)")
+    ax.set_title("Final greedy policy by difficulty level")
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
+    _save(fig, out, name, say=False)
+
+
+def fig_difficulty_steps(
+    levels: list[difficulty.Level], out: Path, name: str = "fig_difficulty_steps"
+) -> None:
+    """The difficulty study's second figure: x the difficulty level, y the IQM of
+    environment steps to 0.9 V* (censored runs at their budget) with its 95% interval, the
+    number of censored runs beside each point (an open marker: most runs censored), the
+    level's budget as a grey bar."""
+    fig, ax = _difficulty_axes(levels)
+    methods = _difficulty_methods(levels)
+    shift = _difficulty_offsets(methods)
+    for i, lv in enumerate(levels):
+        ax.hlines(lv.budget / 1e3, i - 0.35, i + 0.35, color="0.6", lw=3, alpha=0.5,
+                  label="budget" if i == 0 else None)  # fmt: skip
+    for m in methods:
+        color, xs, ys = DIFFICULTY_COLORS[m], [], []
+        for i, lv in enumerate(levels):
+            if m not in lv.cells:
+                continue
+            cell = lv.cells[m]
+            iv = difficulty.interval(cell.steps)
+            x, n_cens = i + shift[m], int(cell.censored.sum())
+            face = "none" if 2 * n_cens > len(cell.seeds) else color
+            ax.errorbar([x], [iv.point / 1e3], yerr=[[(iv.point - iv.lo) / 1e3],
+                        [(iv.hi - iv.point) / 1e3]], color=color, marker=DIFFICULTY_MARKERS[m],
+                        mfc=face, ms=6, capsize=3, lw=1.2)  # fmt: skip
+            if n_cens:
+                ax.annotate(f"{n_cens}", (x, iv.point / 1e3), xytext=(3, 4),
+                            textcoords="offset points", fontsize=7, color=color)  # fmt: skip
+            xs.append(x), ys.append(iv.point / 1e3)
+        label = next(lv.labels[m] for lv in levels if m in lv.labels)
+        ax.plot(xs, ys, color=color, lw=1.0, alpha=0.7, label=label)
+    ax.set_ylabel("environment steps to 0.9 V* (k)\n(IQM, 95% interval; censored at the budget)")
+    ax.set_title("Steps until the greedy policy holds 0.9 V* (numbers: runs that never do)")
+    ax.set_ylim(bottom=0)
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
+    _save(fig, out, name, say=False)
+
+
+# ---------------------------------------------------------------------- the bench chart
+
+
+def bench_chart(bench: dict[str, Any], path: Path) -> None:
+    """``make bench``'s bar chart: env steps/s and updates/s (log scale), from the report
+    ``carryjax.bench`` writes (``bench.json``), as an atomically written PNG."""
+    fig, (ax_env, ax_train) = plt.subplots(1, 2, figsize=(13, 4.8), width_ratios=(1, 1.6))
+    env_rows = bench["env_steps"]
+    bars = ax_env.bar(
+        [f"{r['episodes']:,} ep\n{r['devices']} dev" for r in env_rows],
+        [r["steps_per_s"] for r in env_rows],
+        color="tab:blue",
+    )
+    ax_env.bar_label(bars, labels=[f"{r['steps_per_s']:.2g}" for r in env_rows], fontsize=7)
+    ax_env.set_yscale("log")
+    ax_env.set_ylabel("environment steps / s")
+    ax_env.set_title("carryjax env, random actions")
+    labels, values, colors = [], [], []
+    for r in bench["train"]:
+        labels.append(f"carryjax\n{r['seeds']} seed{'s' * (r['seeds'] > 1)}\n{r['devices']} dev")
+        values.append(r["updates_per_s"])
+        colors.append("tab:blue")
+    peer_colors = {"numpy": "tab:gray", "rejax": "tab:orange", "sb3": "tab:green"}
+    for name, p in bench["peers"].items():
+        if "updates_per_s" in p:
+            n, k = p["processes_n"], p["seeds_per_process"]
+            labels.append(f"{name.split('_')[0]}\n{n} proc x\n{k} seed{'s' * (k > 1)}")
+            values.append(p["updates_per_s"])
+            colors.append(peer_colors.get(name.split("_")[0], "tab:red"))
+    bars = ax_train.bar(labels, values, color=colors)
+    ax_train.bar_label(bars, labels=[f"{v:,.0f}" for v in values], fontsize=7)
+    products = bench.get("flops", {}).get("products_alone")
+    if products:  # the ceiling if all but the update's matrix products cost nothing
+        ax_train.axhline(products["updates_per_s"], color="tab:blue", ls="--", lw=1)
+        ax_train.annotate(
+            f"the update's matrix products alone, {products['devices']} dev: "
+            f"{products['updates_per_s']:,.0f}",
+            (0.99, products["updates_per_s"]),
+            xycoords=("axes fraction", "data"),
+            ha="right",
+            va="bottom",
+            fontsize=7,
+            color="tab:blue",
+        )
+    ax_train.set_yscale("log")
+    ax_train.set_ylabel("DQN updates / s (whole machine)")
+    ax_train.set_title("training, paper settings (MLP 16-32, batch 50, 1 update/step)")
+    ax_train.tick_params(axis="x", labelsize=7)
+    for ax in (ax_env, ax_train):
+        ax.grid(axis="y", which="both", alpha=0.3)
+    m = bench["machine"]
+    fig.suptitle(f"{m['cpu_model']}, {m['cores']} cores", fontsize=9)
+    fig.tight_layout()
+    buffer = BytesIO()
+    fig.savefig(buffer, format="png", dpi=110)
+    plt.close(fig)
+    io.atomic_write_bytes(path, buffer.getvalue())
+
+
 # ------------------------------------------------------------------------------- main
 
 
@@ -510,14 +722,36 @@ def make_figures(
         rows2 = claims.evaluate_claims(
             second, paths.compute_paths(second), paths.constraint_counts(second), timing
         )
-        grid = report.Grid(second, rows2)
-    section = None if agents is None else agents_report.write(agents, out)
-    study = None if difficulty is None else difficulty_report.write(difficulty, out)
-    report.write_report(res, rows, drawn, out, path_set, replication=grid,
-                        constraints=constraints, timing=timing, agents=section,
-                        agents_dir=agents, difficulty=study,
-                        difficulty_dir=difficulty)  # fmt: skip
+        grid = paper.Grid(second, rows2)
+    section = None if agents is None else write_agents(agents, out)
+    study = None if difficulty is None else write_difficulty(difficulty, out)
+    paper.write_report(res, rows, drawn, out, path_set, replication=grid,
+                       constraints=constraints, timing=timing, agents=section,
+                       agents_dir=agents, difficulty=study,
+                       difficulty_dir=difficulty)  # fmt: skip
     return rows
+
+
+def write_agents(directory: Path | str, out: Path | str) -> list[str]:
+    """Measure the agents sweep in ``directory``, write ``out/AGENTS.md`` (``agents.write``)
+    and ``out/fig_agents.png``; returns the section's lines (REPORT.md includes them)."""
+    page = agents.write(directory, out)
+    out = Path(out)
+    fig_agents(page.tasks, out / "fig_agents.png")
+    print(f"wrote {out / 'AGENTS.md'} and {out / 'fig_agents.png'}", file=sys.stderr)
+    return page.lines
+
+
+def write_difficulty(directory: Path | str, out: Path | str) -> list[str]:
+    """Measure the difficulty sweep in ``directory``, write ``out/DIFFICULTY.md``
+    (``difficulty.write``) and both figures (png and pdf); returns the section's lines
+    (REPORT.md includes them)."""
+    page = difficulty.write(directory, out)
+    out = Path(out)
+    fig_difficulty_greedy(page.levels, out)
+    fig_difficulty_steps(page.levels, out)
+    print(f"wrote {out / 'DIFFICULTY.md'} and fig_difficulty_*.png/.pdf", file=sys.stderr)
+    return page.lines
 
 
 def main(argv: Sequence[str] | None = None, prog: str = "python -m carryjax figures") -> int:
@@ -563,4 +797,44 @@ def _bench_main(bench_json: Path, png: Path) -> int:
         return 2
     bench_chart(bench, png)
     print(f"wrote {png}", file=sys.stderr)
+    return 0
+
+
+def agents_main(
+    argv: list[str] | None = None, prog: str = "python -m carryjax report agents"
+) -> int:
+    """``report agents RUNS [--out DIR]``: the agents study's page and figure."""
+    parser = argparse.ArgumentParser(prog=prog, description=agents.__doc__.splitlines()[0])
+    parser.add_argument("runs", type=Path, help="a sweep of sweeps/agents.toml")
+    parser.add_argument("--out", type=Path, default=Path("figures"))
+    args = parser.parse_args(argv)
+    try:
+        write_agents(args.runs, args.out)
+    except results.MissingResults as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    return 0
+
+
+def difficulty_main(
+    argv: list[str] | None = None, prog: str = "python -m carryjax report difficulty"
+) -> int:
+    """``report difficulty RUNS [--out DIR] [--report REPORT.md]``: the difficulty study's
+    page and figures, and its section put into an existing REPORT.md."""
+    parser = argparse.ArgumentParser(prog=prog, description=difficulty.__doc__.splitlines()[0])
+    parser.add_argument("runs", type=Path, help="a sweep of sweeps/difficulty.toml or regime.toml")
+    parser.add_argument("--out", type=Path, default=Path("figures"))
+    parser.add_argument("--report", type=Path, help="an existing REPORT.md to put the section in")
+    args = parser.parse_args(argv)
+    try:
+        lines = write_difficulty(args.runs, args.out)
+    except results.MissingResults as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    if args.report is not None:
+        if not args.report.is_file():
+            print(f"error: {args.report}: no such report", file=sys.stderr)
+            return 2
+        difficulty.splice(args.report, lines)
+        print(f"wrote its section into {args.report}", file=sys.stderr)
     return 0

@@ -80,13 +80,16 @@ def network_q_table(trainer, env_params) -> Callable[[Any], Any]:
     return table
 
 
+def drawable(arm: results.ArmData) -> bool:
+    """Whether an arm's greedy paths can be drawn: it has a hard stage and clamped bounds
+    (the Q table covers the map only)."""
+    return "hard" in arm.stage_names and arm.config.env.bounds == "clamp"
+
+
 def _path_arm(res: results.Results) -> results.ArmData | None:
-    """The headline arm (combined, else curriculum, else any) with a hard stage, clamped
-    bounds (the Q table covers the map only) and a usable seed."""
-    usable = lambda a: (
-        a is not None and len(a.seeds) > 0 and "hard" in a.stage_names
-        and a.config.env.bounds == "clamp"
-    )  # fmt: skip
+    """The headline arm (combined, else curriculum, else any) that is ``drawable`` and has
+    a usable seed."""
+    usable = lambda a: a is not None and len(a.seeds) > 0 and drawable(a)
     preferred = [res.arm("combined", "combined"), res.arm("curriculum", "curriculum")]
     return next((a for a in [*preferred, *res.arms.values()] if usable(a)), None)
 

@@ -29,31 +29,26 @@ bootstrap of IQM(A) - IQM(B) over seeds (``stats.paired_difference``), each clai
 margin declared here before the data, the rule ``claims.verdict`` (reproduced / no
 meaningful effect / opposite / inconclusive) and Holm's correction across this family
 (``claims.evaluate_claims(..., family=...)``), apart from the paper's claims.
-matplotlib is imported here, by the analysis layer's top (nothing imports it but
-``carryjax.analysis.figures``, whose ``--agents`` puts the section into REPORT.md).
+``write`` writes the page; the figure is ``carryjax.analysis.figures``'s (``fig_agents``,
+from the page's ``tasks``), whose ``write_agents`` does both for ``report agents`` and
+for the figures command's ``--agents`` (which puts the section into REPORT.md).
 """
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
-import sys
 from collections.abc import Callable
 from pathlib import Path
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from flax import traverse_util  # noqa: E402
+import numpy as np
+from flax import traverse_util
 
 from carryjax import env
 from carryjax.analysis import claims, stats
-from carryjax.analysis.report import paper as report
+from carryjax.analysis.report import text
 from carryjax.env import optimal
 from carryjax.learn import config, dqn, networks, train
 from carryjax.run import io, results
@@ -66,7 +61,6 @@ ABLATIONS = {
 ABLATION = "agents"
 ARMS = ("joint", "reduced", "iql", "vdn")
 LABELS = {"joint": "joint 25", "reduced": "reduced 5+5", "iql": "IQL", "vdn": "VDN"}
-COLORS = {"joint": "tab:blue", "reduced": "tab:orange", "iql": "tab:green", "vdn": "tab:red"}
 
 
 @dataclasses.dataclass
@@ -291,25 +285,6 @@ _FORMAT: dict[str, Callable[[float], str]] = {
     "q_error": lambda x: f"{x:.1f}",
     "env_steps": lambda x: f"{x / 1e3:,.0f}k",
 }
-_DIRECTION = {+1: "A > B", -1: "A < B", 0: "A ≈ B"}
-
-
-def machine_text(summary: dict) -> str:
-    """Where a sweep ran, from its sweep.json: the CPU model and the JAX devices."""
-    cpu = summary.get("machine", {}).get("cpu", "unknown CPU")
-    devices = summary.get("devices", [])
-    return f"{cpu}, {len(devices)} JAX device{'' if len(devices) == 1 else 's'}"
-
-
-def interval_text(row: claims.Row) -> str:
-    """A claim row's difference and 95% interval as the tables print it (percent where
-    the claim is relative)."""
-    d = row.diff
-    if d is None:
-        return "n/a"
-    if row.claim.relative:
-        return f"{100 * d.point:+.1f}% [{100 * d.lo:+.1f}%, {100 * d.hi:+.1f}%]"
-    return f"{d.point:+.3f} [{d.lo:+.3f}, {d.hi:+.3f}]"
 
 
 def _arm_table(res: results.Results, task: Task) -> list[str]:
@@ -347,7 +322,7 @@ def section(res: results.Results, tasks: list[Task], rows: list[claims.Row]) -> 
         f"`sweeps/agents.toml` (results `{res.directory}`): {len(ARMS)} arms x "
         f"{len(summary['seeds'])} seeds on {len(tasks)} task{'s' * (len(tasks) > 1)}, "
         f"{summary['env_steps']:,} environment steps in {summary['wall_seconds']:.0f} s "
-        f"wall ({machine_text(summary)}). IQL and VDN: the "
+        f"wall ({text.machine_text(summary)}). IQL and VDN: the "
         "paper's torso (MLP 16 -> 32) with a head of 5 moves per robot (10 outputs, the "
         "reduced arm's size), both robots epsilon-greedy on their own head and moving at "
         "once (joint action `5 a1 + a2`), the team reward, the same replay, target network "
@@ -380,16 +355,13 @@ def section(res: results.Results, tasks: list[Task], rows: list[claims.Row]) -> 
     ]
     for row in rows:
         c = row.claim
-        ca, cb = claims.censored_counts(row)
-        censored = "" if ca is None else f"{ca}/{row.n[0]} · {cb}/{row.n[1]}"
-        margin = f"±{100 * c.margin:.0f}%" if c.relative else f"{c.margin:g}"
-        rho = report.rho_text(row)
         lines.append(
-            f"| {c.id} | {c.paper} | {row.a.label} | {row.b.label} | {interval_text(row)} | "
-            f"{_DIRECTION[c.direction]} | {margin} ({c.units}) | {rho} | {censored} | "
-            f"**{row.verdict}** | **{row.adjusted}** ({report.p_text(row.p_adjusted)}) |"
+            f"| {c.id} | {c.paper} | {row.a.label} | {row.b.label} | {text.interval_text(row)} "
+            f"| {text.DIRECTION[c.direction]} | {text.margin_text(c)} ({c.units}) | "
+            f"{text.rho_text(row)} | {text.censored_text(row)} | **{row.verdict}** | "
+            f"**{row.adjusted}** ({text.p_text(row.p_adjusted)}) |"
         )
-    counts = ", ".join(f"{sum(r.adjusted == v for r in rows)} {v}" for v in claims.VERDICTS)
+    counts = text.verdict_counts(r.adjusted for r in rows)
     lines += ["", f"- Holm-adjusted verdicts of the {len(rows)} claims: {counts}.", ""]
     lines += ["Margins:", ""] + [f"- {m}: {why}" for m, why in MARGINS.items()]
     return lines + ["", "![agents](fig_agents.png)", ""]
@@ -400,72 +372,24 @@ def markdown(res: results.Results, tasks: list[Task], rows: list[claims.Row]) ->
     return "\n".join(section(res, tasks, rows))
 
 
-def figure(tasks: list[Task], path: Path) -> None:
-    """Per task a row of four panels: the start's greedy return over env steps (IQM of
-    the seeds, each interpolated onto one grid), and per seed the final greedy / V*, the
-    all-starts success and the steps to the joint arm's return (open: censored)."""
-    fig, axes = plt.subplots(len(tasks), 4, figsize=(20, 4.5 * len(tasks)), squeeze=False)
-    for row, task in zip(axes, tasks, strict=True):
-        _task_panels(row, task)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+class Page(NamedTuple):
+    """The agents sweep measured and judged: its tasks (the figure's data), its claims'
+    rows and the section's lines (AGENTS.md; REPORT.md includes them)."""
+
+    res: results.Results
+    tasks: list[Task]
+    rows: list[claims.Row]
+    lines: list[str]
 
 
-def _task_panels(axes, task: Task) -> None:
-    name, _ = ABLATIONS[task.ablation]
-    metrics, ax = task.metrics, axes[0]
-    top = max(float(m.curve_steps.max()) for m in metrics.values())
-    grid = np.linspace(0, top, 200)
-    for label, m in metrics.items():
-        curves = np.stack(
-            [np.interp(grid, s, f) for s, f in zip(m.curve_steps, m.curve_fraction, strict=True)]
-        )
-        ax.plot(grid / 1e3, stats.iqm(curves), color=COLORS[label], label=LABELS[label])
-    ax.set(xlabel="environment steps (k)", ylabel="greedy return / joint V*", ylim=(-0.5, 1.05))
-    ax.set_title(f"{name}: (a) greedy return from the start while training")
-    ax.legend()
-    panels = (
-        ("greedy_fraction", "final greedy return / joint V*", "(b) final policy"),
-        ("all_starts", "success over all valid starts", "(c) from every start"),
-        ("steps_to_joint", "env steps (k)", "(d) steps to the joint arm's return"),
-    )
-    for ax, (metric, ylabel, title) in zip(axes[1:], panels, strict=True):
-        for i, (label, m) in enumerate(metrics.items()):
-            values = getattr(m, metric) / (1e3 if metric == "steps_to_joint" else 1.0)
-            x = i + np.linspace(-0.15, 0.15, len(values))
-            filled = m.reached if metric == "steps_to_joint" else np.ones(len(values), bool)
-            ax.scatter(x[filled], values[filled], color=COLORS[label], s=18)
-            ax.scatter(x[~filled], values[~filled], facecolors="none", edgecolors=COLORS[label])
-            ax.hlines(stats.iqm(values), i - 0.3, i + 0.3, color="k", lw=1.5)
-        ax.set_xticks(range(len(metrics)), [LABELS[k] for k in metrics])
-        ax.set(ylabel=ylabel)
-        ax.set_title(f"{name}: {title}")
-
-
-def write(directory: Path | str, out: Path | str) -> list[str]:
-    """Measure the agents sweep in ``directory``, write ``out/AGENTS.md`` and
-    ``out/fig_agents.png``; returns the section's lines (REPORT.md includes them)."""
+def write(directory: Path | str, out: Path | str) -> Page:
+    """Measure the agents sweep in ``directory`` and write ``out/AGENTS.md``; returns the
+    page (``carryjax.analysis.figures.write_agents`` draws its ``fig_agents.png``)."""
     res = results.load_results(directory)
     tasks = measure_all(res)
     rows = judge(res, tasks)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    figure(tasks, out / "fig_agents.png")
     lines = section(res, tasks, rows)
     io.atomic_write_bytes(out / "AGENTS.md", "\n".join(lines).encode())
-    print(f"wrote {out / 'AGENTS.md'} and {out / 'fig_agents.png'}", file=sys.stderr)
-    return lines
-
-
-def main(argv: list[str] | None = None, prog: str = "python -m carryjax report agents") -> int:
-    parser = argparse.ArgumentParser(prog=prog, description=__doc__.splitlines()[0])
-    parser.add_argument("runs", type=Path, help="a sweep of sweeps/agents.toml")
-    parser.add_argument("--out", type=Path, default=Path("figures"))
-    args = parser.parse_args(argv)
-    try:
-        write(args.runs, args.out)
-    except results.MissingResults as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    return 0
+    return Page(res, tasks, rows, lines)

@@ -28,31 +28,25 @@ margins of the paper's claims (0.02 V*; a fifth of B's steps) and the rule
 ``claims.verdict``, with Holm's correction across the whole study (one family). A steps
 comparison in which no run of either side reaches 0.9 V* is not tested (both sides are
 their budget).
-matplotlib is imported here, by the analysis layer's top (nothing imports it but
-``carryjax.analysis.figures``, whose ``--difficulty`` puts the section into REPORT.md); both write
-their figures through ``io.atomic_write_figure``. The claim rows' cells are printed as the
-agents section prints them (``agents_report.interval_text``, ``report.p_text``).
+``write`` writes the page; the two figures are ``carryjax.analysis.figures``'s
+(``fig_difficulty_greedy``, ``fig_difficulty_steps``, from the page's ``levels``), whose
+``write_difficulty`` does both for ``report difficulty`` and for the figures command's
+``--difficulty`` (which puts the section into REPORT.md). The claim rows' cells are
+printed as the agents section prints them (``report.text``).
 """
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
-import sys
 from pathlib import Path
 from typing import NamedTuple
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from carryjax.analysis import claims, stats  # noqa: E402
-from carryjax.analysis.report import agents as agents_report  # noqa: E402
-from carryjax.analysis.report import paper as report
-from carryjax.learn import runspec  # noqa: E402
-from carryjax.run import io, results  # noqa: E402
+from carryjax.analysis import claims, stats
+from carryjax.analysis.report import text
+from carryjax.learn import runspec
+from carryjax.run import io, results
 
 METHODS = ("random", "revised", "dose", "per", "auto", "combo")
 BASELINE = "random"
@@ -66,15 +60,6 @@ COMPARISONS = (
     ("combo", "random"),
     ("combo", "combo"),
 )
-COLORS = {
-    "random": "tab:gray",
-    "revised": "tab:blue",
-    "dose": "tab:purple",
-    "per": "tab:orange",
-    "auto": "tab:green",
-    "combo": "tab:red",
-}
-MARKERS = {"random": "o", "revised": "s", "dose": "D", "per": "^", "auto": "v", "combo": "P"}
 READING = {
     "reproduced": "helps",
     "no meaningful effect": "no difference",
@@ -88,7 +73,6 @@ MARGINS = {
     "steps": f"±{100 * STEPS_MARGIN:.0f}% of B's steps (the paper claims' time-to-threshold "
     "margin)",
 }
-DPI = 150
 
 
 @dataclasses.dataclass
@@ -275,10 +259,6 @@ def _reading(verdicts: list[str]) -> str:
 # ------------------------------------------------------------------------ outputs
 
 
-def _steps(x: float) -> str:
-    return f"{x / 1e3:,.0f}k" if abs(x) >= 1e3 else f"{x:,.0f}"
-
-
 def _greedy_cell(cell: Cell) -> str:
     i = interval(cell.greedy)
     return f"{i.point:.3f} [{i.lo:.3f}, {i.hi:.3f}]"
@@ -286,7 +266,8 @@ def _greedy_cell(cell: Cell) -> str:
 
 def _steps_cell(cell: Cell) -> str:
     i = interval(cell.steps)
-    return (f"{_steps(i.point)} [{_steps(i.lo)}, {_steps(i.hi)}] "
+    steps = text.steps_text
+    return (f"{steps(i.point)} [{steps(i.lo)}, {steps(i.hi)}] "
             f"({int(cell.censored.sum())}/{len(cell.seeds)} never)")  # fmt: skip
 
 
@@ -333,10 +314,10 @@ def section(res: results.Results, levels: list[Level], rows: list[claims.Row],
         "## Where the paper's methods matter",
         "",
         f"`sweeps/{summary['name']}.toml` (results `{res.directory}`; this section: `python -m "
-        f"carryjax.analysis.report.difficulty {res.directory}`): {len(levels)} difficulty "
+        f"carryjax report difficulty {res.directory}`): {len(levels)} difficulty "
         f"levels x {len(present)} methods x {len(summary['seeds'])} seeds, "
         f"{summary['env_steps']:,} environment steps in {summary['wall_seconds']:.0f} s "
-        f"wall ({agents_report.machine_text(summary)}). Every method of a "
+        f"wall ({text.machine_text(summary)}). Every method of a "
         "level has the same budget of environment steps (a curriculum's stages counted). "
         f"Methods: {', '.join(names)}.",
         "",
@@ -408,18 +389,15 @@ def _verdict_lines(levels: list[Level], rows: list[claims.Row], untested: list[s
     ]
     for row in rows:
         c = row.claim
-        ca, cb = claims.censored_counts(row)
-        censored = "" if ca is None else f"{ca}/{row.n[0]} · {cb}/{row.n[1]}"
         margin = f"±{100 * c.margin:.0f}% of B's" if c.relative else f"{c.margin:g} V*"
-        rho = report.rho_text(row)
         metric = "greedy / V*" if c.metric == "greedy" else "steps to 0.9 V*"
-        diff, p = agents_report.interval_text(row), report.p_text(row.p_adjusted)
+        diff, p = text.interval_text(row), text.p_text(row.p_adjusted)
         lines.append(
             f"| {c.section} | {row.a.label} | {row.b.label} | {metric} | {diff} | {margin} | "
-            f"{rho} | {censored} | {row.verdict} | **{row.adjusted}** ({p}) | "
-            f"{READING[row.adjusted]} |"
+            f"{text.rho_text(row)} | {text.censored_text(row)} | {row.verdict} | "
+            f"**{row.adjusted}** ({p}) | {READING[row.adjusted]} |"
         )
-    counts = ", ".join(f"{sum(r.adjusted == v for r in rows)} {v}" for v in claims.VERDICTS)
+    counts = text.verdict_counts(r.adjusted for r in rows)
     lines += ["", f"- Holm-adjusted verdicts of the {len(rows)} tests: {counts}."]
     lines += ["- The rule leaving steps comparisons untested was widened after the first "
               "run of the sweep (from \"no run of either side\" to \"more than half of "
@@ -436,85 +414,6 @@ def _verdict_lines(levels: list[Level], rows: list[claims.Row], untested: list[s
         effects = {level: _effects(rows, (a, b), level) for level in by_level}
         lines.append(_sentence(labels[a], labels[b], by_level, effects))
     return lines
-
-
-def _save(fig, out: Path, name: str) -> None:
-    io.atomic_write_figure(out, name, fig, DPI)
-    plt.close(fig)
-
-
-def _axes(levels: list[Level]):
-    fig, ax = plt.subplots(figsize=(1.6 * len(levels) + 3.5, 4.2))
-    ticks = [f"{lv.name}\n({_steps(lv.budget)} steps)" for lv in levels]
-    ax.set_xticks(range(len(levels)), ticks)
-    ax.set_xlabel("difficulty level (budget in environment steps)")
-    ax.grid(axis="y", alpha=0.3)
-    return fig, ax
-
-
-def _offsets(methods: list[str]) -> dict[str, float]:
-    width = 0.5
-    return {m: (i - (len(methods) - 1) / 2) * width / max(len(methods) - 1, 1)
-            for i, m in enumerate(methods)}  # fmt: skip
-
-
-def figure_greedy(levels: list[Level], out: Path, name: str = "fig_difficulty_greedy") -> None:
-    """x the difficulty level, y the IQM of the final greedy return / V* with its 95%
-    interval, one line per method."""
-    fig, ax = _axes(levels)
-    methods = [m for m in METHODS if any(m in lv.cells for lv in levels)]
-    shift = _offsets(methods)
-    for m in methods:
-        xs, ys, lo, hi = [], [], [], []
-        for i, lv in enumerate(levels):
-            if m in lv.cells:
-                iv = interval(lv.cells[m].greedy)
-                xs.append(i + shift[m]), ys.append(iv.point)
-                lo.append(iv.point - iv.lo), hi.append(iv.hi - iv.point)
-        label = next(lv.labels[m] for lv in levels if m in lv.labels)
-        ax.errorbar(xs, ys, yerr=[lo, hi], color=COLORS[m], marker=MARKERS[m], ms=5,
-                    capsize=3, lw=1.4, label=label)  # fmt: skip
-    ax.axhline(claims.CONVERGED, color="k", ls=":", lw=1)
-    ax.axhline(1.0, color="k", ls="--", lw=0.8)
-    ax.set_ylabel("final greedy return / V*(start)\n(IQM over seeds, 95% interval)")
-    ax.set_title("Final greedy policy by difficulty level")
-    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
-    _save(fig, out, name)
-
-
-def figure_steps(levels: list[Level], out: Path, name: str = "fig_difficulty_steps") -> None:
-    """x the difficulty level, y the IQM of environment steps to 0.9 V* (censored runs at
-    their budget) with its 95% interval, the number of censored runs beside each point
-    (an open marker: most runs censored), the level's budget as a grey bar."""
-    fig, ax = _axes(levels)
-    methods = [m for m in METHODS if any(m in lv.cells for lv in levels)]
-    shift = _offsets(methods)
-    for i, lv in enumerate(levels):
-        ax.hlines(lv.budget / 1e3, i - 0.35, i + 0.35, color="0.6", lw=3, alpha=0.5,
-                  label="budget" if i == 0 else None)  # fmt: skip
-    for m in methods:
-        xs, ys = [], []
-        for i, lv in enumerate(levels):
-            if m not in lv.cells:
-                continue
-            cell = lv.cells[m]
-            iv = interval(cell.steps)
-            x, n_cens = i + shift[m], int(cell.censored.sum())
-            face = "none" if 2 * n_cens > len(cell.seeds) else COLORS[m]
-            ax.errorbar([x], [iv.point / 1e3], yerr=[[(iv.point - iv.lo) / 1e3],
-                        [(iv.hi - iv.point) / 1e3]], color=COLORS[m], marker=MARKERS[m],
-                        mfc=face, ms=6, capsize=3, lw=1.2)  # fmt: skip
-            if n_cens:
-                ax.annotate(f"{n_cens}", (x, iv.point / 1e3), xytext=(3, 4),
-                            textcoords="offset points", fontsize=7, color=COLORS[m])  # fmt: skip
-            xs.append(x), ys.append(iv.point / 1e3)
-        label = next(lv.labels[m] for lv in levels if m in lv.labels)
-        ax.plot(xs, ys, color=COLORS[m], lw=1.0, alpha=0.7, label=label)
-    ax.set_ylabel("environment steps to 0.9 V* (k)\n(IQM, 95% interval; censored at the budget)")
-    ax.set_title("Steps until the greedy policy holds 0.9 V* (numbers: runs that never do)")
-    ax.set_ylim(bottom=0)
-    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
-    _save(fig, out, name)
 
 
 HEADING = "## Where the paper's methods matter"
@@ -538,37 +437,26 @@ def splice(report: Path, lines: list[str]) -> None:
     io.atomic_write_bytes(report, "\n".join(text).encode())
 
 
-def write(directory: Path | str, out: Path | str) -> list[str]:
-    """Measure the difficulty sweep in ``directory``, write ``out/DIFFICULTY.md`` and both
-    figures (png and pdf); returns the section's lines (REPORT.md includes them)."""
+class Page(NamedTuple):
+    """The difficulty sweep measured and judged: its levels (the figures' data), its
+    claims' rows, the untested comparisons and the section's lines (DIFFICULTY.md;
+    REPORT.md includes them)."""
+
+    res: results.Results
+    levels: list[Level]
+    rows: list[claims.Row]
+    untested: list[str]
+    lines: list[str]
+
+
+def write(directory: Path | str, out: Path | str) -> Page:
+    """Measure the difficulty sweep in ``directory`` and write ``out/DIFFICULTY.md``;
+    returns the page (``carryjax.analysis.figures.write_difficulty`` draws its figures)."""
     res = results.load_results(directory)
     levels = measure(res)
     rows, untested = judge(levels)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    figure_greedy(levels, out)
-    figure_steps(levels, out)
     lines = section(res, levels, rows, untested)
     io.atomic_write_bytes(out / "DIFFICULTY.md", "\n".join(lines).encode())
-    print(f"wrote {out / 'DIFFICULTY.md'} and fig_difficulty_*.png/.pdf", file=sys.stderr)
-    return lines
-
-
-def main(argv: list[str] | None = None, prog: str = "python -m carryjax report difficulty") -> int:
-    parser = argparse.ArgumentParser(prog=prog, description=__doc__.splitlines()[0])
-    parser.add_argument("runs", type=Path, help="a sweep of sweeps/difficulty.toml or regime.toml")
-    parser.add_argument("--out", type=Path, default=Path("figures"))
-    parser.add_argument("--report", type=Path, help="an existing REPORT.md to put the section in")
-    args = parser.parse_args(argv)
-    try:
-        lines = write(args.runs, args.out)
-    except results.MissingResults as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    if args.report is not None:
-        if not args.report.is_file():
-            print(f"error: {args.report}: no such report", file=sys.stderr)
-            return 2
-        splice(args.report, lines)
-        print(f"wrote its section into {args.report}", file=sys.stderr)
-    return 0
+    return Page(res, levels, rows, untested, lines)

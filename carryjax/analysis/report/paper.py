@@ -3,10 +3,10 @@
 ``write_report`` assembles the page from one writer per section (``_header``,
 ``_claims_section``, ``_grids_section``, ``_constraints_section``, ``_timing_section``,
 ``_policies_section``, ``_excluded_section``, ``_figures_section``), each returning its
-markdown lines; an agents sweep's section (``carryjax.analysis.report.agents``) follows the final
-policies when given. With a second grid's rows (the replication grid: the same arms on other
-seeds), ``_grids_section`` sets each claim's verdicts in both side by side and counts
-the flips.
+markdown lines; an agents sweep's section (``carryjax.analysis.report.agents``) follows the
+final policies when given. With a second grid's rows (the replication grid: the same arms on
+other seeds), ``_grids_section`` sets each claim's verdicts in both side by side and counts
+the flips. The cells the studies' pages print alike come from ``report.text``.
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ from typing import NamedTuple
 import numpy as np
 
 from carryjax.analysis import claims, paths, stats
+from carryjax.analysis.report import text
 from carryjax.run import io, results
 
 
@@ -39,12 +40,14 @@ def _ci(ci: stats.Interval | None, pct: bool = False) -> str:
     return f"{_fmt(ci.point)} [{_fmt(ci.lo)}, {_fmt(ci.hi)}]"
 
 
-def _cell(text: str) -> str:
+def _cell(value: str) -> str:
     """Text for a markdown table cell: a bare "|" would end the cell."""
-    return text.replace("|", "\\|")
+    return value.replace("|", "\\|")
 
 
-DIRECTION_TEXT = {+1: "A > B", -1: "A < B", 0: "A ≈ B"}
+# The paper reproduced, as the report's header cites it.
+PAPER = "Reinforcement Learning for multi-mobile manipulators cooperation with obstacle avoidance"
+PAPER_AUTHOR = "Hotae Lee"
 
 
 class Grid(NamedTuple):
@@ -80,9 +83,9 @@ def write_report(
       replication: a second grid (same arms, other seeds) to set beside this one.
       constraints: ``paths.constraint_counts(res)``, or None.
       timing: ``claims.step_timing(...)``, or None.
-      agents: the agents sweep's section (``agents_report.write``), or None.
+      agents: the agents sweep's section (``agents.write``), or None.
       agents_dir: the agents sweep's folder, named in the command the report gives.
-      difficulty: the difficulty study's section (``difficulty_report.write``), or None.
+      difficulty: the difficulty study's section (``difficulty.write``), or None.
       difficulty_dir: the difficulty sweep's folder, named in the command.
 
     Returns:
@@ -121,8 +124,8 @@ def _header(res: results.Results, what: str) -> list[str]:
     return [
         f"# Reproduction report: sweep `{s['name']}`",
         "",
-        f"Written by `python -m carryjax figures {res.directory}`. Paper: `../shared/paper.md`; "
-        "every number of the task: `../shared/SPEC.md`.",
+        f'Written by `python -m carryjax figures {res.directory}`. Paper: "{PAPER}" '
+        f"({PAPER_AUTHOR}); every number of the task: `docs/task.md`.",
         "",
         f"- **{what.capitalize()}** (`{res.directory}`): {n_seeds} seeds per arm "
         f"({', '.join(map(str, s['seeds']))}); {len(res.arms)} arms in {len(groups)} compiled "
@@ -147,28 +150,16 @@ def _side(row: claims.Row, which: str) -> str:
 def _censored(row: claims.Row) -> str:
     if not row.claim.time_to_threshold:
         return ""
-    ca, cb = claims.censored_counts(row)
-    if ca is None:
-        return "n/a"
-    return f"{ca}/{row.n[0]} · {cb}/{row.n[1]}"
+    return text.censored_text(row) or "n/a"
 
 
 def _diff(row: claims.Row) -> str:
     return _ci(row.diff, pct=row.claim.relative)
 
 
-def p_text(p: float) -> str:
-    """A p-value as the report's tables print it."""
-    return "n/a" if not np.isfinite(p) else ("<1e-4" if p < 1e-4 else f"{p:.2g}")
-
-
-def rho_text(row: claims.Row) -> str:
-    """A claim row's between-arm correlation as the tables print it ("—": unpaired)."""
-    return f"{row.correlation:+.2f}" if np.isfinite(row.correlation) else "—"
-
-
 def _claims_section(rows: list[claims.Row], drawn: list[str]) -> list[str]:
-    """The verdict rule, the margins, one table row per claim, the count of each verdict."""
+    """The verdict rule, the margins, one table row per claim, the count of each verdict
+    (and the claims not run, if any)."""
     lines = [
         "## Verdict rule",
         "",
@@ -189,15 +180,19 @@ def _claims_section(rows: list[claims.Row], drawn: list[str]) -> list[str]:
         figure = f"[{c.figure}]({c.figure}.png)" if c.figure in drawn else "not drawn"
         b_iqm = _ci(row.b_iqm) if row.b_iqm is not None else (
             _fmt(row.b.reference) if row.b is not None else "n/a")  # fmt: skip
-        margin = f"±{100 * c.margin:.0f}%" if c.relative else f"{c.margin:g}"
-        rho = rho_text(row)
         lines.append(
             f"| {c.id} | {c.section} | {_cell(c.paper)} | {_cell(c.metric)} | {_side(row, 'a')} "
             f"| {_side(row, 'b')} | {_ci(row.a_iqm)} | {b_iqm} | {_diff(row)} | "
-            f"{DIRECTION_TEXT[c.direction]} | {margin} ({c.units}) | {rho} | {_censored(row)} | "
-            f"**{row.verdict}** | **{row.adjusted}** ({p_text(row.p_adjusted)}) | {figure} |"
+            f"{text.DIRECTION[c.direction]} | {text.margin_text(c)} ({c.units}) | "
+            f"{text.rho_text(row)} | {_censored(row)} | **{row.verdict}** | **{row.adjusted}** "
+            f"({text.p_text(row.p_adjusted)}) | {figure} |"
         )
-    lines += ["", _count_line(rows, "raw"), _count_line(rows, "adjusted"), ""]
+    lines += ["", _count_line(rows, "raw"), _count_line(rows, "adjusted")]
+    not_run = [r.claim.id for r in rows if r.verdict == claims.NOT_RUN]
+    if not_run:
+        lines.append(f"- Not run (the sweep did not run their arms; outside Holm's family): "
+                     f"{', '.join(not_run)}.")  # fmt: skip
+    lines += [""]
     lines += ["Margins, declared with each claim before the data:", ""]
     reasons = dict.fromkeys(f"- {c.id}: {claims.margin_reason(c)}" for c in (r.claim for r in rows))
     return lines + list(reasons) + [""]
@@ -205,7 +200,7 @@ def _claims_section(rows: list[claims.Row], drawn: list[str]) -> list[str]:
 
 def _count_line(rows: list[claims.Row], which: str) -> str:
     pick = (lambda r: r.verdict) if which == "raw" else (lambda r: r.adjusted)
-    counts = ", ".join(f"{sum(pick(r) == v for r in rows)} {v}" for v in claims.VERDICTS)
+    counts = text.verdict_counts(pick(r) for r in rows)
     return f"- {which.capitalize()} verdicts of the {len(rows)} claims: {counts}."
 
 

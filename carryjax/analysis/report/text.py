@@ -1,0 +1,68 @@
+"""The text the reports share: how their tables print a p-value, a correlation, a claim's
+interval, margin and censored runs, the count of each verdict, a step count and the
+machine a sweep ran on. ``paper`` (REPORT.md), ``agents`` and ``difficulty`` (the studies'
+pages) and ``carryjax.analysis.figures`` (the difficulty figures' axes) import it; it
+imports none of them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+import numpy as np
+
+from carryjax.analysis import claims
+
+DIRECTION = {+1: "A > B", -1: "A < B", 0: "A ≈ B"}  # a claim's direction, as stated
+
+
+def p_text(p: float) -> str:
+    """A p-value as the report's tables print it."""
+    return "n/a" if not np.isfinite(p) else ("<1e-4" if p < 1e-4 else f"{p:.2g}")
+
+
+def rho_text(row: claims.Row) -> str:
+    """A claim row's between-arm correlation as the tables print it ("—": unpaired)."""
+    return f"{row.correlation:+.2f}" if np.isfinite(row.correlation) else "—"
+
+
+def interval_text(row: claims.Row) -> str:
+    """A claim row's difference and 95% interval as the tables print it (percent where
+    the claim is relative)."""
+    d = row.diff
+    if d is None:
+        return "n/a"
+    if row.claim.relative:
+        return f"{100 * d.point:+.1f}% [{100 * d.lo:+.1f}%, {100 * d.hi:+.1f}%]"
+    return f"{d.point:+.3f} [{d.lo:+.3f}, {d.hi:+.3f}]"
+
+
+def margin_text(claim: claims.Claim) -> str:
+    """A claim's margin: a percentage where the claim is relative."""
+    return f"±{100 * claim.margin:.0f}%" if claim.relative else f"{claim.margin:g}"
+
+
+def censored_text(row: claims.Row) -> str:
+    """A claim row's censored runs as A · B ("" where its metric has no threshold)."""
+    ca, cb = claims.censored_counts(row)
+    return "" if ca is None else f"{ca}/{row.n[0]} · {cb}/{row.n[1]}"
+
+
+def verdict_counts(verdicts: Iterable[str]) -> str:
+    """How many of ``verdicts`` are each of ``claims.VERDICTS`` ("2 reproduced, 0 no
+    meaningful effect, ..."), and how many are ``claims.NOT_RUN`` if any are."""
+    verdicts = list(verdicts)
+    names = list(claims.VERDICTS) + [claims.NOT_RUN] * (claims.NOT_RUN in verdicts)
+    return ", ".join(f"{verdicts.count(v)} {v}" for v in names)
+
+
+def steps_text(x: float) -> str:
+    """A count of environment steps: in thousands from 1,000 on."""
+    return f"{x / 1e3:,.0f}k" if abs(x) >= 1e3 else f"{x:,.0f}"
+
+
+def machine_text(summary: dict) -> str:
+    """Where a sweep ran, from its sweep.json: the CPU model and the JAX devices."""
+    cpu = summary.get("machine", {}).get("cpu", "unknown CPU")
+    devices = summary.get("devices", [])
+    return f"{cpu}, {len(devices)} JAX device{'' if len(devices) == 1 else 's'}"
