@@ -3,6 +3,8 @@ gymnax / gymnasium, optional extras, are installed; skipped otherwise)."""
 
 from __future__ import annotations
 
+import re
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -57,6 +59,41 @@ def test_gymnax_adapter__vmaps_over_episodes():
     assert obs.shape == (4, 10) and reward.shape == (4,) and state.cells.shape == (4, 2, 2)
 
 
+def test_gymnax_adapter__checked_step_is_the_step_and_raises_on_an_action_out_of_range():
+    pytest.importorskip("gymnax")
+    from jax.experimental import checkify
+
+    from carryjax.compat.gymnax import CarryEnv, LegacyCarryEnv
+
+    for cls in (CarryEnv, LegacyCarryEnv):
+        plain, checked = (cls("hard", checked=c, max_steps=3, slip=0.3) for c in (False, True))
+        key = jax.random.PRNGKey(4)
+        _, state = plain.reset(key, plain.default_params)
+        for a in (0, 12, 24):
+            got = checked.step(key, state, jnp.int32(a), checked.default_params)
+            jax.tree.map(np.testing.assert_array_equal, got, plain.step(key, state, jnp.int32(a)))
+        message = re.escape("action 25 is not in Discrete(25): expected an integer in [0, 25)")
+        with pytest.raises(ValueError, match=message):
+            checked.step(key, state, jnp.int32(25))
+        # Unchecked, 25 runs as 20 (robot 1 STOP, robot 2 UP): docs/task.md (f).
+        unchecked = (plain.step(key, state, jnp.int32(a))[1].cells for a in (25, 20))
+        np.testing.assert_array_equal(*unchecked)
+
+    # Inside a user's jitted loop: the error comes out through checkify.
+    def rollout(actions):
+        def body(state, a):
+            out = checked.step(key, state, a)
+            return out[1], out[2]
+
+        return jax.lax.scan(body, state, actions)
+
+    error, _ = checkify.checkify(jax.jit(rollout))(jnp.array([1, 2, 3], jnp.int32))
+    assert error.get() is None
+    error, _ = checkify.checkify(jax.jit(rollout))(jnp.array([1, 99, 3], jnp.int32))
+    with pytest.raises(ValueError, match=re.escape("action 99 is not in Discrete(25)")):
+        error.throw()
+
+
 # -------------------------------------------------------------- gymnasium adapter
 
 
@@ -100,6 +137,52 @@ def test_gymnasium_adapter__episode_matches_carryjax_env():
         assert info["executed_action"] == int(ref_info["executed_action"])
         assert adapter.observation_space.contains(obs)
     assert truncated  # the task's own step limit, no Gymnasium TimeLimit wrapper
+
+
+def test_gymnasium_adapter__an_action_outside_its_space_is_a_value_error():
+    pytest.importorskip("gymnasium")
+    from carryjax.compat.gymnasium import CarryJaxEnv
+
+    adapter = CarryJaxEnv("hard")
+    adapter.reset(seed=0)
+    words = "is not in Discrete(25): expected an integer in [0, 25)"
+    for action, shown in (
+        (99, "99"),
+        (-1, "-1"),
+        (25, "25"),
+        (np.int8(-3), "-3"),
+        (2.7, "2.7 (float)"),
+        (2.0, "2.0 (float)"),
+        (True, "True (bool)"),
+        ("3", "'3' (str)"),
+        (None, "None (NoneType)"),
+        (np.array([3]), "[3] (ndarray of shape (1,), dtype int64)"),
+    ):
+        state = adapter._state
+        with pytest.raises(ValueError, match=f"^{re.escape(f'action {shown} {words}')}$"):
+            adapter.step(action)
+        assert adapter._state is state  # nothing ran
+    for action in (3, np.int64(3), np.uint8(3), np.array(3, np.int16)):
+        assert adapter.step(action)[4]["executed_action"] == 3
+    reduced = CarryJaxEnv("easy", action_set="reduced")
+    reduced.reset(seed=0)
+    words = "action 10 is not in Discrete(10): expected an integer in [0, 10)"
+    with pytest.raises(ValueError, match=f"^{re.escape(words)}$"):
+        reduced.step(10)
+
+
+@pytest.mark.parametrize(
+    "task",
+    # large_band's start distribution (V* on the 29 x 29 lattice) takes the time: slow
+    [pytest.param(t, marks=pytest.mark.slow) if t == "large_band" else t for t in env.TASKS],
+)
+def test_gymnasium_adapter__every_task_passes_the_env_checker(task):
+    gymnasium = pytest.importorskip("gymnasium")
+    from gymnasium.utils.env_checker import check_env
+
+    import carryjax.compat.gymnasium  # noqa: F401  (registers the ids)
+
+    check_env(gymnasium.make(tasks.env_id(task)).unwrapped, skip_render_check=True)
 
 
 # ------------------------------------------------------------------ the task family

@@ -4,6 +4,8 @@ jaxmarl, an optional extra, is not installed)."""
 
 from __future__ import annotations
 
+import re
+
 import chex
 import jax
 import jax.numpy as jnp
@@ -12,6 +14,7 @@ import pytest
 
 pytest.importorskip("jaxmarl")
 
+from jax.experimental import checkify  # noqa: E402
 from jaxmarl.wrappers.baselines import CTRolloutManager, LogWrapper  # noqa: E402
 
 from carryjax import env  # noqa: E402
@@ -106,3 +109,46 @@ def test_ct_rollout_manager__batched_jitted_steps_with_global_state_and_reward()
     np.testing.assert_array_equal(rewards["__all__"], rewards["robot_1"])
     np.testing.assert_array_equal(rewards["robot_1"], rewards["robot_2"])
     assert dones["__all__"].any() and np.isfinite(rewards["__all__"]).all()
+
+
+def test_multi_agent_env__checked_step_is_the_step_and_raises_naming_the_agent():
+    plain, checked = (CarryMultiAgentEnv("hard", checked=c, max_steps=3) for c in (False, True))
+    key = jax.random.PRNGKey(5)
+    _, state = plain.reset(key)
+    for moves in ((3, 0), (4, 4), (0, 2)):
+        actions = dict(zip(AGENTS, map(jnp.int32, moves), strict=True))
+        jax.tree.map(
+            np.testing.assert_array_equal,
+            checked.step(key, state, actions),
+            plain.step(key, state, actions),
+        )
+    words = "is not in Discrete(5): expected an integer in [0, 5) (`check` failed)"
+    for moves, shown in (((7, 0), "7 for robot_1"), ((0, -1), "-1 for robot_2")):
+        actions = dict(zip(AGENTS, map(jnp.int32, moves), strict=True))
+        with pytest.raises(ValueError, match=re.escape(f"action {shown} {words}")):
+            checked.step(key, state, actions)
+    # The dict's keys are checked as the step is traced, checked or not.
+    for adapter in (plain, checked):
+        with pytest.raises(ValueError, match="^actions lack robot_2: expected one action"):
+            adapter.step(key, state, {"robot_1": jnp.int32(0)})
+
+
+def test_log_wrapper__checked_env_in_a_jitted_loop_raises_through_checkify():
+    wrapped = LogWrapper(CarryMultiAgentEnv("easy", checked=True, max_steps=MAX_STEPS))
+
+    def rollout(moves):
+        _, state = wrapped.reset(jax.random.PRNGKey(6))
+
+        def body(state, move):
+            actions = {"robot_1": move, "robot_2": jnp.int32(4)}
+            _, state, rewards, _, _ = wrapped.step(jax.random.PRNGKey(7), state, actions)
+            return state, rewards["robot_1"]
+
+        return jax.lax.scan(body, state, moves)[1]
+
+    run = checkify.checkify(jax.jit(rollout))
+    error, rewards = run(jnp.array([3, 3, 0, 1], jnp.int32))
+    assert error.get() is None and rewards.shape == (4,)
+    error, _ = run(jnp.array([3, 3, 5, 1], jnp.int32))
+    with pytest.raises(ValueError, match=re.escape("action 5 for robot_1 is not in Discrete(5)")):
+        error.throw()

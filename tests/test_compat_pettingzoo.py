@@ -1,7 +1,11 @@
-"""Tests for ``carryjax.compat.pettingzoo``: PettingZoo's own ``parallel_api_test`` and the
-numbers of carryjax's env (skipped when pettingzoo, an optional extra, is not installed)."""
+"""Tests for ``carryjax.compat.pettingzoo``: PettingZoo's own checks (``parallel_api_test``,
+``parallel_seed_test``, ``api_test`` of the AEC conversion) on every task, the messages of
+bad actions, and the numbers of carryjax's env (skipped when pettingzoo, an optional extra,
+is not installed)."""
 
 from __future__ import annotations
+
+import re
 
 import jax
 import jax.numpy as jnp
@@ -10,7 +14,8 @@ import pytest
 
 pytest.importorskip("pettingzoo")
 
-from pettingzoo.test import parallel_api_test  # noqa: E402
+from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test  # noqa: E402
+from pettingzoo.utils.conversions import parallel_to_aec  # noqa: E402
 
 from carryjax import env  # noqa: E402
 from carryjax.compat.pettingzoo import AGENTS, CarryParallelEnv  # noqa: E402
@@ -52,3 +57,48 @@ def test_parallel_env__joint_step_team_reward_and_carryjax_numbers():
 def test_parallel_env__rejects_the_reduced_action_set():
     with pytest.raises(ValueError, match="action_set"):
         CarryParallelEnv("easy", action_set="reduced")
+
+
+@pytest.mark.parametrize("task", list(env.TASKS))
+def test_parallel_env__every_task_passes_pettingzoos_api_and_seed_tests(task, capsys):
+    parallel_api_test(CarryParallelEnv(task), num_cycles=100)
+    parallel_seed_test(lambda: CarryParallelEnv(task, slip=0.2), num_cycles=100)
+    api_test(parallel_to_aec(CarryParallelEnv(task)), num_cycles=100)
+    out = capsys.readouterr().out
+    assert "Passed Parallel API test" in out and "Passed API test" in out
+
+
+def test_parallel_env__bad_actions_are_value_errors_naming_the_agent_value_and_range():
+    adapter = CarryParallelEnv("hard")
+    adapter.reset(seed=0)
+    live = "['robot_1', 'robot_2']"
+    for actions, message in (
+        (
+            {"robot_1": 7, "robot_2": 0},
+            "action 7 for robot_1 is not in Discrete(5): expected an integer in [0, 5)",
+        ),
+        (
+            {"robot_1": 0, "robot_2": -1},
+            "action -1 for robot_2 is not in Discrete(5): expected an integer in [0, 5)",
+        ),
+        (
+            {"robot_1": 1.0, "robot_2": 0},
+            "action 1.0 (float) for robot_1 is not in Discrete(5): expected an integer in [0, 5)",
+        ),
+        (
+            {"robot_1": 1},
+            f"actions lack robot_2: expected one action for each live agent, {live}",
+        ),
+        (
+            {"robot_1": 1, "robot_2": 0, "robot_3": 2},
+            f"actions name 'robot_3', not a live agent: expected exactly the live agents {live}",
+        ),
+        (
+            [1, 0],
+            f"actions of type list are not a dict: expected one action for each live agent, {live}",
+        ),
+    ):
+        with pytest.raises(ValueError, match=f"^{re.escape(message)}$"):
+            adapter.step(actions)
+    assert adapter.agents == list(AGENTS)  # nothing ran
+    adapter.step({"robot_1": np.int64(1), "robot_2": np.array(4, np.uint8)})

@@ -7,6 +7,8 @@ helpers, so a wrong sign, radius, comparison or axis in ``env.py`` shows up as a
 from __future__ import annotations
 
 import math
+import re
+from functools import partial
 
 import chex
 import jax
@@ -15,6 +17,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from jax.experimental import checkify
 
 from carryjax import env
 from carryjax.env import optimal
@@ -747,6 +750,147 @@ def test_step__slipped_step_moves_by_the_executed_action():
         _, state, *_, info = step(jax.random.key(i), make_state(cells), jnp.int32(24), params)
         a = int(info["executed_action"])
         assert np.asarray(state.cells).tolist() == reference_next(cells, a, (0, 0), (14, 14))
+
+
+# ----------------------------------------------- out-of-range actions, the checked step
+
+
+def documented_moves(action: int, action_set: str) -> tuple[int, int]:
+    """docs/task.md, "What may surprise you" (f): the two moves any integer action makes,
+    each move index wrapped once (+5) when negative, then clamped to 0..4."""
+
+    def move(m: int) -> int:
+        return min(max(m + 5 if m < 0 else m, UP), STOP)
+
+    if action_set == "joint":
+        return move(action // 5), move(action % 5)
+    return (move(action), STOP) if action < 5 else (STOP, move(action - 5))
+
+
+@pytest.mark.parametrize(
+    ("action_set", "action", "moves"),
+    [
+        ("joint", 25, (STOP, UP)),
+        ("joint", 99, (STOP, STOP)),
+        ("joint", -1, (STOP, STOP)),
+        ("joint", -7, (RIGHT, RIGHT)),
+        ("joint", -26, (UP, STOP)),
+        ("reduced", 10, (STOP, STOP)),
+        ("reduced", 99, (STOP, STOP)),
+        ("reduced", -3, (LEFT, STOP)),
+        ("reduced", -6, (UP, STOP)),
+    ],
+)
+def test_step__an_out_of_range_action_is_the_move_docs_task_md_names(action_set, action, moves):
+    assert documented_moves(action, action_set) == moves
+    cells = [[7, 7], [8, 7]]
+    _, state, reward, *_, info = do_step(cells, action, env.EnvParams.create(action_set=action_set))
+    want = [
+        [c[0] + MOVE_DELTAS[m][0], c[1] + MOVE_DELTAS[m][1]]
+        for c, m in zip(cells, moves, strict=True)
+    ]
+    assert np.asarray(state.cells).tolist() == want
+    assert float(reward) == float(do_step(cells, joint(*moves))[2])
+    assert int(info["executed_action"]) == action  # the raw index is reported
+
+
+@settings(max_examples=40)
+@given(
+    action_set=st.sampled_from(env.ACTION_SETS),
+    action=st.one_of(st.integers(-60, 60), st.integers(-(2**31), 2**31 - 1)),
+)
+def test_property__any_int32_action_moves_as_docs_task_md_says(action_set, action):
+    cells = [[7, 7], [8, 7]]  # away from every edge
+    got = do_step(cells, action, env.EnvParams.create(action_set=action_set))
+    want = do_step(cells, joint(*documented_moves(action, action_set)))
+    np.testing.assert_array_equal(got[1].cells, want[1].cells)
+    assert float(got[2]) == float(want[2])
+
+
+CHECKED_TASKS = {
+    "hard": env.make_task("hard", slip=0.3, max_steps=3),
+    "fragile": env.make_task("fragile", slip=0.3),
+    "reduced": env.make_task("hard", action_set="reduced", slip=0.3, max_steps=3),
+    "random": optimal.task_params("random", slip=0.3, max_steps=2),  # drawn starts
+}
+
+
+@pytest.mark.parametrize("name", list(CHECKED_TASKS))
+def test_checked_step__a_valid_action_gives_steps_results_bit_for_bit(name):
+    params = jax.device_put(CHECKED_TASKS[name])
+    key = jax.random.key(3)
+    _, state = reset(key, params)
+    for a in range(params.n_actions):
+        k = jax.random.fold_in(key, a)
+        action = jnp.int32(a)
+        jax.tree.map(
+            np.testing.assert_array_equal,
+            env.checked_step(k, state, action, params),
+            step(k, state, action, params),
+        )
+        got = env.checked_step_autoreset(k, state, action, params)
+        jax.tree.map(np.testing.assert_array_equal, got, step_autoreset(k, state, action, params))
+        state = got[1]  # on through resets
+
+
+@pytest.mark.parametrize(
+    ("action_set", "action"),
+    [("joint", 25), ("joint", 99), ("joint", -1), ("reduced", 10), ("reduced", -3)],
+)
+def test_checked_step__an_action_out_of_range_raises_naming_the_value_and_range(action_set, action):
+    params = env.EnvParams.create(action_set=action_set)
+    n = params.n_actions
+    _, state = reset(KEY, params)
+    message = f"action {action} is not in Discrete({n}): expected an integer in [0, {n})"
+    for checked_step in (env.checked_step, env.checked_step_autoreset):
+        with pytest.raises(ValueError, match=re.escape(message + " (`check` failed)")):
+            checked_step(KEY, state, jnp.int32(action), params)
+
+
+def test_checked_step__a_float_or_bool_action_is_refused_as_it_is_traced():
+    _, state = reset(KEY, DEFAULT)
+    for action, dtype in ((jnp.float32(2.0), "float32"), (jnp.bool_(True), "bool")):
+        with pytest.raises(ValueError, match=f"^action of dtype {dtype} is not in Discrete"):
+            env.checked_step(KEY, state, action, DEFAULT)
+    with pytest.raises(ValueError, match=r"^action of shape \(2,\)"):
+        env.checked_step(KEY, state, jnp.zeros(2, jnp.int32), DEFAULT)
+
+
+def test_checked_step__in_a_jitted_scan_the_error_comes_out_through_checkify():
+    params = env.make_task("easy", max_steps=4)
+
+    def rollout(actions, checked):
+        step_fn = env.checked_step_autoreset if checked else env.step_autoreset
+        _, state = env.reset(KEY, params)
+
+        def body(state, a):
+            _, state, reward, *_ = step_fn(KEY, state, a, params)
+            return state, reward
+
+        return jax.lax.scan(body, state, actions)
+
+    checked = checkify.checkify(jax.jit(partial(rollout, checked=True)))
+    valid = jnp.array([3, 0, 24, 7, 12, 18], jnp.int32)
+    error, got = checked(valid)
+    assert error.get() is None
+    jax.tree.map(
+        np.testing.assert_array_equal, got, jax.jit(partial(rollout, checked=False))(valid)
+    )
+    error, _ = checked(valid.at[4].set(-5))
+    with pytest.raises(ValueError, match=re.escape("action -5 is not in Discrete(25)")):
+        error.throw()
+    # Without checkify around it, JAX refuses to compile the check at all.
+    with pytest.raises(ValueError, match="not functionalized"):
+        jax.jit(partial(rollout, checked=True))(valid)
+
+
+def test_step__the_default_programs_carry_no_check():
+    _, state = reset(KEY, DEFAULT)
+    args = (KEY, state, jnp.int32(3), DEFAULT)
+    for fn in (env.step, env.step_autoreset):
+        assert "check" not in str(jax.make_jaxpr(fn)(*args))
+    assert "check" not in str(jax.make_jaxpr(env.transition)(state.cells, jnp.int32(3), DEFAULT))
+    assert "check" in str(jax.make_jaxpr(env.checked_step.__wrapped__)(*args))  # the control
 
 
 # ------------------------------------------------------------------------ bad input

@@ -13,9 +13,17 @@ None of these libraries is a dependency of carryjax: each is imported only by it
 adapter module, so ``import carryjax`` never needs them. Install them from
 ``requirements-extras.lock`` (``make extras``; ``make bench`` installs gymnax and
 gymnasium too).
+
+The numpy adapters (Gymnasium, PettingZoo) check every action with ``check_action`` before
+it reaches JAX: a wrong one raises ``ValueError``. The JAX adapters (gymnax, JaxMARL)
+cannot check a traced value for free; their ``checked=True`` mode does, with
+``jax.experimental.checkify`` (``carryjax.env.checked``), and docs/task.md says what an
+unchecked out-of-range action does.
 """
 
 from __future__ import annotations
+
+from typing import Any
 
 import numpy as np
 
@@ -50,3 +58,68 @@ def observation_bounds(params: env.EnvParams) -> tuple[np.ndarray, np.ndarray]:
         return np.tile(xy.astype(np.float32), n_points)
 
     return to_obs(lo_cell), to_obs(hi_cell)
+
+
+def check_action(action: Any, n: int, agent: str | None = None) -> int:
+    """``action`` as a Python int if it is an action of ``Discrete(n)``; else ``ValueError``.
+
+    An action is an integer in ``[0, n)``: a Python ``int`` (an ``IntEnum`` too), a NumPy
+    integer of any width, or a 0-d integer array (NumPy's or JAX's). Not an action: a
+    ``bool`` (Python counts it an int, and Gymnasium's ``Discrete.contains`` accepts it,
+    but ``True`` passed as an action is a flag passed by mistake), a float (``2.7``, and
+    ``2.0`` too: nothing is rounded), a string, ``None``, an array of another shape.
+
+    Args:
+      action: the value to check.
+      n: the number of actions.
+      agent: the agent the action is for, named in the message (PettingZoo's robots).
+
+    Returns:
+      The action, a Python ``int`` in ``[0, n)``.
+
+    Raises:
+      ValueError: "action 99 is not in Discrete(25): expected an integer in [0, 25)"; a
+        value of another type is shown with its type, "action 2.7 (float) is not in ...",
+        and an agent's is "action 7 for robot_1 is not in Discrete(5): ...".
+    """
+    if type(action) is int:  # the common case first: this runs at every step
+        value = action
+    elif isinstance(action, np.integer) or (
+        isinstance(action, int) and not isinstance(action, bool)
+    ):
+        value = int(action)
+    elif getattr(action, "shape", None) == () and getattr(
+        getattr(action, "dtype", None), "kind", None
+    ) in ("i", "u"):
+        value = int(action)
+    else:
+        raise ValueError(_not_an_action(f"{_show(action)} ({_type_name(action)})", n, agent))
+    if not 0 <= value < n:
+        raise ValueError(_not_an_action(str(value), n, agent))
+    return value
+
+
+def _not_an_action(shown: str, n: int, agent: str | None) -> str:
+    who = f"action {shown}" if agent is None else f"action {shown} for {agent}"
+    return f"{who} is not in Discrete({n}): expected an integer in [0, {n})"
+
+
+def _show(value: Any) -> str:
+    """A short text of any value: numbers as printed, others as repr, 40 characters at most."""
+    array = hasattr(value, "shape") and hasattr(value, "dtype")  # NumPy's, JAX's
+    text = str(value) if array else repr(value)
+    text = " ".join(text.split())
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+def _type_name(value: Any) -> str:
+    """``float``, ``str``, ``int8`` (a NumPy scalar's dtype), ``ndarray of shape (2,),
+    dtype int64``, ``jax.Array of shape (), dtype float32``."""
+    kind = type(value)
+    if isinstance(value, np.generic):
+        return kind.__name__
+    name = "jax.Array" if kind.__module__.startswith("jax") else kind.__name__
+    shape = getattr(value, "shape", None)
+    if isinstance(shape, tuple) and hasattr(value, "dtype"):
+        return f"{name} of shape {shape}, dtype {value.dtype}"
+    return name

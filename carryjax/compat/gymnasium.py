@@ -26,7 +26,7 @@ import numpy as np
 from gymnasium import spaces
 
 from carryjax import env
-from carryjax.compat import observation_bounds
+from carryjax.compat import check_action, observation_bounds
 from carryjax.env import optimal, tasks
 
 TASK_IDS = {task: tasks.env_id(task) for task in env.TASKS}
@@ -56,7 +56,8 @@ class CarryJaxEnv(gymnasium.Env):
     """The two-robot carry task with Gymnasium's interface.
 
     Observations are `[2 (3 + K)]` float32 (docs/task.md order; 10 on the paper's map),
-    actions ints in ``[0, n_actions)``, rewards floats; ``info`` holds the
+    actions ints in ``[0, n_actions)`` (checked: anything else raises ``ValueError``,
+    ``carryjax.compat.check_action``), rewards floats; ``info`` holds the
     ``executed_action`` (differs from the chosen one under slip noise) and, when the
     carry can fail, ``failure`` (the termination was a drop).
 
@@ -79,6 +80,7 @@ class CarryJaxEnv(gymnasium.Env):
         low, high = observation_bounds(params)
         self.observation_space = spaces.Box(low, high, low.shape, np.float32)
         self.action_space = spaces.Discrete(params.n_actions)
+        self._n_actions = params.n_actions  # a Python int: the check compares against it
         self._obs_dim = low.shape[0]
         self._key: jax.Array | None = None
         self._state: env.EnvState | None = None
@@ -99,8 +101,20 @@ class CarryJaxEnv(gymnasium.Env):
         return np.asarray(obs), {}
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict]:
+        """One step of ``action``, an integer in ``[0, n_actions)``: a Python int, a NumPy
+        integer or a 0-d integer array (not a bool, a float or a string).
+
+        Raises:
+          RuntimeError: called before ``reset``.
+          ValueError: the action is not in ``action_space``, e.g. "action 99 is not in
+            Discrete(25): expected an integer in [0, 25)".
+        """
         if self._state is None:
             raise RuntimeError("call reset() before step()")
+        return self._step_index(check_action(action, self._n_actions))
+
+    def _step_index(self, action: int) -> tuple[np.ndarray, float, bool, bool, dict]:
+        """``step`` of an action already checked (the PettingZoo adapter's joint action)."""
         action = np.asarray(action, np.int32)
         self._key, self._state, packed = _step(self._key, self._state, action, self.params)
         packed = np.asarray(packed)

@@ -12,6 +12,14 @@ and the final observation stays in ``info["final_observation"]``. ``step_env``,
 ``reset_env``, ``is_terminated`` and ``is_truncated`` are there for code that calls
 gymnax's hooks directly.
 
+Actions are not checked (a traced value cannot be checked for free): an index out of
+range is another move, as ``carryjax.env.step`` says (joint 99: both robots STOP;
+docs/task.md, "What may surprise you" (f)). ``CarryEnv(task, checked=True)`` checks every
+action, for debugging: called from Python, ``step`` raises ``checkify.JaxRuntimeError`` (a
+``ValueError``), "action 99 is not in Discrete(25): expected an integer in [0, 25)
+(`check` failed)"; inside your own ``jit``/``scan`` (a gymnax training loop), wrap that in
+``jax.experimental.checkify.checkify`` and call ``err.throw()``.
+
 ``LegacyCarryEnv`` returns the pre-1.0 five values ``(obs, state, reward, done, info)``
 with ``done = terminated | truncated``, which gymnax-based libraries written before
 gymnax 1.0 expect (rejax 0.1.3 among them). Such a library sees a truncation as a
@@ -56,20 +64,23 @@ class CarryEnv(environment.Environment):
     Args:
       task: a name in ``carryjax.env.TASKS`` (the paper's "easy" and "hard", and the
         family of harder ones), with its start distribution (``optimal.task_params``).
+      checked: check every action of ``step`` (``carryjax.env.checked``), for debugging;
+        the unchecked step (the default) does not (module docstring).
       **overrides: any ``carryjax.env.EnvParams.create`` argument (``action_set``,
         ``bounds``, ``slip``, ``max_steps``, ...); they fix ``default_params``.
     """
 
-    def __init__(self, task: str = "hard", **overrides: Any) -> None:
+    def __init__(self, task: str = "hard", checked: bool = False, **overrides: Any) -> None:
         super().__init__()
         self.task = task
+        self.checked = checked
         self._default = EnvParams(env=optimal.task_params(task, **overrides))
+        self._checked_step = env.checked(self._check_and_step) if checked else None
 
     @property
     def default_params(self) -> EnvParams:
         return self._default
 
-    @partial(jax.jit, static_argnames=("self",))
     def step(
         self,
         key: chex.PRNGKey,
@@ -80,7 +91,31 @@ class CarryEnv(environment.Environment):
         """Auto-resetting step: ``carryjax.env.step_autoreset`` itself, so the two agree
         by construction, with gymnax 1.0's ``info`` keys (``"final_observation"``,
         ``"terminated"``, ``"truncated"``) beside carryjax's (``"discount"``,
-        ``"executed_action"``)."""
+        ``"executed_action"``). Jitted.
+
+        ``action`` is `[]` int in ``[0, num_actions)``, unchecked unless the env was made
+        with ``checked=True`` (then an action out of range raises ``ValueError``, "action
+        99 is not in Discrete(25): expected an integer in [0, 25) (`check` failed)")."""
+        if self.checked:
+            return self._checked_step(key, state, action, params)
+        return self._step(key, state, action, params)
+
+    def _check_and_step(
+        self, key: chex.PRNGKey, state: env.EnvState, action: jax.Array, params: EnvParams | None
+    ) -> tuple:
+        """``_step`` after ``carryjax.env.check_action`` (the body ``checked`` runs)."""
+        env.check_action(action, (self.default_params if params is None else params).env)
+        return self._step(key, state, action, params)
+
+    @partial(jax.jit, static_argnames=("self",))
+    def _step(
+        self,
+        key: chex.PRNGKey,
+        state: env.EnvState,
+        action: jax.Array,
+        params: EnvParams | None = None,
+    ) -> tuple[jax.Array, env.EnvState, jax.Array, jax.Array, jax.Array, dict]:
+        """``step``, unchecked."""
         params = self.default_params if params is None else params
         obs, state, reward, terminated, truncated, info = env.step_autoreset(
             key, state, action, params.env
@@ -153,16 +188,17 @@ class LegacyCarryEnv(CarryEnv):
     """``CarryEnv`` with the pre-1.0 gymnax step: ``(obs, state, reward, done, info)``.
 
     ``done`` is ``terminated | truncated``; both parts stay in ``info`` (``"terminated"``,
-    ``"truncated"``), with the pre-reset ``"final_observation"``.
+    ``"truncated"``), with the pre-reset ``"final_observation"``. ``checked=True`` checks
+    the actions as ``CarryEnv``'s does.
     """
 
     @partial(jax.jit, static_argnames=("self",))
-    def step(
+    def _step(
         self,
         key: chex.PRNGKey,
         state: env.EnvState,
         action: jax.Array,
         params: EnvParams | None = None,
     ) -> tuple[jax.Array, env.EnvState, jax.Array, jax.Array, dict]:
-        obs, state, reward, terminated, truncated, info = super().step(key, state, action, params)
+        obs, state, reward, terminated, truncated, info = super()._step(key, state, action, params)
         return obs, state, reward, terminated | truncated, info

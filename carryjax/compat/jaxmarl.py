@@ -13,6 +13,16 @@ joint action ``5 * a1 + a2``, so rewards and cells are carryjax's to the last bi
 agent sees the whole `[10]` observation and gets the team reward. ``step`` is JaxMARL's:
 it splits the key, steps, and resets where ``dones["__all__"]``.
 
+The actions dict must hold exactly the agents (checked as ``step`` is traced, at no cost:
+else ``ValueError`` naming the missing or extra key). The moves themselves, traced values,
+are not checked: a move out of ``[0, 5)`` is another joint action, as
+``carryjax.env.step`` says (robot 1's 5: STOP; docs/task.md, "What may surprise you" (f)).
+``CarryMultiAgentEnv(task, checked=True)`` checks them, for debugging: called from Python,
+``step`` raises ``checkify.JaxRuntimeError`` (a ``ValueError``), "action 7 for robot_1 is
+not in Discrete(5): expected an integer in [0, 5) (`check` failed)"; inside your own
+``jit``/``scan`` (JaxMARL's wrappers), wrap that in ``jax.experimental.checkify.checkify``
+and call ``err.throw()``.
+
 JaxMARL's ``dones`` joins termination and truncation. carryjax's trainer bootstraps
 through a truncation (docs/task.md), so both parts stay in ``infos`` (``"terminated"``,
 ``"truncated"``, ``"discount"``, each `[]`). ``CTRolloutManager``'s default global reward
@@ -22,6 +32,7 @@ sums the agents' rewards, twice the team reward here; set
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from functools import partial
 from typing import Any
 
@@ -47,6 +58,8 @@ class CarryMultiAgentEnv(MultiAgentEnv):
     Args:
       task: "easy" or "hard", the paper's start and step limit.
       params: a full ``carryjax.env.EnvParams`` instead of ``task`` and ``overrides``.
+      checked: check every move of ``step`` (``carryjax.env.checked``), for debugging;
+        the unchecked step (the default) does not (module docstring).
       **overrides: any ``carryjax.env.EnvParams.create`` argument; the action set must
         stay "joint" (both robots move).
 
@@ -55,7 +68,11 @@ class CarryMultiAgentEnv(MultiAgentEnv):
     """
 
     def __init__(
-        self, task: str = "hard", params: env.EnvParams | None = None, **overrides: Any
+        self,
+        task: str = "hard",
+        params: env.EnvParams | None = None,
+        checked: bool = False,
+        **overrides: Any,
     ) -> None:
         super().__init__(num_agents=len(AGENTS))
         params = env.make_task(task, **overrides) if params is None else params
@@ -70,16 +87,51 @@ class CarryMultiAgentEnv(MultiAgentEnv):
         box = spaces.Box(jnp.asarray(low), jnp.asarray(high), low.shape, jnp.float32)
         self.observation_spaces = {a: box for a in AGENTS}
         self.action_spaces = {a: spaces.Discrete(env.N_MOVES) for a in AGENTS}
+        self.checked = checked
+        self._checked_step = env.checked(self._check_and_step) if checked else None
 
     @partial(jax.jit, static_argnums=(0,))
     def reset(self, key: chex.PRNGKey) -> tuple[dict[str, jax.Array], env.EnvState]:
         _, state = env.reset(key, self.params)
         return self.get_obs(state), state
 
+    def step(
+        self,
+        key: chex.PRNGKey,
+        state: env.EnvState,
+        actions: dict[str, jax.Array],
+        reset_state: env.EnvState | None = None,
+    ) -> tuple[dict, env.EnvState, dict, dict, dict]:
+        """JaxMARL's step (jitted: step, then reset where ``dones["__all__"]``), its moves
+        checked when the env was made with ``checked=True`` (then a move out of ``[0, 5)``
+        raises ``ValueError``, "action 7 for robot_1 is not in Discrete(5): expected an
+        integer in [0, 5) (`check` failed)")."""
+        if self.checked:
+            return self._checked_step(key, state, actions, reset_state)
+        return super().step(key, state, actions, reset_state)
+
+    def _check_and_step(
+        self,
+        key: chex.PRNGKey,
+        state: env.EnvState,
+        actions: dict[str, jax.Array],
+        reset_state: env.EnvState | None,
+    ) -> tuple[dict, env.EnvState, dict, dict, dict]:
+        """JaxMARL's step, whose ``step_env`` checks the moves (the body ``checked`` runs)."""
+        return super().step(key, state, actions, reset_state)
+
     def step_env(
         self, key: chex.PRNGKey, state: env.EnvState, actions: dict[str, jax.Array]
     ) -> tuple[dict, env.EnvState, dict, dict, dict]:
-        """One step of both robots, no reset (``step``, JaxMARL's, resets)."""
+        """One step of both robots, no reset (``step``, JaxMARL's, resets).
+
+        Raises:
+          ValueError: ``actions`` lacks an agent or names another key (as it is traced).
+        """
+        _check_agents(actions)
+        if self.checked:
+            for agent in AGENTS:
+                env.check_action(actions[agent], env.N_MOVES, agent)
         joint = env.N_MOVES * jnp.asarray(actions[AGENTS[0]], jnp.int32) + jnp.asarray(
             actions[AGENTS[1]], jnp.int32
         )
@@ -106,3 +158,19 @@ class CarryMultiAgentEnv(MultiAgentEnv):
     @property
     def agent_classes(self) -> dict[str, list[str]]:
         return {"robot": list(AGENTS)}
+
+
+def _check_agents(actions: Any) -> None:
+    """``ValueError`` unless ``actions`` is a dict of exactly the agents (trace time)."""
+    if isinstance(actions, Mapping) and actions.keys() == set(AGENTS):
+        return
+    if not isinstance(actions, Mapping):
+        what = f"of type {type(actions).__name__} are not a dict"
+    elif missing := [a for a in AGENTS if a not in actions]:
+        what = f"lack {', '.join(missing)}"
+    else:  # in sorted order, as JAX flattens a dict
+        extra = sorted(k for k in actions if k not in AGENTS)
+        what = (
+            f"name {', '.join(map(repr, extra))}, not {'an agent' if len(extra) == 1 else 'agents'}"
+        )
+    raise ValueError(f"actions {what}: expected one action for each agent, {list(AGENTS)}")

@@ -9,7 +9,10 @@
 Both agents move at once, each with 5 moves (UP, DOWN, LEFT, RIGHT, STOP); the step is the
 environment's joint action ``5 * a1 + a2``, run by the Gymnasium adapter
 (``carryjax.compat.gymnasium.CarryJaxEnv``, one jitted ``carryjax.env.step``), so the
-numbers are carryjax's to the last bit. The task is fully observed: each agent sees the
+numbers are carryjax's to the last bit. ``step`` checks the actions first: a dict with
+exactly the live agents, each action an integer in ``[0, 5)``
+(``carryjax.compat.check_action``); anything else raises ``ValueError`` naming the agent,
+the value and the range. The task is fully observed: each agent sees the
 whole `[10]` observation, and both get the team reward. An episode ends for both agents
 at once (success terminates, the task's step limit truncates), after which ``agents`` is
 empty, as PettingZoo's API asks.
@@ -17,6 +20,7 @@ empty, as PettingZoo's API asks.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -24,6 +28,7 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from carryjax import env
+from carryjax.compat import check_action
 from carryjax.compat.gymnasium import CarryJaxEnv
 
 AGENTS = ("robot_1", "robot_2")
@@ -56,6 +61,7 @@ class CarryParallelEnv(ParallelEnv):
         self.params = self._env.params
         self.possible_agents = list(AGENTS)
         self.agents: list[str] = []
+        self.render_mode = None  # nothing renders (PettingZoo's wrappers read the attribute)
         self._observation_spaces = {a: self._env.observation_space for a in AGENTS}
         self._action_spaces = {a: spaces.Discrete(env.N_MOVES) for a in AGENTS}
         self._obs: np.ndarray | None = None
@@ -82,14 +88,23 @@ class CarryParallelEnv(ParallelEnv):
     def step(self, actions: dict[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
         """Both robots' moves at once: the env's joint action ``5 * a1 + a2``.
 
+        Args:
+          actions: one move for each live agent, ``{"robot_1": a1, "robot_2": a2}``, each
+            an integer in ``[0, 5)`` (a Python int, a NumPy integer, a 0-d integer array).
+
         Raises:
-          RuntimeError: called before ``reset`` or after the episode ended.
-          KeyError: an agent's action is missing.
+          RuntimeError: called before ``reset`` or after the episode ended (both agents
+            are done at once, so there is never a live agent beside a dead one).
+          ValueError: ``actions`` is not a dict of exactly the live agents, or a move is
+            not in the agent's space, e.g. "action 7 for robot_1 is not in Discrete(5):
+            expected an integer in [0, 5)".
         """
         if not self.agents:
             raise RuntimeError("call reset() before step(): the episode has ended")
-        joint = env.N_MOVES * int(actions[AGENTS[0]]) + int(actions[AGENTS[1]])
-        self._obs, reward, terminated, truncated, info = self._env.step(joint)
+        a1, a2 = self._check_actions(actions)  # both agents are live, or neither
+        self._obs, reward, terminated, truncated, info = self._env._step_index(
+            env.N_MOVES * a1 + a2
+        )
         rewards = {a: reward for a in AGENTS}
         terminations = {a: terminated for a in AGENTS}
         truncations = {a: truncated for a in AGENTS}
@@ -98,6 +113,37 @@ class CarryParallelEnv(ParallelEnv):
         if terminated or truncated:
             self.agents = []
         return obs, rewards, terminations, truncations, infos
+
+    def _check_actions(self, actions: Any) -> tuple[int, int]:
+        """Both live agents' moves from ``actions``, checked (``step``'s ``ValueError``)."""
+        r1, r2 = AGENTS
+        if type(actions) is not dict and not isinstance(actions, Mapping):
+            raise ValueError(
+                f"actions of type {type(actions).__name__} are not a dict: expected one "
+                f"action for each live agent, {self.agents}"
+            )
+        if len(actions) != 2 or r1 not in actions or r2 not in actions:
+            self._raise_for_keys(actions)
+        return (
+            check_action(actions[r1], env.N_MOVES, r1),
+            check_action(actions[r2], env.N_MOVES, r2),
+        )
+
+    def _raise_for_keys(self, actions: Mapping) -> None:
+        """``ValueError`` naming the live agents ``actions`` lacks, else its other keys."""
+        live = self.agents
+        missing = [a for a in live if a not in actions]
+        if missing:
+            raise ValueError(
+                f"actions lack {', '.join(missing)}: expected one action for each live "
+                f"agent, {live}"
+            )
+        extra = [k for k in actions if k not in live]
+        what = "not a live agent" if len(extra) == 1 else "not live agents"
+        raise ValueError(
+            f"actions name {', '.join(map(repr, extra))}, {what}: expected exactly the live "
+            f"agents {live}"
+        )
 
     def state(self) -> np.ndarray:
         """`[10]` float32 the global state: the observation both agents see."""

@@ -8,6 +8,9 @@ trains. ``carryjax.env`` itself is the environment (``carry.py``, gymnax 1.0 sig
     obs, state = env.reset(key, params)
     obs, state, reward, terminated, truncated, info = env.step(key, state, action, params)
 
+``env.step`` does not check its action (an index out of range is another move, docs/task.md
+"What may surprise you" (f)); ``env.checked_step`` does, for debugging, and raises.
+
 Its modules, bottom up: ``rng`` (threefry words as straight-line ops), ``tasks`` (the
 named tasks and their defaults, ``EnvConfig``), ``carry`` (the environment), ``optimal``
 (value iteration to V* and Q*, rollouts of any policy), ``catalogue`` (the ``tasks``
@@ -25,7 +28,11 @@ from carryjax.env.carry import (
     action_moves,
     beyond_separation,
     cells_of_index,
+    check_action,
     check_start,
+    checked,
+    checked_step,
+    checked_step_autoreset,
     is_failure,
     is_success,
     is_terminal,
@@ -61,7 +68,11 @@ __all__ = [
     "action_moves",
     "beyond_separation",
     "cells_of_index",
+    "check_action",
     "check_start",
+    "checked",
+    "checked_step",
+    "checked_step_autoreset",
     "is_failure",
     "is_success",
     "is_terminal",

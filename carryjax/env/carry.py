@@ -26,8 +26,9 @@ segment between them, ``object_radius`` thick) passes over one. With a start tab
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import chex
@@ -35,6 +36,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
+from jax.experimental import checkify
 
 from carryjax.env import rng, tasks
 from carryjax.env.tasks import TASKS, EnvConfig
@@ -396,7 +398,8 @@ def transition(
 
     Args:
       cells: `[2, 2]` int32 lattice cells.
-      action: `[]` int executed action index.
+      action: `[]` int executed action index, in ``[0, params.n_actions)``; not checked
+        (an index out of range moves as ``step`` says).
 
     Returns:
       next_cells `[2, 2]` int32, reward `[]` float32, terminated `[]` bool (a success,
@@ -553,7 +556,12 @@ def step(
     Args:
       key: PRNG key for slip noise.
       state: current ``EnvState``.
-      action: `[]` int in ``[0, params.n_actions)``.
+      action: `[]` int in ``[0, params.n_actions)``. Nothing checks it (a traced value
+        cannot be checked for free): an index out of range is not an error but another
+        move, the move index wrapped once (+5) if negative and clamped to 0..4 (joint 25:
+        robot 1 STOP, robot 2 UP; joint 99 and -1: both STOP; reduced >= 10: both STOP;
+        docs/task.md, "What may surprise you" (f)), a float is truncated and ``True`` is 1.
+        ``checked_step`` is this step with the action checked, for debugging.
 
     Returns:
       obs `[2 (3 + K)]` float32, next state, reward `[]` float32, terminated `[]` bool,
@@ -580,6 +588,8 @@ def step_autoreset(
 ) -> tuple[jax.Array, EnvState, jax.Array, jax.Array, jax.Array, dict]:
     """``step``, then a reset when the episode ended, for training loops.
 
+    The action is not checked, as in ``step`` (``checked_step_autoreset`` checks it).
+
     The returned ``obs`` and ``state`` start the next episode when the step terminated or
     truncated; the step's own outcome stays in ``info["final_obs"]`` `[2 (3 + K)]` and
     ``info["final_state"]``, which a replay buffer needs.
@@ -595,6 +605,94 @@ def step_autoreset(
     obs = jnp.where(done, reset_obs, obs)
     next_state = jax.tree.map(lambda r, n: jnp.where(done, r, n), reset_state, next_state)
     return obs, next_state, reward, terminated, truncated, info
+
+
+# --------------------------------------------------------------------- checked steps
+
+
+def check_action(action: jax.Array, params: EnvParams | int, agent: str | None = None) -> None:
+    """Check that ``action`` is one of ``params``' actions, inside a function ``checked``
+    (or ``checkify.checkify``) runs: the debugging mode of ``checked_step``.
+
+    The dtype and shape are checked as the function is traced (an integer `[]`, not a
+    bool); the value, a traced one, with ``jax.experimental.checkify.check``, which fails
+    "action 99 is not in Discrete(25): expected an integer in [0, 25)" (the words of the
+    numpy adapters' ``carryjax.compat.check_action``). Outside ``checkify`` the value
+    check cannot run: under ``jit`` JAX refuses it ("Cannot abstractly evaluate a
+    checkify.check which was not functionalized").
+
+    Args:
+      action: `[]` the action.
+      params: the task (its action set has ``params.n_actions``), or the number of
+        actions itself (``N_MOVES`` for one robot's move).
+      agent: named in the message, "action 7 for robot_1 is not in Discrete(5): ...".
+
+    Raises:
+      ValueError: the action is not an integer `[]` (as the function is traced).
+    """
+    n = params if isinstance(params, int) else params.n_actions
+    what = "action" if agent is None else f"action for {agent}"
+    space = f"Discrete({n}): expected an integer in [0, {n})"
+    dtype, shape = jnp.result_type(action), jnp.shape(action)
+    if not jnp.issubdtype(dtype, jnp.integer):  # bool is not an integer dtype
+        raise ValueError(f"{what} of dtype {dtype} is not in {space}")
+    if shape != ():
+        raise ValueError(
+            f"{what} of shape {shape} is not in {space} (one `[]` action: vmap over a batch)"
+        )
+    action = jnp.asarray(action)
+    shown = "action {a}" if agent is None else f"action {{a}} for {agent}"
+    checkify.check((action >= 0) & (action < n), f"{shown} is not in {space}", a=action)
+
+
+def checked(fn: Callable) -> Callable:
+    """``fn``, whose body checks (``check_action``, or any ``checkify.check``), made to
+    raise when a check fails: jitted and functionalized by ``jax.experimental.checkify``.
+
+    The same arguments and results as ``fn``. Called from Python, a failed check raises
+    ``checkify.JaxRuntimeError`` (a ``ValueError``) with the check's message. Called inside
+    a traced function (your ``jit``, ``scan``, ``vmap``), the error is handed to the
+    enclosing ``checkify.checkify``, which you add::
+
+        err, out = checkify.checkify(jax.jit(rollout))(key)
+        err.throw()
+
+    Why checkify (not ``chex.chexify``): the error comes from the call with the bad
+    action (chexify's default waits and raises at a later call), and it travels out of a
+    user's own ``jit``/``scan``/``vmap`` as a value.
+    """
+    compiled = jax.jit(checkify.checkify(fn, errors=checkify.user_checks))
+
+    @functools.wraps(fn)
+    def run(*args: Any, **kwargs: Any) -> Any:
+        error, out = compiled(*args, **kwargs)
+        checkify.check_error(error)  # raises here, or hands it to an enclosing checkify
+        return out
+
+    return run
+
+
+@checked
+def checked_step(
+    key: chex.PRNGKey, state: EnvState, action: jax.Array, params: EnvParams
+) -> tuple[jax.Array, EnvState, jax.Array, jax.Array, jax.Array, dict]:
+    """``step`` with the action checked, for debugging: a valid action gives ``step``'s
+    results; an action out of range raises ``checkify.JaxRuntimeError`` (a
+    ``ValueError``), "action 99 is not in Discrete(25): expected an integer in [0, 25)
+    (`check` failed)", and a float or bool action ``ValueError`` as it is traced. Jitted
+    (``checked``); inside your own ``jit`` or ``scan``, wrap that in
+    ``checkify.checkify``. ``step`` itself stays unchecked, its program untouched."""
+    check_action(action, params)
+    return step(key, state, action, params)
+
+
+@checked
+def checked_step_autoreset(
+    key: chex.PRNGKey, state: EnvState, action: jax.Array, params: EnvParams
+) -> tuple[jax.Array, EnvState, jax.Array, jax.Array, jax.Array, dict]:
+    """``step_autoreset`` with the action checked, as ``checked_step``."""
+    check_action(action, params)
+    return step_autoreset(key, state, action, params)
 
 
 def make_task(name: str, **overrides: Any) -> EnvParams:
