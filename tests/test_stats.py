@@ -229,3 +229,100 @@ def test_stages_resampled_with_their_run__cover_and_as_strata_do_not():
         strata += bool(ci.lo <= 0.0 <= ci.hi)
     assert 0.89 <= together / trials <= 0.98
     assert strata / trials < 0.88
+
+
+# ------------------------------------------- probability of improvement, performance profiles
+
+
+def test_probability_of_improvement__all_pairs_by_hand():
+    # a = [3, 4], b = [1, 2, 3]: 3 beats 1 and 2 and ties 3 (2.5); 4 beats all (3): 5.5 / 6.
+    p = stats.probability_of_improvement(np.array([3.0, 4]), np.array([1.0, 2, 3]), reps=100)
+    assert p.point == pytest.approx(5.5 / 6)
+    # a = [1, 2, 3], b = [2, 2]: 1 loses twice, 2 ties twice (0.5 + 0.5), 3 wins twice: 3 / 6.
+    p = stats.probability_of_improvement(np.array([1.0, 2, 3]), np.array([2.0, 2]), reps=100)
+    assert p.point == pytest.approx(0.5)
+    # Two tasks: averaged over tasks, 1.0 on the first and 0.0 on the second.
+    a, b = np.array([[5.0, 0], [6, 1]]), np.array([[1.0, 7], [2, 8], [3, 9]])
+    assert stats.probability_of_improvement(a, b, reps=100).point == pytest.approx(0.5)
+
+
+def test_probability_of_improvement__equals_a_double_loop_and_its_interval_covers_it():
+    rng = np.random.default_rng(5)
+    a, b = rng.integers(0, 5, size=9).astype(float), rng.integers(0, 5, size=7).astype(float)
+    loop = sum((x > y) + 0.5 * (x == y) for x in a for y in b) / (len(a) * len(b))
+    p = stats.probability_of_improvement(a, b, reps=500, seed=1)
+    assert p.point == pytest.approx(loop)
+    assert 0.0 <= p.lo <= p.point <= p.hi <= 1.0
+    assert p == stats.probability_of_improvement(a, b, reps=500, seed=1)  # reproducible
+    # Blocks of resamples give the same values as one block.
+    idx = stats.stratified_indices(np.random.default_rng(0), [9, 7], 300)
+    blocked = stats._improvement(a[:, None][idx[0]], b[:, None][idx[1]], block=100)
+    whole = stats._improvement(a[:, None][idx[0]], b[:, None][idx[1]])
+    np.testing.assert_array_equal(blocked, whole)
+
+
+def test_probability_of_improvement__paired_resamples_seeds_jointly():
+    x = np.random.default_rng(6).normal(size=10)
+    # A = B seed by seed: a paired resample holds the same runs in both arms, P = 0.5 always.
+    same = stats.probability_of_improvement(x, x, paired=True, reps=300)
+    assert (same.point, same.lo, same.hi) == (0.5, 0.5, 0.5)
+    apart = stats.probability_of_improvement(x, x, paired=False, reps=300)
+    assert apart.point == 0.5 and apart.lo < 0.4 and apart.hi > 0.6
+    # A above B everywhere: 1 on the data and on every resample.
+    assert tuple(stats.probability_of_improvement(x + 10, x, reps=50)) == (1.0, 1.0, 1.0)
+
+
+def test_performance_profile__fraction_at_or_above_tau_by_hand():
+    values = np.array([0.0, 1, 2, 3])
+    taus = np.array([0.0, 1.5, 3, 4])
+    np.testing.assert_allclose(stats.performance_profile(values, taus), [1, 0.5, 0.25, 0])
+    np.testing.assert_allclose(
+        stats.performance_profile(values, taus, strict=True), [0.75, 0.5, 0, 0]
+    )
+    # Two tasks: the fraction on each task, averaged: (2/2 + 0/2) / 2 at tau = 2.
+    two = np.array([[2.0, 0], [3, 1]])
+    np.testing.assert_allclose(stats.performance_profile(two, np.array([2.0])), [0.5])
+
+
+def test_performance_profile_band__brackets_the_profile_and_is_reproducible():
+    values = np.random.default_rng(7).normal(size=20)
+    taus = np.linspace(-2, 2, 9)
+    profile = stats.performance_profile(values, taus)
+    lo, hi = stats.performance_profile_band(values, taus, reps=1_000, seed=3)
+    assert lo.shape == hi.shape == (9,)
+    assert np.all(lo <= profile) and np.all(profile <= hi)
+    assert np.all(np.diff(lo) <= 0) and np.all(np.diff(hi) <= 0)  # non-increasing in tau
+    mid = np.argmin(np.abs(taus))  # tau = 0: about half the runs, a binomial spread
+    assert hi[mid] - lo[mid] > 0.2
+    lo2, hi2 = stats.performance_profile_band(values, taus, reps=1_000, seed=3)
+    np.testing.assert_array_equal(lo, lo2)
+    np.testing.assert_array_equal(hi, hi2)
+    # Multiplicities times indicators equal the profiles of the resamples themselves.
+    (idx,) = stats.stratified_indices(np.random.default_rng(3), [20], 1_000)
+    direct = np.stack([stats.performance_profile(values[i], taus) for i in idx])
+    q = np.percentile(direct, [2.5, 97.5], axis=0)
+    np.testing.assert_allclose(lo, q[0])
+    np.testing.assert_allclose(hi, q[1])
+    # Runs all equal: no spread at any tau.
+    lo, hi = stats.performance_profile_band(np.ones(5), np.array([0.0, 1, 2]), reps=100)
+    np.testing.assert_array_equal(lo, [1, 1, 0])
+    np.testing.assert_array_equal(hi, [1, 1, 0])
+
+
+def test_improvement_and_profiles__reject_bad_input():
+    with pytest.raises(ValueError, match="same runs"):
+        stats.probability_of_improvement(np.ones(3), np.ones(4), paired=True)
+    with pytest.raises(ValueError, match="same tasks"):
+        stats.probability_of_improvement(np.ones((3, 2)), np.ones((3, 1)))
+    with pytest.raises(ValueError, match="finite"):
+        stats.probability_of_improvement(np.array([1.0, np.nan]), np.ones(2))
+    with pytest.raises(ValueError, match="alpha"):
+        stats.probability_of_improvement(np.ones(2), np.ones(2), alpha=0.0)
+    with pytest.raises(ValueError, match="reps"):
+        stats.probability_of_improvement(np.ones(2), np.ones(2), reps=0)
+    with pytest.raises(ValueError, match="runs"):
+        stats.performance_profile(np.ones(0), np.array([1.0]))
+    with pytest.raises(ValueError, match="taus"):
+        stats.performance_profile(np.ones(3), np.array([]))
+    with pytest.raises(ValueError, match="alpha"):
+        stats.performance_profile_band(np.ones(3), np.array([1.0]), alpha=1.5)

@@ -366,3 +366,153 @@ def detrended(x: np.ndarray, window: int) -> np.ndarray:
     """``x`` minus its centred ``window`` moving average (``centred_average``), `[..., T]`:
     the fluctuation left once the learning trend is taken out."""
     return np.asarray(x, np.float64) - centred_average(x, window)
+
+
+# ------------------------------------------- probability of improvement, performance profiles
+# Following rliable's definitions (Agarwal et al., 2021, "Deep RL at the edge of the
+# statistical precipice", NeurIPS; rliable's ``metrics.probability_of_improvement`` and
+# ``plot_utils``' performance profiles), in a few lines of numpy rather than rliable and
+# its dependencies.
+
+
+def _tasks(x: np.ndarray, name: str) -> np.ndarray:
+    """`[n]` or `[n, k]` finite per-run values as `[n, k]` float64 (``k`` tasks)."""
+    x = np.asarray(x, np.float64)
+    if x.ndim == 1:
+        x = x[:, None]
+    if x.ndim != 2 or x.shape[0] < 1 or x.shape[1] < 1:
+        raise ValueError(f"{name} must be [runs] or [runs, tasks], got shape {x.shape}")
+    if not np.all(np.isfinite(x)):
+        raise ValueError(f"{name} must be finite")
+    return x
+
+
+def _improvement(xa: np.ndarray, xb: np.ndarray, block: int = 4_000_000) -> np.ndarray:
+    """P(A > B) + P(A = B) / 2 over all pairs, averaged over tasks: `[r, n_a, k]`,
+    `[r, n_b, k]` -> `[r]`; resamples in blocks of about ``block`` comparisons."""
+    r, n_a, k = xa.shape
+    step = max(1, block // (n_a * xb.shape[1] * k))
+    out = np.empty(r)
+    for start in range(0, r, step):
+        a = xa[start : start + step, :, None, :]  # [s, n_a, 1, k]
+        b = xb[start : start + step, None, :, :]  # [s, 1, n_b, k]
+        wins = (a > b).mean(axis=(1, 2)) + 0.5 * (a == b).mean(axis=(1, 2))  # [s, k]
+        out[start : start + step] = wins.mean(axis=-1)
+    return out
+
+
+def probability_of_improvement(
+    a: np.ndarray,
+    b: np.ndarray,
+    *,
+    paired: bool = False,
+    reps: int = REPS,
+    alpha: float = ALPHA,
+    seed: int = 0,
+) -> Interval:
+    """P(A > B): the chance a random run of A beats a random run of B, and its interval.
+
+    rliable's definition (Agarwal et al., 2021): on each task, ``P(A > B) + P(A = B) / 2``
+    over all ``n_a * n_b`` pairs of runs (the Mann-Whitney ``U / (n_a n_b)``), averaged
+    over tasks; 0.5 is no difference. The percentile bootstrap resamples runs with
+    replacement (a run's tasks together): each arm on its own (rliable's independent
+    bootstrap) or, when ``paired`` (row ``i`` of A and B is the same seed), one set of
+    seed indices for both arms. The statistic is the all-pairs one either way; pairing
+    only changes the resampling. Numpy comparisons, in blocks of resamples.
+
+    Args:
+      a, b: `[n_a]` or `[n_a, k]`, `[n_b]` or `[n_b, k]` finite per-run values (``k``
+        tasks, the same for both; ``n_a = n_b`` when ``paired``).
+      paired: resample seed indices jointly.
+      reps: number of resamples, >= 1.
+      alpha: the interval covers ``1 - alpha``, in (0, 1).
+      seed: seed of the resampling generator.
+
+    Returns:
+      ``Interval`` of float64 scalars in [0, 1].
+    """
+    a, b = _tasks(a, "a"), _tasks(b, "b")
+    if a.shape[1] != b.shape[1]:
+        raise ValueError(f"a and b need the same tasks, got {a.shape[1]} and {b.shape[1]}")
+    if not 0.0 < alpha < 1.0:
+        raise ValueError(f"alpha={alpha} must be in (0, 1)")
+    rng = np.random.default_rng(seed)
+    if paired:
+        if a.shape[0] != b.shape[0]:
+            raise ValueError(f"paired arms need the same runs, got {a.shape[0]} and {b.shape[0]}")
+        (ia,) = stratified_indices(rng, [a.shape[0]], reps)
+        ib = ia
+    else:
+        ia, ib = stratified_indices(rng, [a.shape[0], b.shape[0]], reps)
+    point = _improvement(a[None], b[None])[0]
+    return percentile_interval(point, _improvement(a[ia], b[ib]), alpha)
+
+
+def _profile_taus(taus: np.ndarray) -> np.ndarray:
+    taus = np.asarray(taus, np.float64)
+    if taus.ndim != 1 or taus.shape[0] < 1 or not np.all(np.isfinite(taus)):
+        raise ValueError(f"taus must be [T] finite thresholds with T >= 1, got shape {taus.shape}")
+    return taus
+
+
+def performance_profile(
+    values: np.ndarray, taus: np.ndarray, *, strict: bool = False
+) -> np.ndarray:
+    """Run-score distribution: the fraction of runs scoring at least each ``tau``.
+
+    The performance profile of Agarwal et al. (2021): on each task the fraction
+    of runs with value ``>= tau`` (``> tau`` if ``strict``, as rliable counts), averaged
+    over tasks.
+
+    Args:
+      values: `[n]` or `[n, k]` finite per-run values (``k`` tasks).
+      taus: `[T]` thresholds.
+      strict: count ``value > tau`` rather than ``>=``.
+
+    Returns:
+      `[T]` fractions in [0, 1], non-increasing in ``tau``.
+    """
+    x = _tasks(values, "values")
+    taus = _profile_taus(taus)
+    above = x[:, :, None] > taus if strict else x[:, :, None] >= taus  # [n, k, T]
+    return above.mean(axis=(0, 1))
+
+
+def performance_profile_band(
+    values: np.ndarray,
+    taus: np.ndarray,
+    *,
+    reps: int = REPS,
+    alpha: float = ALPHA,
+    seed: int = 0,
+    strict: bool = False,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Pointwise percentile bootstrap band of ``performance_profile``.
+
+    Each resample draws ``n`` runs with replacement (a run's tasks together), the same
+    resample at every ``tau``; a resample's profile is its multiplicities times the
+    runs' indicators, `[reps, n] @ [n, T]`.
+
+    Args:
+      values: `[n]` or `[n, k]` finite per-run values.
+      taus: `[T]` thresholds.
+      reps: number of resamples, >= 1.
+      alpha: the band covers ``1 - alpha`` at each ``tau``, in (0, 1).
+      seed: seed of the resampling generator.
+      strict: as in ``performance_profile``.
+
+    Returns:
+      ``(lo, hi)``, `[T]` each.
+    """
+    x = _tasks(values, "values")
+    taus = _profile_taus(taus)
+    if not 0.0 < alpha < 1.0:
+        raise ValueError(f"alpha={alpha} must be in (0, 1)")
+    n = x.shape[0]
+    (idx,) = stratified_indices(np.random.default_rng(seed), [n], reps)
+    counts = np.bincount((idx + n * np.arange(reps)[:, None]).ravel(), minlength=reps * n)
+    counts = counts.reshape(reps, n).astype(np.float64)  # [reps, n] multiplicities
+    above = x[:, :, None] > taus if strict else x[:, :, None] >= taus  # [n, k, T]
+    profiles = counts @ above.mean(axis=1) / n  # [reps, T]
+    lo, hi = np.percentile(profiles, [100 * alpha / 2, 100 * (1 - alpha / 2)], axis=0)
+    return lo, hi
