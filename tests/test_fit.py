@@ -558,28 +558,43 @@ def test_fit__penalty_all_starts_rates_as_each_runs_alone():
 @pytest.mark.slow
 def test_fit__compile_seconds_count_the_all_starts_and_run_inputs_compiles(monkeypatch):
     """Every program's compile (or load) is in ``compile_seconds``: the all-starts
-    program's at the fit's end (slowed by ``delay``) and those JAX reports while the run
-    inputs are made (one of ``inputs`` seconds) add at least that."""
-    delay, inputs, others = 2.0, 1.5, []
-    compiled, kept = fit.cache.compiled, fit.cache.kept
+    program's at the fit's end (the last compile, slowed by ``delay``) and those JAX
+    reports while the run inputs are made (one of ``inputs`` seconds) add at least that."""
+    delay, inputs, seconds = 2.0, 1.5, []
+    compiled, run_inputs = fit._Compiler.compiled, fit._run_inputs
 
-    def timed(program, args, key, donate=True):
-        t0 = time.perf_counter()
-        out = compiled(program, args, key, donate=donate)
-        if key.endswith("all starts"):
+    class Slow:  # the all-starts program, its lowering ``delay`` slower
+        def __init__(self, program):
+            self.program = program
+
+        def lower(self, *args):
             time.sleep(delay)
-        else:
-            others.append(time.perf_counter() - t0)
+            return self.program.lower(*args)
+
+    def timed(self, program, args):
+        t0 = time.perf_counter()
+        out = compiled(self, Slow(program) if program is last[0] else program, args)
+        seconds.append(time.perf_counter() - t0)
         return out
 
-    def made(key, make):
+    def made(*args):
         jax.monitoring.record_event_duration_secs(
             "/jax/core/compile/backend_compile_duration", inputs
         )
-        return kept(key, make)
+        return run_inputs(*args)
 
-    monkeypatch.setattr(fit.cache, "compiled", timed)
-    monkeypatch.setattr(fit.cache, "kept", made)
+    programs = fit._programs
+    last = [None]
+
+    def named(*args):
+        out = programs(*args)
+        last[0] = out.all_starts
+        return out
+
+    monkeypatch.setattr(fit._Compiler, "compiled", timed)
+    monkeypatch.setattr(fit, "_run_inputs", made)
+    monkeypatch.setattr(fit, "_programs", named)
     result = run_fit(LOCKSTEP, SEEDS)
-    assert len(others) >= 3  # init, a chunk program, the evaluation
-    assert result.compile_seconds >= sum(others) + delay + inputs
+    assert len(seconds) >= 4  # init, a chunk program, the evaluation, all starts
+    assert seconds[-1] >= delay, "the all-starts program is compiled last"
+    assert result.compile_seconds >= sum(seconds) + inputs

@@ -1,46 +1,26 @@
-"""JAX's persistent compilation cache, the lowered programs and kept inputs, in a project folder.
+"""JAX's persistent compilation cache in a project folder, and the compile seconds of a block.
 
     cache.enable()   # before the first compile: .cache/jax under the working directory
-    step = cache.compiled(jitted, (states, specs, n), key="...")   # lowered once, ever
-    specs = cache.kept("...", make_specs)   # a host-side result computed once, ever
     with cache.CompileTime() as compiling:  # what JAX spent compiling in the block
         ...
 
-A program compiled once (by a sweep, ``make quick``, the training CLI or the tests) is
-loaded from the cache the next time instead of compiled again, and a loaded program is
-the same executable, so results are the same bits. ``JAX_COMPILATION_CACHE_DIR`` picks
-another folder; delete the folder (``make clean`` does) to start cold.
-
-XLA's cache skips the compile but not the lowering (tracing the training step into
-StableHLO, about 2 s a chunk program on one CPU core, in Python). ``compiled`` keeps the
-lowered program too (a fit's chunk, init, evaluation and all-starts programs), its
-``jax.export`` serialization with its output's structure under ``lowered/`` in the folder,
-named by a digest of everything the lowering depends on: carryjax's source, the JAX
-version and settings, the caller's key and the arguments' shapes, types and shardings.
-Whenever the cache is on, a program runs from its exported form, the first time as every
-time after, so a cold and a warm run step the same executable. ``kept`` does the same for
-a host-side result that costs many small programs to compute (a fit's run inputs: V* and
-the optimal paths of each config), under ``kept/``, named the same way.
-
-Both keep Python objects with ``pickle`` (a lowered program's output structure, a kept
-result), read back only from this folder, which holds XLA's compiled executables too:
-whoever can write into it can already change what runs.
+A program compiled once (by a sweep, ``make quick``, the training command or the tests)
+is loaded from the cache the next time instead of compiled again, and a loaded program
+is the same executable, so results are the same bits. ``JAX_COMPILATION_CACHE_DIR``
+picks another folder; delete the folder (``make clean`` does) to start cold. The cache
+skips XLA's compile, not the tracing and lowering in Python (about 2 s a chunk
+program): measured side by side, keeping the lowered programs too saved less than 10%
+of a warm ``make sweep`` (docs/performance.md), so carryjax does not.
 """
 
 from __future__ import annotations
 
-import functools
-import hashlib
 import os
-import pickle
 import threading
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import jax
-
-from carryjax.run import io
 
 DEFAULT = Path(".cache") / "jax"
 
@@ -58,96 +38,6 @@ def enable(path: Path | str | None = None) -> Path:
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
     return folder
-
-
-@functools.cache
-def _source_digest() -> str:
-    """A digest of every Python file of the package: any change lowers anew."""
-    digest = hashlib.sha256(jax.__version__.encode())
-    for path in sorted(Path(__file__).resolve().parent.rglob("*.py")):
-        digest.update(path.as_posix().encode() + path.read_bytes())
-    return digest.hexdigest()
-
-
-def _settings() -> str:
-    """JAX's settings that can change a lowering (not the cache's own)."""
-    values = jax.config.values
-    return repr(sorted((k, repr(v)) for k, v in values.items() if "cache" not in k))
-
-
-def _folder() -> Path | None:
-    """The cache folder, or None when the cache is off or the run spans processes (each
-    would write the same file)."""
-    folder = jax.config.jax_compilation_cache_dir
-    if not folder or jax.process_count() > 1:
-        return None
-    return Path(folder)
-
-
-def _name(*parts: Any) -> str:
-    """A file name for what ``parts`` decide, with carryjax's source and JAX's settings."""
-    return hashlib.sha256(repr((_source_digest(), _settings(), *parts)).encode()).hexdigest()
-
-
-def compiled(jitted: Callable, args: tuple, key: str, donate: bool = True) -> Callable:
-    """``jitted`` lowered and compiled for ``args``, donating ``args[0]`` (with ``donate``:
-    a chunk, states in and states out). From its exported form under the cache folder
-    when the cache is on (``enable``) in a single process; lowered directly otherwise.
-
-    Args:
-      key: what else decides ``jitted``'s program (its config, its tiles): the same key
-        and arguments must mean the same program.
-    """
-    folder = _folder()
-    if folder is None:
-        return jitted.lower(*args).compile()
-    leaves, treedef = jax.tree.flatten(args)
-    donated = tuple(range(jax.tree.structure(args[0]).num_leaves)) if donate else ()
-    avals = [(x.shape, str(x.dtype), str(getattr(x, "sharding", None))) for x in leaves]
-    path = folder / "lowered" / f"{_name(key, str(treedef), avals, donated)}.jaxexport"
-    if path.is_file():
-        data, out_def = pickle.loads(path.read_bytes())
-        exported = jax.export.deserialize(bytearray(data))
-    else:
-        out_defs = []
-
-        def flat(*xs):
-            out = jitted(*jax.tree.unflatten(treedef, xs))
-            out_defs.append(jax.tree.structure(out))
-            return jax.tree.leaves(out)
-
-        exported = jax.export.export(jax.jit(flat, donate_argnums=donated))(*leaves)
-        out_def = out_defs[0]
-        path.parent.mkdir(parents=True, exist_ok=True)
-        io.atomic_write_bytes(path, pickle.dumps((bytes(exported.serialize()), out_def)))
-
-    def run(*xs):  # named as ``jitted``, as its compiles and profiles are
-        return exported.call(*xs)
-
-    run.__name__ = run.__qualname__ = getattr(jitted, "__name__", "program")
-    program = jax.jit(run, donate_argnums=donated).lower(*leaves).compile()
-
-    def call(*xs):
-        return jax.tree.unflatten(out_def, program(*jax.tree.leaves(xs)))
-
-    return call
-
-
-def kept(key: str, make: Callable[[], Any]) -> Any:
-    """``make()``, a host-side result (numpy leaves), computed once, ever, when the cache
-    is on in a single process: kept under ``kept/`` by ``key`` (which must name all it
-    depends on besides carryjax's source and JAX's settings) and read back the next
-    time, the same bits. ``make()`` itself otherwise."""
-    folder = _folder()
-    if folder is None:
-        return make()
-    path = folder / "kept" / f"{_name(key)}.pkl"
-    if path.is_file():
-        return pickle.loads(path.read_bytes())
-    value = make()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    io.atomic_write_bytes(path, pickle.dumps(value))
-    return value
 
 
 # JAX's own timings of a program's lowering to StableHLO and its XLA compile (or load

@@ -77,16 +77,16 @@ Segment = tuple[int, int, int]  # (tile width, first slot, tiles): ``tiles.Plan.
 
 
 class _Compiler:
-    """A fit's programs compiled (lowered once, ever, with the cache on:
-    ``cache.compiled``) under the fit's ``key``, what else decides them, and the seconds
-    all its compiles took, with ``seconds`` to start from."""
+    """A fit's programs lowered and compiled for their arguments (loaded from JAX's
+    persistent cache when it is on), and the seconds all its compiles took, with
+    ``seconds`` to start from."""
 
-    def __init__(self, key: str, seconds: float = 0.0) -> None:
-        self.key, self.seconds = key, seconds
+    def __init__(self, seconds: float = 0.0) -> None:
+        self.seconds = seconds
 
-    def compiled(self, program: Callable, args: tuple, name: str, donate: bool) -> Callable:
+    def compiled(self, program: Callable, args: tuple) -> Callable:
         t0 = time.perf_counter()
-        out = cache.compiled(program, args, f"{self.key} {name}", donate=donate)
+        out = program.lower(*args).compile()
         self.seconds += time.perf_counter() - t0
         return out
 
@@ -104,7 +104,7 @@ class _Chunks:
     def compiled(self, segment: Segment, states: Any, specs: Any) -> Callable:
         if segment not in self._compiled:
             self._compiled[segment] = self._compiler.compiled(
-                self._program_of(segment), (states, specs, self._n_steps), str(segment), True
+                self._program_of(segment), (states, specs, self._n_steps)
             )
         return self._compiled[segment]
 
@@ -241,13 +241,9 @@ def fit(
     n_dev = mesh.devices.size
     plan = tiles.plan(len(configs), n_dev, tile)
     slots = _Slots(NamedSharding(mesh, P("runs")), len(configs), plan)
-    with cache.CompileTime() as inputs_compile:  # many small programs, when not kept
-        specs_host, keys_host = cache.kept(
-            repr(("run inputs", tuple(configs), tuple(seeds), slots.n_slots, n_stages)),
-            partial(_run_inputs, configs, seeds, slots.n_slots, n_stages),
-        )
-    # With the shapes, the key decides each program.
-    compiler = _Compiler(repr((configs[0], max_episodes)), seconds=inputs_compile.seconds)
+    with cache.CompileTime() as inputs_compile:  # many small programs
+        specs_host, keys_host = _run_inputs(configs, seeds, slots.n_slots, n_stages)
+    compiler = _Compiler(seconds=inputs_compile.seconds)
     evaluator = evaluate.make_evaluate(configs[0], trainer.network)
     programs = _programs(trainer, evaluator, mesh)
 
@@ -265,7 +261,7 @@ def fit(
     for segment in loop.segments:  # the first chunk's programs, before the run loop
         chunks.compiled(segment, loop.states, loop.specs)
     eval_args = (loop.states.params, loop.specs)
-    eval_fn = compiler.compiled(programs.evaluate, eval_args, "evaluate", donate=False)
+    eval_fn = compiler.compiled(programs.evaluate, eval_args)
 
     bar = _progress(progress, configs)
     before = compiler.seconds
@@ -353,7 +349,7 @@ def _start(
     active = specs_host.episodes[:, 0] > 0
     slots.order = tiles.layout(active, slots.plan)
     keys, specs = slots.place(keys_host), slots.place(specs_host)
-    states = compiler.compiled(programs.init, (keys, specs), "init", donate=False)(keys, specs)
+    states = compiler.compiled(programs.init, (keys, specs))(keys, specs)
     return _Loop(
         states, specs, finished_at=np.full(slots.n_runs, np.nan), segments=slots.stepped(active)
     )
@@ -526,7 +522,7 @@ def _all_starts(
     take = np.minimum(np.arange(n), n_runs - 1)  # the last run again as the padding
     host = jax.tree.map(lambda x: np.asarray(x)[take], (params, specs_host))
     args = _to_devices(host, slots.sharding)
-    run = compiler.compiled(program, args, "all starts", donate=False)
+    run = compiler.compiled(program, args)
     return to_host(run(*args))[:n_runs]
 
 
