@@ -1,6 +1,8 @@
 """Tests for ``carryjax.run.results``: a ``FitResult``'s rows become results.npz, params.npz
 and run.json, with the versions and machine they ran on; reading a sweep back drops failed
-seeds with a note and names missing files."""
+seeds with a note, names missing files, and names an array of the wrong shape (against the
+arm's run.json) or weights not of the arm's network, which ``figures`` and ``report``
+turn into exit 2 and one line (property tests: test_results_shapes.py)."""
 
 from __future__ import annotations
 
@@ -8,13 +10,17 @@ import dataclasses
 import json
 import platform
 import shutil
+import subprocess
+import sys
 
 import jax
 import numpy as np
 import pytest
 import smoke
+from flax import traverse_util
 
-from carryjax.learn import config, records, runspec
+from carryjax.analysis import figures, paths, report
+from carryjax.learn import config, records, runspec, train
 from carryjax.run import fit, io, results
 
 CFG = config.apply_overrides(config.TrainConfig(schedule="easy"), ["easy.episodes=3"])
@@ -233,3 +239,230 @@ def test_arm_metric__under_step_budgets_each_seeds_stage_rows_come_first():
     np.testing.assert_array_equal(arm.metric("x", 1), [[2, 3, 4], [11, 12, 13]])
     plain = dataclasses.replace(arm, config=config.apply_overrides(cfg, ["easy.env_steps=0"]))
     np.testing.assert_array_equal(plain.metric("x", 1), value[:, 4:7])  # by budgets, as before
+
+
+# ------------------------------------------------------------ the shapes of an arm's files
+
+
+def _written(tmp_path, n_chunks: int = 2) -> dict[str, np.ndarray]:
+    """The arrays ``write_results`` writes for two seeds of ``CFG`` (3 episodes, 2
+    stage columns) over ``n_chunks`` evaluation points."""
+    per_stage = ("greedy_return", "greedy_fraction", "greedy_success", "greedy_steps")
+    result = dataclasses.replace(
+        fake_result(n_runs=2, n_episodes=5, n_chunks=n_chunks),
+        constraints={name: np.zeros((2, 5), np.float32) for name in records.CONSTRAINTS},
+        evals={
+            **{k: np.zeros((2, n_chunks, 4)) for k in per_stage},  # a group of 4 stages
+            "env_steps": np.zeros((2, n_chunks), int),
+        },
+        stage_env_steps=np.zeros((2, 4), int),
+    )
+    results.write_results(tmp_path, CFG, result, slice(0, 2), [7, 8], {})
+    return io.load_npz(tmp_path / "results.npz")
+
+
+def test_check_results__the_arrays_write_results_writes_fit_their_run(tmp_path):
+    arrays = _written(tmp_path)
+    results.check_results(tmp_path / "results.npz", arrays, CFG, {"seeds": [7, 8]})
+    with_chunks = {"seeds": [7, 8], "group": {"chunks": 2}}
+    results.check_results(tmp_path / "results.npz", arrays, CFG, with_chunks)
+    assert results.n_chunks(arrays, {"seeds": [7, 8]}) == 2  # from the file's eval arrays
+
+
+@pytest.mark.parametrize(
+    ("name", "shape", "expected"),
+    [
+        ("all_starts_success", (1,), "(2,) (one per seed)"),
+        ("seeds", (2, 1), "(2,) (one per seed)"),
+        ("failed_episode", (), "(2,) (one per seed)"),
+        ("metrics_success", (2, 5), "(2, 3) (seed, episode)"),
+        ("constraints_drops", (3, 3), "(2, 3) (seed, episode)"),
+        ("eval_greedy_return", (2, 2, 4), "(2, 2, 2) (seed, chunk, stage)"),
+        ("eval_greedy_return", (2, 3, 2), "(2, 2, 2) (seed, chunk, stage)"),
+        ("eval_env_steps", (2, 1), "(2, 2) (seed, chunk)"),
+        ("final_greedy_success", (2,), "(2, 2) (seed, stage)"),
+        ("stage_env_steps", (2, 2), "(2, 1) (seed, stage)"),
+    ],
+)
+def test_check_results__a_wrong_shape_raises_one_line_naming_file_array_and_both_shapes(
+    tmp_path, name, shape, expected
+):
+    arrays = _written(tmp_path)
+    arrays[name] = np.zeros(shape, arrays[name].dtype)
+    path = tmp_path / "results.npz"
+    with pytest.raises(results.WrongShape) as err:
+        results.check_results(path, arrays, CFG, {"seeds": [7, 8]})
+    assert str(err.value) == f"{path}: {name} has shape {shape}, expected {expected}"
+    assert isinstance(err.value, results.MissingResults)  # `figures` and `report` exit 2
+    assert isinstance(err.value, io.CorruptFileError)
+
+
+def test_check_results__chunks_from_the_run_json_else_from_most_eval_arrays(tmp_path):
+    arrays, path = _written(tmp_path, n_chunks=3), tmp_path / "results.npz"
+    with pytest.raises(results.WrongShape) as err:  # the group ran 4 chunks: all disagree
+        results.check_results(path, arrays, CFG, {"seeds": [7, 8], "group": {"chunks": 4}})
+    assert str(err.value) == (
+        f"{path}: eval_greedy_return has shape (2, 3, 2), expected (2, 4, 2) (seed, chunk, stage)"
+    )
+    arrays["eval_env_steps"] = np.zeros((2, 2))  # no record: the others' 3 chunks win
+    with pytest.raises(results.WrongShape) as err:
+        results.check_results(path, arrays, CFG, {"seeds": [7, 8]})
+    assert str(err.value) == (
+        f"{path}: eval_env_steps has shape (2, 2), expected (2, 3) (seed, chunk)"
+    )
+
+
+def test_check_results__an_array_carryjax_does_not_write_raises(tmp_path):
+    arrays = {**_written(tmp_path), "extra": np.zeros(2)}
+    with pytest.raises(results.WrongShape) as err:
+        results.check_results("runs/x/arm/results.npz", arrays, CFG, {"seeds": [7, 8]})
+    assert str(err.value) == (
+        "runs/x/arm/results.npz: has an array 'extra', which carryjax does not write"
+    )
+
+
+def _weights(cfg: config.TrainConfig, n_seeds: int) -> dict[str, np.ndarray]:
+    """params.npz of ``n_seeds`` seeds of the network ``cfg`` trains (zeros)."""
+    return {k: np.zeros((n_seeds, *s), np.float32) for k, s in results.param_shapes(cfg).items()}
+
+
+def test_param_shapes__the_networks_own_init_tree_flattened_as_params_npz_keys():
+    trainer = train.make_train(CFG)
+    obs = np.zeros(2 * (3 + runspec.static_of(CFG).n_obstacles), np.float32)
+    tree = jax.eval_shape(trainer.network.init, jax.random.PRNGKey(0), obs)
+    want = {"/".join(k): v.shape for k, v in traverse_util.flatten_dict(tree).items()}
+    assert results.param_shapes(CFG) == want
+    assert want["params/Dense_0/kernel"][1] == 16 and want["params/Dense_2/bias"] == (25,)
+    reduced = config.apply_overrides(CFG, ["env.action_set=reduced"])
+    assert results.param_shapes(reduced)["params/Dense_2/bias"] == (10,)
+
+
+def test_check_params__the_networks_weights_pass_and_any_other_tree_raises_one_line():
+    path = "runs/x/arm/params.npz"
+    flat = _weights(CFG, 3)
+    results.check_params(path, flat, CFG, 3)
+    with pytest.raises(results.WrongShape) as err:
+        results.check_params(path, flat, CFG, 2)
+    n_in = flat["params/Dense_0/kernel"].shape[1]
+    assert str(err.value) == (  # the file's order: Dense_0's bias first
+        f"{path}: params/Dense_0/bias has shape (3, 16), expected (2, 16) (one per seed of "
+        "the network's (16,))"
+    )
+    wrong = {**flat, "params/Dense_0/kernel": np.zeros((3, n_in, 17), np.float32)}
+    with pytest.raises(results.WrongShape) as err:
+        results.check_params(path, wrong, CFG, 3)
+    assert str(err.value) == (
+        f"{path}: params/Dense_0/kernel has shape (3, {n_in}, 17), expected (3, {n_in}, 16) "
+        f"(one per seed of the network's ({n_in}, 16))"
+    )
+    lacking = {k: v for k, v in flat.items() if k != "params/Dense_2/bias"}
+    with pytest.raises(results.WrongShape) as err:
+        results.check_params(path, lacking, CFG, 3)
+    assert str(err.value) == f"{path}: lacks params/Dense_2/bias of the arm's network"
+    more = {**flat, "params/Dense_3/kernel": np.zeros((3, 25, 1), np.float32)}
+    with pytest.raises(results.WrongShape) as err:
+        results.check_params(path, more, CFG, 3)
+    assert str(err.value) == f"{path}: has params/Dense_3/kernel, not a weight of the arm's network"
+    reduced = config.apply_overrides(CFG, ["env.action_set=reduced"])
+    with pytest.raises(results.WrongShape) as err:  # another network's weights
+        results.check_params(path, flat, reduced, 3)
+    assert str(err.value) == (
+        f"{path}: params/Dense_2/bias has shape (3, 25), expected (3, 10) (one per seed of "
+        "the network's (10,))"
+    )
+
+
+def _arm_key(runs, ablation: str, label: str) -> str:
+    summary = io.load_json(runs / "sweep.json")
+    return next(a for a in summary["ablations"] if a["name"] == ablation)["arms"][label]
+
+
+def _rewrite(path, name: str, shape: tuple[int, ...]) -> np.ndarray:
+    """Write array ``name`` of ``path`` as zeros of ``shape``; returns the one it was."""
+    arrays = io.load_npz(path)
+    original = arrays[name]
+    arrays[name] = np.zeros(shape, original.dtype)
+    io.atomic_savez(path, arrays)
+    return original
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    ("name", "shape", "says"),
+    [
+        ("all_starts_success", (1,), "expected (2,) (one per seed)"),
+        ("metrics_discounted_return", (2, 7), "expected (2, 8) (seed, episode)"),
+        ("eval_greedy_fraction", (2, "C", 3), "expected (2, C, 2) (seed, chunk, stage)"),
+        ("eval_greedy_fraction", (2, "C+1", 2), "expected (2, C, 2) (seed, chunk, stage)"),
+        ("final_greedy_success", (2, 1), "expected (2, 2) (seed, stage)"),
+    ],
+)
+def test_load_results__a_wrong_shape_in_results_npz_raises_naming_file_array_and_shapes(
+    smoke_runs, tmp_path, name, shape, says
+):
+    runs = tmp_path / "runs"
+    shutil.copytree(smoke_runs, runs)
+    key = _arm_key(runs, "curriculum", "curriculum")  # 2 stages of 4 episodes, 2 seeds
+    path = runs / key / "results.npz"
+    chunks = io.load_json(runs / key / "run.json")["group"]["chunks"]
+    assert io.load_npz(path)["eval_env_steps"].shape == (2, chunks)
+    sizes = {"C": chunks, "C+1": chunks + 1}
+    shape = tuple(sizes.get(n, n) for n in shape)
+    _rewrite(path, name, shape)
+    with pytest.raises(results.WrongShape) as err:
+        results.load_results(runs)
+    assert str(err.value) == f"{path}: {name} has shape {shape}, {says.replace('C', str(chunks))}"
+
+
+@pytest.mark.slow
+def test_load_results__a_params_npz_not_of_the_arms_network_raises_naming_the_leaf(
+    smoke_runs, tmp_path
+):
+    runs = tmp_path / "runs"
+    shutil.copytree(smoke_runs, runs)
+    joint, reduced = (_arm_key(runs, "actions", label) for label in ("joint", "reduced"))
+    path = runs / joint / "params.npz"
+    kernel = _rewrite(path, "params/Dense_1/kernel", (2, 16, 33))
+    with pytest.raises(results.WrongShape) as err:
+        results.load_results(runs)
+    assert str(err.value) == (
+        f"{path}: params/Dense_1/kernel has shape (2, 16, 33), expected (2, 16, 32) (one per "
+        "seed of the network's (16, 32))"
+    )
+    arrays = io.load_npz(path)
+    io.atomic_savez(path, {**arrays, "params/Dense_1/kernel": kernel})
+    res = results.load_results(runs)  # whole again
+    shutil.copy(path, runs / reduced / "params.npz")  # the joint network's weights
+    with pytest.raises(results.WrongShape) as err:
+        results.load_results(runs)
+    assert str(err.value) == (
+        f"{runs / reduced / 'params.npz'}: params/Dense_2/bias has shape (2, 25), expected "
+        "(2, 10) (one per seed of the network's (10,))"
+    )
+    # The readers of weights after load_results (the path figures, the constraint
+    # counts) check them again: a file changed since raises the same.
+    with pytest.raises(results.WrongShape, match=r"Dense_2/bias has shape \(2, 25\)"):
+        results.load_params(runs, res.arms[reduced])
+    with pytest.raises(results.WrongShape, match=r"Dense_2/bias has shape \(2, 25\)"):
+        paths.arm_constraints(res.arms[reduced], runs)
+
+
+@pytest.mark.slow
+def test_cli__a_wrong_shape_exits_2_with_one_line_naming_the_array(smoke_runs, tmp_path, capsys):
+    runs = tmp_path / "runs"
+    shutil.copytree(smoke_runs, runs)
+    path = runs / _arm_key(runs, "bounds", "clamp") / "results.npz"
+    _rewrite(path, "all_starts_success", (1,))
+    line = f"error: {path}: all_starts_success has shape (1,), expected (2,) (one per seed)"
+    assert figures.main([str(runs), "--out", str(tmp_path / "figs")]) == 2
+    assert capsys.readouterr().err.strip() == line
+    assert not (tmp_path / "figs" / "REPORT.md").exists()
+    for study in ("agents", "difficulty"):
+        assert report.main([study, str(runs), "--out", str(tmp_path / study)]) == 2
+        assert capsys.readouterr().err.strip() == line
+    done = subprocess.run(
+        [sys.executable, "-m", "carryjax", "figures", str(runs), "--out", str(tmp_path / "f")],
+        capture_output=True,
+        text=True,
+    )
+    assert done.returncode == 2 and done.stderr.strip() == line

@@ -7,11 +7,16 @@ per layer) and ``run.json`` (config, seeds, versions, devices, machine), each at
 
 Reading: ``load_results(runs/paper)`` reads the directory ``python -m carryjax sweep``
 writes and returns one ``ArmData`` per arm, with every seed whose training went
-non-finite (``failed_episode >= 0``) removed and a printed note for each.
+non-finite (``failed_episode >= 0``) removed and a printed note for each. Every array of
+an arm's results.npz and params.npz is checked against its run.json first
+(``check_results``, ``check_params``): a file of the wrong shape raises ``WrongShape``
+naming the file, the array and both shapes, never loads; ``load_params`` reads an arm's
+weights so checked.
 """
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import importlib.metadata
 import os
@@ -22,11 +27,12 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 from flax import traverse_util
 
 from carryjax.env import optimal
-from carryjax.learn import config, runspec
+from carryjax.learn import config, runspec, train
 from carryjax.run import io
 
 if TYPE_CHECKING:  # the annotation only: fit does not need results, nor results fit
@@ -194,6 +200,16 @@ class OldRunError(MissingResults):
     named as this code names it); the message is one line naming the file."""
 
 
+class WrongShape(MissingResults, io.CorruptFileError):
+    """An arm's results.npz or params.npz is whole but does not fit the arm's run.json:
+    an array of another shape than its seeds, its config's stages and episodes, its
+    evaluation chunks or its network give, or weights other than its network's; the
+    message is one line naming the file, the array and both shapes, e.g.
+    ``runs/x/arm/results.npz: all_starts_success has shape (1,), expected (3,) (one per
+    seed)``. Both a ``MissingResults`` (``figures`` and ``report`` exit 2) and an
+    ``io.CorruptFileError``."""
+
+
 RERUN = "rerun the sweep into a new directory"
 
 
@@ -334,10 +350,142 @@ def _require(path: Path, what: str) -> Path:
     return path
 
 
+# ------------------------------------------------------------ the shapes of an arm's files
+
+# results.npz as ``write_results`` lays it out: these arrays [seed], ``metrics_*`` and
+# ``constraints_*`` [seed, episode], ``eval_env_steps`` [seed, chunk], the other
+# ``eval_*`` [seed, chunk, stage], ``final_*`` [seed, stage] and ``stage_env_steps``
+# [seed, stage]. Keep the two together.
+PER_SEED = ("seeds", "all_starts_success", "failed_episode", "finished_at", "env_steps", "updates")
+
+
+def n_chunks(arrays: dict[str, np.ndarray], run: dict) -> int:
+    """The evaluation points of an arm: its run.json's (the group's ``chunks``), else the
+    chunk count most of results.npz's ``eval_*`` arrays have (0 if none has one)."""
+    group = run.get("group")
+    recorded = group.get("chunks") if isinstance(group, dict) else None
+    if isinstance(recorded, int) and not isinstance(recorded, bool):
+        return recorded
+    counts = collections.Counter(
+        v.shape[1] for k, v in arrays.items() if k.startswith("eval_") and v.ndim >= 2
+    )
+    return counts.most_common(1)[0][0] if counts else 0
+
+
+def expected_shape(
+    name: str, cfg: config.TrainConfig, n_seeds: int, chunks: int
+) -> tuple[tuple[int, ...], str] | None:
+    """The shape of results.npz's array ``name`` for an arm of ``cfg`` with ``n_seeds``
+    seeds and ``chunks`` evaluation points, and what its axes are; None for a name
+    ``write_results`` does not write."""
+    episodes, stages = cfg.total_episodes, runspec.static_of(cfg).n_stages
+    if name in PER_SEED:
+        return (n_seeds,), "one per seed"
+    if name.startswith(("metrics_", "constraints_")):
+        return (n_seeds, episodes), "seed, episode"
+    if name == "eval_env_steps":
+        return (n_seeds, chunks), "seed, chunk"
+    if name.startswith("eval_"):
+        return (n_seeds, chunks, stages), "seed, chunk, stage"
+    if name.startswith("final_"):
+        return (n_seeds, stages), "seed, stage"
+    if name == "stage_env_steps":
+        return (n_seeds, len(cfg.stages)), "seed, stage"
+    return None
+
+
+def check_results(
+    path: Path | str, arrays: dict[str, np.ndarray], cfg: config.TrainConfig, run: dict
+) -> None:
+    """Raise ``WrongShape`` unless every array of an arm's results.npz (``arrays``, read
+    from ``path``) has the shape its run.json gives: one row per seed of ``run["seeds"]``,
+    the config's episodes and stages, and ``n_chunks`` evaluation points.
+
+    Raises:
+      WrongShape: e.g. ``runs/x/arm/results.npz: all_starts_success has shape (1,),
+        expected (3,) (one per seed)``, or ``...: has an array 'x', which carryjax does
+        not write``.
+    """
+    n_seeds, chunks = len(run["seeds"]), n_chunks(arrays, run)
+    for name, array in arrays.items():
+        expected = expected_shape(name, cfg, n_seeds, chunks)
+        if expected is None:
+            raise WrongShape(f"{path}: has an array {name!r}, which carryjax does not write")
+        shape, axes = expected
+        if array.shape != shape:
+            raise WrongShape(f"{path}: {name} has shape {array.shape}, expected {shape} ({axes})")
+
+
+_PARAM_SHAPES: dict[runspec.Static, dict[str, tuple[int, ...]]] = {}
+
+
+def param_shapes(cfg: config.TrainConfig) -> dict[str, tuple[int, ...]]:
+    """The weights of the network ``cfg`` trains (``train.make_train(cfg).network``), one
+    run's, by their key in params.npz (``"params/Dense_0/kernel"``): shapes only, traced
+    (``jax.eval_shape``), never computed; cached by the program's ``runspec.Static``."""
+    static = runspec.static_of(cfg)
+    if static not in _PARAM_SHAPES:
+        network = train.make_train(cfg).network
+        obs = jax.ShapeDtypeStruct((2 * (3 + static.n_obstacles),), jnp.float32)  # as train
+        key = jax.ShapeDtypeStruct((2,), jnp.uint32)
+        tree = jax.eval_shape(network.init, key, obs)
+        flat = traverse_util.flatten_dict(tree, sep="/")
+        _PARAM_SHAPES[static] = {k: tuple(v.shape) for k, v in flat.items()}
+    return _PARAM_SHAPES[static]
+
+
+def check_params(
+    path: Path | str, flat: dict[str, np.ndarray], cfg: config.TrainConfig, n_seeds: int
+) -> None:
+    """Raise ``WrongShape`` unless an arm's params.npz (``flat``, read from ``path``) holds
+    exactly the weights of the network ``cfg`` trains, each ``[seed, ...]`` over
+    ``n_seeds`` seeds.
+
+    Raises:
+      WrongShape: e.g. ``runs/x/arm/params.npz: params/Dense_0/kernel has shape (2, 10,
+        17), expected (2, 10, 16) (one per seed of the network's (10, 16))``, or ``...:
+        lacks params/Dense_2/bias of the arm's network``.
+    """
+    want = param_shapes(cfg)
+    lacks = [k for k in want if k not in flat]
+    if lacks:
+        raise WrongShape(f"{path}: lacks {_names(lacks)} of the arm's network")
+    extra = [k for k in flat if k not in want]
+    if extra:
+        raise WrongShape(f"{path}: has {_names(extra)}, not a weight of the arm's network")
+    for key, array in flat.items():
+        shape = (n_seeds, *want[key])
+        if array.shape != shape:
+            raise WrongShape(
+                f"{path}: {key} has shape {array.shape}, expected {shape} (one per seed of "
+                f"the network's {want[key]})"
+            )
+
+
+def load_params(directory: Path | str, arm: ArmData) -> Any:
+    """The final weights of an arm's kept seeds (``ArmData.kept``), leaves ``[seed, ...]``,
+    from ``directory / arm.key / "params.npz"``, checked against the arm's network.
+
+    Raises:
+      WrongShape: the file does not hold the arm's network's weights (``check_params``).
+      MissingResults: the file is missing, truncated or corrupt.
+    """
+    path = Path(directory) / arm.key / "params.npz"
+    try:
+        flat = io.load_npz(_require(path, "the arm's final weights"))
+    except io.CorruptFileError as err:
+        raise MissingResults(str(err)) from None
+    check_params(path, flat, arm.config, len(arm.kept))
+    return traverse_util.unflatten_dict({k: v[arm.kept] for k, v in flat.items()}, sep="/")
+
+
 def load_results(directory: Path | str) -> Results:
     """Read a sweep's results; drop every seed whose training went non-finite.
 
     Raises:
+      WrongShape: an array of an arm's results.npz or params.npz has another shape than
+        the arm's run.json gives (``check_results``, ``check_params``); one line naming
+        the file, the array, its shape and the one expected.
       MissingResults: the directory, ``sweep.json`` or an arm's files are missing,
         unreadable or lack an array; one line naming it.
     """
@@ -356,6 +504,8 @@ def load_results(directory: Path | str) -> Results:
         for key in _arm_order(summary):
             color = PALETTE[len(arms) % len(PALETTE)]
             arms[key] = _load_arm(directory / key, key, summary, color, hint)
+    except WrongShape:
+        raise
     except io.CorruptFileError as err:
         raise MissingResults(str(err)) from None
     except (KeyError, TypeError) as err:
@@ -373,8 +523,10 @@ def _load_arm(arm_dir: Path, key: str, summary: dict, color: str, hint: str) -> 
     for name in REQUIRED:
         if name not in results:
             raise MissingResults(f"{arm_dir / 'results.npz'}: lacks {name!r}")
-    _require(arm_dir / "params.npz", hint)
+    params = io.load_npz(_require(arm_dir / "params.npz", hint))
     train_config = config.apply_overrides(config.TrainConfig(), dict(run["overrides"]))
+    check_results(arm_dir / "results.npz", results, train_config, run)
+    check_params(arm_dir / "params.npz", params, train_config, len(run["seeds"]))
     failed = results["failed_episode"]
     kept = failed < 0
     excluded = [(int(s), int(e)) for s, e in zip(results["seeds"], failed, strict=True)]
