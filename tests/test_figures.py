@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import smoke
 
-from carryjax.analysis import figures, paths
+from carryjax.analysis import claims, figures, paths
 from carryjax.learn import config
 from carryjax.run import io, results
 
@@ -71,7 +71,8 @@ def test_figures__report_sets_the_replication_grid_beside_and_keeps_the_timing(d
     report = (out / "REPORT.md").read_text()
     assert "## The verdicts in two grids" in report
     # The same results given twice: no claim flips.
-    assert "Raw verdicts flip in 0 of 19 claims; Holm-adjusted verdicts in 0 of 19." in report
+    n = len(claims.CLAIMS)
+    assert f"Raw verdicts flip in 0 of {n} claims; Holm-adjusted verdicts in 0 of {n}." in report
     assert "## Constraints along the greedy paths" in report
     timing = io.load_json(out / "step_timing.json")
     assert set(timing["seconds_per_run_step"]) == {"joint", "reduced"}

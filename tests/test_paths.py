@@ -86,6 +86,43 @@ def test_count_constraints__separation_and_obstacle_steps_of_a_hand_path():
     assert paths.path_length(cells, -1) == 4
 
 
+def test_count_constraints__a_path_that_ends_in_a_drop_counts_the_drop_once():
+    # fragile: the hard start (2, 4), (2, 5) = cells (4, 8), (4, 10); the carry fails
+    # beyond the separation limit (2.0 map units = 4 cells: |c1 - c2|^2 > 16 cells^2).
+    # Joint action 13 = 5 x LEFT + RIGHT: robot 1 left, robot 2 right, each step.
+    params = env.make_task("fragile")
+    # Step 1: (3, 8), (5, 10): apart by (2, 2), 8 <= 16; nearest obstacle cells (8, 10)
+    # and (6, 6) are 3 and more cells away (radius 1 cell): an ordinary step.
+    # Step 2: (2, 8), (6, 10): apart by (4, 2), 20 > 16: beyond the limit, a drop; the
+    # rollout then repeats that state (steps -1), which is no step of the path.
+    cells = np.array(
+        [
+            [[4, 8], [4, 10]],
+            [[3, 8], [5, 10]],
+            [[2, 8], [6, 10]],
+            [[2, 8], [6, 10]],
+            [[2, 8], [6, 10]],
+        ]
+    )
+    rollout = optimal.rollout(lambda c: np.int32(13), params.start, params, horizon=4)
+    np.testing.assert_array_equal(np.asarray(rollout.cells), cells)
+    assert int(rollout.steps) == -1
+    assert paths.first_drop(cells, params) == 2
+    assert paths.path_length(cells, -1, params) == 2
+    # 1 step beyond the limit (the drop), none on an obstacle, 2 steps: not (2, 0, 3).
+    assert paths.count_constraints(cells, -1, params) == (1, 0, 2)
+    # On hard (no drop) the same cells loop from t = 3 on: counted to the repeat.
+    hard = env.make_task("hard")
+    assert paths.first_drop(cells, hard) == -1
+    assert paths.count_constraints(cells, -1, hard) == (2, 0, 3)
+    # The path the figures draw ends at the drop and is not a loop.
+    q = np.zeros(params.lattice_shape + (25,), np.float32)
+    q[..., 13] = 1.0  # greedy: action 13 everywhere
+    path = paths.greedy_path(q, params, horizon=4)
+    np.testing.assert_array_equal(path.cells, cells[:3])
+    assert (path.steps, path.loops) == (-1, False)
+
+
 @pytest.mark.slow
 def test_constraint_counts__every_arm_trained_and_exact(smoke_runs):
     res = results.load_results(smoke_runs)

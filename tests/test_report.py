@@ -10,7 +10,7 @@ import pytest
 import smoke
 
 from carryjax.analysis import claims, stats
-from carryjax.analysis.report import paper
+from carryjax.analysis.report import paper, text
 from carryjax.run import results
 
 VERDICTS = tuple(f"**{v}**" for v in claims.VERDICTS)
@@ -45,7 +45,7 @@ def test_report__one_row_per_claim_each_with_a_verdict(failed_report):
     assert "# Reproduction report: sweep `smoke`" in text
     assert "## Verdict rule" in text
     table = _claim_rows(text)
-    assert len(table) == 19  # every claim of Sec. V-VI
+    assert len(table) == 24  # every claim of Sec. V-VI
     lines_ = text.splitlines()
     header = next(x for x in lines_ if x.startswith("| claim | Sec. |"))
     for claim, lines in table.items():
@@ -173,3 +173,53 @@ def test_claims_section__a_claim_not_run_shown_and_counted():
     assert f"- Raw verdicts of the 2 claims: {counts}" in lines
     assert f"- Adjusted verdicts of the 2 claims: {counts}" in lines
     assert any(x.startswith("- Not run ") and x.endswith(": sampling-stable.") for x in lines)
+
+
+def test_ratio_text__a_log_ratio_as_the_ratio_and_its_percentage():
+    d = stats.Interval(np.log(0.78), np.log(0.7), np.log(0.9))
+    assert text.ratio_text(d) == "×0.78 [×0.70, ×0.90] (-22%)"
+    row = _row("sampling-stable", "reproduced", "reproduced")._replace(diff=d)
+    assert text.interval_text(row) == paper._diff(row) == "×0.78 [×0.70, ×0.90] (-22%)"
+    claim = row.claim
+    assert claim.log_ratio and text.margin_text(claim) == "×0.80-×1.25"
+    # A relative claim stays a percentage of B's, an absolute one a difference.
+    assert paper._diff(_row("bounds-fast", "reproduced", "reproduced")) == (
+        "+10.0% [+5.0%, +20.0%]"
+    )
+    assert text.margin_text(_row("bounds-fast", "x", "x").claim) == "±20%"
+
+
+def test_claims_section__primary_and_secondary_tables_each_counted():
+    rows = [_row("bounds-train-return", "reproduced", "reproduced"),
+            _row("bounds-converge", "opposite", "inconclusive"),
+            _row("sampling-stable", "reproduced", "inconclusive")]  # fmt: skip
+    rows[2] = rows[2]._replace(diff=stats.Interval(np.log(0.5), np.log(0.4), np.log(0.6)))
+    lines = paper._claims_section(rows, [])
+    primary, secondary = lines.index("### Primary claims"), lines.index("### Secondary claims")
+    at = {r.claim.id: next(i for i, x in enumerate(lines) if x.startswith(f"| {r.claim.id} |"))
+          for r in rows}  # fmt: skip
+    assert primary < at["bounds-train-return"] < at["sampling-stable"] < secondary
+    assert secondary < at["bounds-converge"]
+    assert "×0.50 [×0.40, ×0.60] (-50%)" in lines[at["sampling-stable"]]
+    assert "×0.80-×1.25 (ratio A / B)" in lines[at["sampling-stable"]]
+    assert ("- Raw verdicts of the 2 primary claims: 2 reproduced, 0 no meaningful effect, "
+            "0 opposite, 0 inconclusive.") in lines  # fmt: skip
+    assert ("- Adjusted verdicts of the 2 primary claims: 1 reproduced, 0 no meaningful "
+            "effect, 0 opposite, 1 inconclusive.") in lines  # fmt: skip
+    assert any(x.startswith("- sampling-stable: log(1.25)") for x in lines)
+
+
+def test_timing_section__vectorised_and_unvectorised_tables():
+    timing = {"joint": [70e-6, 80e-6], "reduced": [72e-6, 74e-6],
+              "joint/single": [300e-6], "reduced/single": [290e-6]}  # fmt: skip
+    lines = paper._timing_section(timing)
+    vectorised = lines.index(next(x for x in lines if x.startswith("**Vectorised**")))
+    single = lines.index(next(x for x in lines if x.startswith("**Unvectorised**")))
+    rows = [(i, x) for i, x in enumerate(lines) if x.startswith(("| joint |", "| reduced |"))]
+    assert [i < single for i, _ in rows] == [True, True, False, False]
+    assert all(i > vectorised for i, _ in rows)
+    assert rows[0][1] == "| joint | 75.00 µs | 72.50-77.50 µs | 70.00-80.00 µs | 2 |"
+    assert rows[3][1] == "| reduced | 290.00 µs | 290.00-290.00 µs | 290.00-290.00 µs | 1 |"
+    # A timing file from before the unvectorised timings: the vectorised table alone.
+    old = paper._timing_section({"joint": [1e-6], "reduced": [1e-6]})
+    assert not any(x.startswith("**Unvectorised**") for x in old)

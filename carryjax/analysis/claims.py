@@ -7,7 +7,10 @@ runs), bootstraps the difference of their IQMs (paired where the arms share seed
 ``carryjax.analysis.stats``) and reads it by ``verdict``; Holm's correction across the family
 gives each claim an adjusted verdict beside the raw one (rule: ``VERDICT_RULE``). A
 claim whose arms the sweep did not run (a sweep of some of the ablations) reads
-``NOT_RUN``, raw and adjusted, outside Holm's family.
+``NOT_RUN``, raw and adjusted, outside Holm's family. A claim on a spread
+(``Claim.log_ratio``) is judged on the logs of its per-run values, its margin a log
+ratio; ``Claim.primary`` marks the paper's headline statements (the report shows them
+apart from the secondary ones; one family all the same).
 """
 
 from __future__ import annotations
@@ -32,6 +35,13 @@ MIN_RUNS = 3  # fewer runs per arm than this: no verdict (inconclusive)
 # The paper's "after 400 episodes for easy task and 2500 episodes for hard task" (Sec. V-D),
 # as fractions of its budgets (500 and 3,000), so they scale with a sweep's budgets.
 SETTLED = {"easy": 400 / 500, "hard": 2_500 / 3_000}
+# The rise of a curve (sampling-maxq-rise): the share of its own late level it rises to.
+RISE = 0.9
+# A spread's margin on the log scale (a ratio scale): A's spread a quarter above B's, or
+# a fifth below (log(1.25) = -log(0.8)).
+SPREAD_MARGIN = float(np.log(1.25))
+# The key suffix of the unvectorised step timings in ``step_timing``'s dict.
+SINGLE = "/single"
 VERDICTS = ("reproduced", "no meaningful effect", "opposite", "inconclusive")
 # The verdict of a claim whose arms the sweep did not run: no test, outside Holm's family.
 NOT_RUN = "not run"
@@ -131,23 +141,83 @@ def _normalized(arm: results.ArmData, metric: str, task: str) -> np.ndarray:
 
 
 def _part(values: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    """Episodes ``[lo, hi)`` (fractions) of `[S, E]` values: at least one, the last if
+    the stage is too short for the part to hold one (the last 10% of 4 episodes)."""
     n = values.shape[1]
-    start, stop = int(round(lo * n)), max(int(round(hi * n)), int(round(lo * n)) + 1)
-    return values[:, start:stop]
+    start = min(int(round(lo * n)), n - 1)
+    return values[:, start : max(int(round(hi * n)), start + 1)]
 
 
 def fluctuation(arm: results.ArmData, metric: str, task: str, lo: float, hi: float) -> np.ndarray:
     """`[S]` detrended fluctuation: the standard deviation, over episodes ``[lo, hi)``
     (fractions of the stage), of the per-episode metric / V*(start) minus its centred
-    moving average (``smoothing_window`` episodes, ``stats.detrended``)."""
+    moving average (``smoothing_window`` episodes, ``stats.detrended``). NaN (missing)
+    for a stage under 40 episodes: a 1-episode window takes the whole value out, and the
+    std left is rounding."""
     values = _normalized(arm, metric, task)
-    residual = stats.detrended(values, smoothing_window(values.shape[1]))
-    return np.nanstd(_part(residual, lo, hi), axis=1)
+    window = smoothing_window(values.shape[1])
+    if window < 2:
+        return np.full(values.shape[0], np.nan)
+    return np.nanstd(_part(stats.detrended(values, window), lo, hi), axis=1)
 
 
 def mean_part(arm: results.ArmData, metric: str, task: str, lo: float, hi: float) -> np.ndarray:
     """`[S]` mean of the per-episode metric / V*(start) over episodes ``[lo, hi)``."""
     return np.nanmean(_part(_normalized(arm, metric, task), lo, hi), axis=1)
+
+
+def rise_time(arm: results.ArmData, metric: str, task: str) -> tuple[np.ndarray, np.ndarray]:
+    """`[S]` episodes of ``task``'s stage until the per-episode metric / V*(start), as a
+    trailing moving average of ``smoothing_window`` episodes (the figures' curves; full
+    windows only, counted 1-based as ``stats.first_reaching``), first reaches ``RISE``
+    times its own late level (its mean over the stage's last half), and `[S]` censored:
+    never reached, or a late level not above 0 (no rise to measure), valued at the
+    stage's episodes (a lower bound)."""
+    values = _normalized(arm, metric, task)
+    window = min(smoothing_window(values.shape[1]), values.shape[1])
+    late = np.nanmean(_part(values, 0.5, 1.0), axis=1)
+    smooth = stats.moving_average(values, window)[:, window - 1 :]
+    out, censored = [], []
+    for row, curve, level in zip(values, smooth, late, strict=True):
+        n = int(np.sum(np.isfinite(row)))  # the seed's episodes (fewer under step budgets)
+        hit = (curve >= RISE * level) & np.isfinite(curve) if level > 0 else np.zeros(0, bool)
+        reached = bool(hit.any())
+        out.append(float(np.argmax(hit) + window) if reached else float(n))
+        censored.append(not reached)
+    return np.array(out), np.array(censored)
+
+
+def rise_fluctuation(arm: results.ArmData, metric: str, task: str) -> np.ndarray:
+    """`[S]` detrended fluctuation (as ``fluctuation``) of the per-episode metric /
+    V*(start) over each seed's rise: the stage's episodes up to its ``rise_time`` (all of
+    them if censored), and at least the stage's first 10% (ε's decay), so the std has
+    a few windows of episodes even when the curve starts at its late level."""
+    values = _normalized(arm, metric, task)
+    n = values.shape[1]
+    if smoothing_window(n) < 2:  # as ``fluctuation``: no spread left to measure
+        return np.full(values.shape[0], np.nan)
+    residual = stats.detrended(values, smoothing_window(n))
+    rise, _ = rise_time(arm, metric, task)
+    stop = np.maximum(rise, max(int(round(0.1 * n)), 1)).astype(int)
+    return np.array([np.nanstd(r[:k]) for r, k in zip(residual, stop, strict=True)])
+
+
+def final_stage_time(arm: results.ArmData) -> tuple[np.ndarray, np.ndarray]:
+    """`[S]` environment steps of the final stage alone (the hard stage: a curriculum's
+    easy stage not counted) until the greedy policy converges from the final task's
+    start (``converged_at``), judged on the evaluations made in that stage (after the
+    earlier stages' env steps), and `[S]` censored: never converged in it, valued at the
+    stage's steps (a lower bound). For a run of one stage this is ``greedy_time``."""
+    steps, frac = _real_evals(arm)
+    stage_steps = _stage_steps(arm)
+    before = stage_steps[:, :-1].sum(axis=1)  # [S] env steps of the earlier stages
+    out, censored = [], []
+    for i, (x, y) in enumerate(zip(steps, frac, strict=True)):
+        keep = x > before[i]
+        c = converged_at(y[keep])
+        out.append(float(x[keep][c] - before[i]) if c >= 0 else float(stage_steps[i, -1]))
+        censored.append(c < 0)
+    return np.array(out), np.array(censored)
 
 
 # ------------------------------------------------------------------------------ claims
@@ -170,6 +240,13 @@ class Claim(NamedTuple):
     figure: str
     measure: Measure
     time_to_threshold: bool = False  # censored counts shown
+    # The paper's headline statement (a Sec. V subsection's result, or the conclusion's,
+    # Sec. VI-A), else secondary: a hedged remark, another reading of a statement, or a
+    # part a statement decomposes into. Shown apart; one Holm family all the same.
+    primary: bool = True
+    # A spread (ratio scale): judged on log(A) - log(B) of the per-seed values, the
+    # margin a log ratio (``SPREAD_MARGIN``); the report shows exp of it, A / B.
+    log_ratio: bool = False
 
 
 def _arm_side(res, ablation: str, label: str, per_run: Callable) -> Side | str | None:
@@ -209,6 +286,20 @@ def against(ablation: str, a: str, per_run: Callable, reference: float, name: st
     return measure
 
 
+def within(ablation: str, label: str, a: tuple[str, Callable], b: tuple[str, Callable]) -> Measure:
+    """One arm's two per-run metrics, ``(name, per_run)`` each, paired by seed: e.g. its
+    spread after a point of training against before it."""
+
+    def measure(res: results.Results, _: Context):
+        sides = [_arm_side(res, ablation, label, per_run) for _, per_run in (a, b)]
+        if NOT_RUN in sides or None in sides:
+            return NOT_RUN if NOT_RUN in sides else None
+        return tuple(side._replace(label=f"{label}, {name}")
+                     for side, (name, _) in zip(sides, (a, b), strict=True))  # fmt: skip
+
+    return measure
+
+
 def _paths_run(res: results.Results) -> bool:
     """Whether the sweep ran an arm the path claims can be read on (``paths.drawable``)."""
     return any(paths.drawable(arm) for arm in res.arms.values())
@@ -224,13 +315,18 @@ def _paths_reach(res: results.Results, ctx: Context):
 
 
 def _path_constraint(field: str) -> Measure:
+    """The trained greedy paths' count of ``field`` per seed against the exact optimal
+    path's own count from the same start (``paths.arm_constraints``): the optimum itself
+    may touch a constraint (from the hard start it clips an obstacle once)."""
+
     def measure(res: results.Results, ctx: Context):
         if ctx.paths is None or ctx.constraints is None:
             return None if _paths_run(res) else NOT_RUN
         arm = ctx.paths.arm
-        learned, _ = ctx.constraints[arm.key]
+        learned, exact = ctx.constraints[arm.key]
         values = getattr(learned, field).astype(np.float64)
-        return Side("trained", values, arm.seeds), Side("0 steps", None, arm.seeds, None, 0.0)
+        best = float(np.asarray(getattr(exact, field))[0])
+        return Side("trained", values, arm.seeds), Side("optimal path", None, arm.seeds, None, best)
 
     return measure
 
@@ -251,7 +347,28 @@ def _actions_time(res: results.Results, ctx: Context):
     return tuple(sides)
 
 
+def _step_cost(single: bool) -> Measure:
+    """Each actions arm's timed cost of a step, `[R]` µs per repeat (``ctx.timing``:
+    ``step_timing``'s unvectorised timings with ``single``, else the vectorised ones),
+    the repeats as the pairing index: repeat ``r`` of both programs ran side by side."""
+
+    def measure(res: results.Results, ctx: Context):
+        if any(res.arm("actions", label) is None for label in ("reduced", "joint")):
+            return NOT_RUN
+        sides = []
+        for label in ("reduced", "joint"):
+            key = label + SINGLE if single else label
+            if ctx.timing is None or key not in ctx.timing:
+                return None
+            t = 1e6 * np.asarray(ctx.timing[key], np.float64)
+            sides.append(Side(label, t, np.arange(len(t))))
+        return tuple(sides)
+
+    return measure
+
+
 V = "fraction of V*(start)"
+RATIO = "ratio A / B"  # the units of a log-ratio claim
 _LATE_GREEDY = (
     "per seed, the greedy return / V*(start) from the final task's start of the final "
     "weights (at the end of the paper's budget)"
@@ -262,20 +379,63 @@ _TO_GREEDY = (
     f"at {RUN_OF_EVALS} evaluations in a row (or all that are left); a run that never "
     "does counts as its total, a lower bound (censored)"
 )
+_TO_GREEDY_HARD = (
+    "per seed, environment steps of the hard stage alone (a curriculum's easy stage not "
+    f"counted) until the greedy return / V*(start) from the hard start reaches {CONVERGED} "
+    f"at {RUN_OF_EVALS} of the hard stage's evaluations in a row (or all that are left); "
+    "a run that never does counts as the hard stage's steps, a lower bound (censored)"
+)
 _FLUCT = (
     "per seed, detrended fluctuation of the {what} / V*(start): the std over {part} of each "
-    "episode's value minus its centred moving average (5% of the stage's episodes)"
+    "episode's value minus its centred moving average (5% of the stage's episodes); "
+    "judged on log(A) − log(B)"
 )
+_RISE = (
+    "per seed, episodes of the hard stage until the episode's mean max-Q / V*(start), as "
+    "a trailing moving average (5% of the stage's episodes, full windows), first reaches "
+    f"{RISE:.0%} of its own late level (its mean over the stage's last half); a run that "
+    "never does (or whose late level is not above 0) counts as the stage's episodes "
+    "(censored)"
+)
+_COST = (
+    "µs per environment step of one run's training step (act, store, learn), {how}; after "
+    "its learning start, the two programs timed in turns, repeat r of each paired "
+    "(n counts repeats, not seeds)"
+)
+_SINGLE_HOW = (
+    "unvectorised as the paper ran it: one run, one environment, the jitted step called "
+    "and waited for once per environment step"
+)
+_VMAP_HOW = "vectorised as the sweep runs it: 8 runs vmapped, 500 lockstep steps a call"
 _STEP_MARGIN = "0.02 = 1 - γ: what one step more on the way costs the final reward"
-_FLUCT_MARGIN = "0.01: half of what one step costs"
+_SPREAD_REASON = (
+    "log(1.25) ≈ 0.22 on log(A) − log(B): A's spread a quarter above B's, or a fifth below "
+    "(A / B outside 0.8-1.25); a spread has a ratio scale, so its margin is relative, the "
+    "same for a curve that fluctuates by 0.3 V* (early, ε high) as by 0.05 V* (late)"
+)
+_TIME_REASON = "0.2: a fifth of B's time to converge"
+_RISE_REASON = "0.2: a fifth of B's episodes to the rise, as for the times to converge"
+_COST_REASON = (
+    "0.1: a tenth of the cost of a step, under a third of the saving the paper reports "
+    "(556 / 820 s and 3,297 / 5,897 s: 32% and 44% less)"
+)
+_PATH_REASON = (
+    "0.5: under one step per path in the IQM, beyond (or short of) the optimal path's own "
+    "count from the same start"
+)
+_SETTLED = "the paper's 400 / 2,500 (of 500 / 3,000)"
 CLAIMS = (
-    Claim("bounds-converge", "V-A", "penalty reward does not converge; constrained action does",
-          _LATE_GREEDY + "; easy task", +1, 0.02, V, False, "fig5_bounds",
-          between("bounds", "clamp", "penalty", final_greedy)),
-    Claim("bounds-penalty", "V-A", "penalty reward does not show any convergence",
-          _LATE_GREEDY + f"; against the convergence threshold {CONVERGED}", -1, 0.02, V,
-          False, "fig5_bounds",
-          against("bounds", "penalty", final_greedy, CONVERGED, f"{CONVERGED} V*")),
+    Claim("bounds-train-return", "V-A", "penalty reward does not show any convergence while "
+          "constrained action converges (Fig. 5: the training curves)",
+          "per seed, the mean discounted return / V*(start) of the last 10% of the easy "
+          "task's ε-greedy training episodes (Fig. 5's curve at its end), each arm over its "
+          "own V*", +1, 0.02, V, False, "fig5_bounds",
+          between("bounds", "clamp", "penalty",
+                  lambda a: mean_part(a, "discounted_return", "easy", 0.9, 1.0))),
+    Claim("bounds-converge", "V-A", "constrained action converges, penalty reward does not "
+          "(read as the final greedy policy)", _LATE_GREEDY + "; easy task", +1, 0.02, V,
+          False, "fig5_bounds", between("bounds", "clamp", "penalty", final_greedy),
+          primary=False),
     Claim("bounds-fast", "V-A", "constrained action converges faster",
           _TO_GREEDY.format(unit="environment steps"), -1, 0.2, "fraction of B's", True,
           "fig_greedy_fraction",
@@ -288,82 +448,119 @@ CLAIMS = (
           between("sampling", "revised", "random",
                   lambda a: mean_part(a, "discounted_return", "hard", 0.9, 1.0))),
     Claim("sampling-stable", "V-B", "revised sampling is more stable (discounted return)",
-          _FLUCT.format(what="discounted return", part="the hard task's last half"), -1, 0.01,
-          V, False, "fig6_sampling_return",
+          _FLUCT.format(what="discounted return", part="the hard task's last half"), -1,
+          SPREAD_MARGIN, RATIO, False, "fig6_sampling_return",
           between("sampling", "revised", "random",
-                  lambda a: fluctuation(a, "discounted_return", "hard", 0.5, 1.0))),
+                  lambda a: fluctuation(a, "discounted_return", "hard", 0.5, 1.0)),
+          log_ratio=True),
     Claim("sampling-early", "V-B, VI-A",
           "revised sampling steadies the early, low-exploration phase",
           _FLUCT.format(what="discounted return", part="the hard task's first 10% (ε decays)"),
-          -1, 0.01, V, False, "fig6_sampling_return",
+          -1, SPREAD_MARGIN, RATIO, False, "fig6_sampling_return",
           between("sampling", "revised", "random",
-                  lambda a: fluctuation(a, "discounted_return", "hard", 0.0, 0.1))),
+                  lambda a: fluctuation(a, "discounted_return", "hard", 0.0, 0.1)),
+          log_ratio=True),
     Claim("sampling-maxq", "V-B", "average max-Q looks only a little different",
           "per seed, the mean over the hard task's last half of each episode's mean of "
           "max_a Q(s, a) − V*(s) (the exact value error), / V*(start)", 0, 0.02, V, False,
           "fig7_sampling_maxq",
           between("sampling", "revised", "random",
-                  lambda a: mean_part(a, "mean_overestimation", "hard", 0.5, 1.0))),
+                  lambda a: mean_part(a, "mean_overestimation", "hard", 0.5, 1.0)),
+          primary=False),
     Claim("sampling-maxq-stable", "V-B", "random sampling's max-Q is more stable than revised's",
           _FLUCT.format(what="episode's mean max-Q", part="the hard task's last half"), +1,
-          0.01, V, False, "fig7_sampling_maxq",
+          SPREAD_MARGIN, RATIO, False, "fig7_sampling_maxq",
           between("sampling", "revised", "random",
-                  lambda a: fluctuation(a, "mean_max_q", "hard", 0.5, 1.0))),
-    Claim("sampling-maxq-early", "V-B",
-          "random sampling's max-Q rises fast early; revised's rises steadily (lower)",
-          "per seed, the mean episode max-Q / V*(start) over the hard task's first 10%", -1,
-          0.02, V, False, "fig7_sampling_maxq",
+                  lambda a: fluctuation(a, "mean_max_q", "hard", 0.5, 1.0)),
+          primary=False, log_ratio=True),
+    Claim("sampling-maxq-rise", "V-B", "random sampling's max-Q rises fast early; revised's "
+          "rises steadily (so revised takes more episodes to rise)", _RISE, +1, 0.2,
+          "fraction of B's", True, "fig7_sampling_maxq",
           between("sampling", "revised", "random",
-                  lambda a: mean_part(a, "mean_max_q", "hard", 0.0, 0.1))),
-    Claim("curriculum-fast", "V-C, VI-A", "curriculum learning converges much faster",
-          _TO_GREEDY.format(unit="environment steps"), -1, 0.2, "fraction of B's", True,
-          "fig8_curriculum",
-          between("curriculum", "curriculum", "normal", lambda a: greedy_time(a, "steps")),
+                  lambda a: rise_time(a, "mean_max_q", "hard")),
+          time_to_threshold=True, primary=False),
+    Claim("sampling-maxq-smooth", "V-B", "revised sampling's max-Q rises steadily; random's "
+          "rises with lucky inclusions of many success cases (revised's rise is smoother)",
+          _FLUCT.format(what="episode's mean max-Q", part="the seed's rise (the hard stage's "
+                        "episodes to its sampling-maxq-rise point, at least its first 10%)"),
+          -1, SPREAD_MARGIN, RATIO, False, "fig7_sampling_maxq",
+          between("sampling", "revised", "random",
+                  lambda a: rise_fluctuation(a, "mean_max_q", "hard")),
+          primary=False, log_ratio=True),
+    Claim("curriculum-fast-hard", "V-C, VI-A", "after the easy stage, curriculum learning "
+          "converges much faster on the hard task", _TO_GREEDY_HARD, -1, 0.2,
+          "fraction of B's", True, "fig8_curriculum",
+          between("curriculum", "curriculum", "normal", final_stage_time),
           time_to_threshold=True),
+    Claim("curriculum-fast-total", "V-C", "curriculum learning converges much faster, its "
+          "easy stage counted", _TO_GREEDY.format(unit="environment steps"), -1, 0.2,
+          "fraction of B's", True, "fig8_curriculum",
+          between("curriculum", "curriculum", "normal", lambda a: greedy_time(a, "steps")),
+          time_to_threshold=True, primary=False),
     Claim("curriculum-stable", "V-C, VI-A", "curriculum learning becomes more stable",
           _FLUCT.format(what="discounted return", part="the hard stage's last half"), -1,
-          0.01, V, False, "fig8_curriculum",
+          SPREAD_MARGIN, RATIO, False, "fig8_curriculum",
           between("curriculum", "curriculum", "normal",
-                  lambda a: fluctuation(a, "discounted_return", "hard", 0.5, 1.0))),
+                  lambda a: fluctuation(a, "discounted_return", "hard", 0.5, 1.0)),
+          log_ratio=True),
     Claim("curriculum-greater", "V-C", "curriculum learning achieves greater performance",
           _LATE_GREEDY + "; hard start", +1, 0.02, V, False, "fig_greedy_fraction",
-          between("curriculum", "curriculum", "normal", final_greedy)),
+          between("curriculum", "curriculum", "normal", final_greedy), primary=False),
     Claim("actions-time", "V-D, VI-A",
           "reduced actions lower the computation time (paper: 556 + 3297 s vs 820 + 5897 s)",
           "per seed, compute seconds of the run, both stages: its env steps times the median "
           "seconds per run-step of its program, timed side by side (both programs, "
-          "alternating, same width); resampled over seeds and over timing repeats", -1, 0.1,
+          "alternating, same width); resampled over seeds and over timing repeats; its two "
+          "factors: actions-step-cost(-vmap), actions-steps", -1, 0.1,
           "fraction of B's", True, "fig9_actions", _actions_time),
+    Claim("actions-step-cost", "V-D", "reduced actions make a step cheaper (the time's first "
+          "factor; as the paper ran it)", _COST.format(how=_SINGLE_HOW), -1, 0.1,
+          "fraction of B's", True, "fig9_actions", _step_cost(single=True), primary=False),
+    Claim("actions-step-cost-vmap", "V-D", "reduced actions make a step cheaper (the time's "
+          "first factor; as the sweep runs it)", _COST.format(how=_VMAP_HOW), -1, 0.1,
+          "fraction of B's", True, "fig9_actions", _step_cost(single=False), primary=False),
+    Claim("actions-steps", "V-D", "reduced actions need more steps to converge (the time's "
+          "second factor; 'if we consider the meaning of one step')",
+          _TO_GREEDY.format(unit="environment steps"), +1, 0.2, "fraction of B's", True,
+          "fig9_actions",
+          between("actions", "reduced", "joint", lambda a: greedy_time(a, "steps")),
+          time_to_threshold=True, primary=False),
     Claim("actions-episodes", "V-D", "reduced actions need more episodes to converge",
           _TO_GREEDY.format(unit="episodes"), +1, 0.2, "fraction of B's", True,
           "fig9_actions",
           between("actions", "reduced", "joint", lambda a: greedy_time(a, "episodes")),
-          time_to_threshold=True),
+          time_to_threshold=True, primary=False),
     Claim("actions-fluctuate", "V-D, VI-A", "reduced actions fluctuate more until enough "
           "exploration", _FLUCT.format(what="discounted return", part="each stage's episodes "
-          "before the paper's 400 / 2,500 (of 500 / 3,000)") + "; a run's two stages pooled",
-          +1, 0.01, V, False, "fig9_actions",
+          f"before {_SETTLED}") + "; a run's two stages pooled", +1, SPREAD_MARGIN, RATIO,
+          False, "fig9_actions",
           between("actions", "reduced", "joint", lambda a: np.stack(
-              [fluctuation(a, "discounted_return", t, 0.0, SETTLED[t]) for t in SETTLED], 1))),
-    Claim("actions-settle", "V-D", "after 400 easy / 2,500 hard episodes reduced actions "
-          "become quite stable", _FLUCT.format(what="discounted return", part="each stage's "
-          "episodes after the paper's 400 / 2,500") + "; a run's two stages pooled", 0, 0.01,
-          V, False, "fig9_actions",
-          between("actions", "reduced", "joint", lambda a: np.stack(
-              [fluctuation(a, "discounted_return", t, SETTLED[t], 1.0) for t in SETTLED], 1))),
+              [fluctuation(a, "discounted_return", t, 0.0, SETTLED[t]) for t in SETTLED], 1)),
+          log_ratio=True),
+    Claim("actions-settle", "V-D", "after 400 easy / 2,500 hard episodes the reduced-action "
+          "runs' fluctuation decreases: they become quite stable", _FLUCT.format(
+              what="discounted return", part=f"each stage's episodes after {_SETTLED} (A) "
+              "and before it (B)") + "; the reduced arm alone, paired by seed, a run's two "
+          "stages pooled", -1, SPREAD_MARGIN, RATIO, False, "fig9_actions",
+          within("actions", "reduced",
+                 ("after", lambda a: np.stack([fluctuation(
+                     a, "discounted_return", t, SETTLED[t], 1.0) for t in SETTLED], 1)),
+                 ("before", lambda a: np.stack([fluctuation(
+                     a, "discounted_return", t, 0.0, SETTLED[t]) for t in SETTLED], 1))),
+          primary=False, log_ratio=True),
     Claim("paths-reach", "VI-A", "before training the robots move meaninglessly; after it "
           "they reach the target (Fig. 10, 11)", "greedy return / V*(start) from the hard "
           "start of the trained network vs the same seed's untrained network", +1, 0.5, V,
           False, "fig11_paths_after", _paths_reach),
     Claim("paths-separation", "VI-A", "the trained robots keep their distance under the limit",
-          "per seed, steps of the trained greedy path from the hard start (to the target, or "
-          "to its first repeated state) with the robots farther apart than the limit", 0,
-          0.5, "steps per path", False, "fig11_paths_after",
-          _path_constraint("beyond_separation")),
+          "per seed, steps of the trained greedy path from the hard start (to the target, a "
+          "drop, or its first repeated state) with the robots farther apart than the limit, "
+          "against the exact optimal path's own count from that start", 0, 0.5,
+          "steps per path", False, "fig11_paths_after", _path_constraint("beyond_separation")),
     Claim("paths-obstacles", "VI-A", "the trained robots avoid the obstacles",
           "per seed, steps of the same path with a robot within the obstacle radius of an "
-          "obstacle", 0, 0.5, "steps per path", False, "fig11_paths_after",
-          _path_constraint("on_obstacle")),
+          "obstacle, against the exact optimal path's own count (it clips an obstacle once)",
+          0, 0.5, "steps per path", False, "fig11_paths_after", _path_constraint("on_obstacle")),
 )  # fmt: skip
 
 
@@ -373,11 +570,17 @@ def margin_reason(claim: Claim) -> str:
         return "0.5: reaching the target (about 0.9-1) against not reaching it (about 0 or less)"
     if claim.id == "actions-time":
         return "0.1: a tenth of the compute time"
+    if claim.id.startswith("actions-step-cost"):
+        return _COST_REASON
+    if claim.id == "sampling-maxq-rise":
+        return _RISE_REASON
+    if claim.log_ratio:
+        return _SPREAD_REASON
     if claim.units == V:
-        return _FLUCT_MARGIN if "fluctuation" in claim.metric else _STEP_MARGIN
+        return _STEP_MARGIN
     if claim.units == "steps per path":
-        return "0.5: under one step per path in the IQM"
-    return "0.2: a fifth of B's time to converge"
+        return _PATH_REASON
+    return _TIME_REASON
 
 
 # ----------------------------------------------------------------------------- verdict
@@ -448,8 +651,24 @@ def _paired_rows(a: Side, b: Side) -> tuple[np.ndarray, np.ndarray] | None:
     return a.values[ia], b.values[ib]
 
 
+def log_values(values: np.ndarray) -> np.ndarray:
+    """``log(values)``, NaN (missing, as the IQM reads it) where a value is not above 0."""
+    v = np.asarray(values, np.float64)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(v > 0, np.log(np.where(v > 0, v, 1.0)), np.nan)
+
+
+def _on_log_scale(side: Side) -> Side:
+    if side.values is None:
+        return side._replace(reference=float(log_values(side.reference)))
+    return side._replace(values=log_values(side.values))
+
+
 def _bootstrap(claim: Claim, a: Side, b: Side, ctx: Context) -> tuple[stats.Bootstrap, bool, float]:
-    """The difference's bootstrap, whether it was paired, and the between-arm correlation."""
+    """The difference's bootstrap, whether it was paired, and the between-arm correlation
+    (of a log-ratio claim: of the logs)."""
+    if claim.log_ratio:
+        a, b = _on_log_scale(a), _on_log_scale(b)
     kw = {"relative": claim.relative, "reps": CLAIM_REPS}
     if b.values is None:
         return (
@@ -500,9 +719,14 @@ def _row(claim: Claim, sides: tuple[Side, Side] | str | None, ctx: Context) -> R
 
 
 def _side_iqm(side: Side, claim: Claim, ctx: Context) -> stats.Interval:
+    """A side's IQM and its interval; of a log-ratio claim exp(IQM(log x)), so that the
+    ratio of A's and B's is the effect the claim is judged on."""
     values = side.values
     if claim.id == "actions-time":
         values = values * float(np.median(ctx.timing[side.label]))  # seconds per run
+    if claim.log_ratio:
+        iv = stats.independent_difference(log_values(values), None, reps=stats.REPS).interval
+        return stats.Interval(*(np.exp(x) for x in iv))
     return stats.independent_difference(values, None, reps=stats.REPS).interval
 
 
@@ -581,24 +805,70 @@ def measure_step_seconds(
     return times
 
 
+def measure_single_step_seconds(
+    configs: dict[str, config.TrainConfig], *, steps: int = 300, repeats: int = 15
+) -> dict[str, list[float]]:
+    """Seconds per environment step of each config's training step unvectorised, as the
+    paper ran it: one run (seed 0) of one environment, the jitted single-run
+    ``trainer.step`` (its state donated, so the replay buffer is updated in place) called
+    from Python and waited for once per environment step.
+
+    Each program first steps past its learning start, then ``repeats`` times ``steps``
+    steps, the programs taking turns (their order alternating each repeat) as in
+    ``measure_step_seconds``. Returns label -> `[repeats]` seconds per env step.
+    """
+    programs = {}
+    for label, cfg in configs.items():
+        trainer = train.make_train(cfg)
+        spec = runspec.make_spec(cfg)
+        step = jax.jit(trainer.step, donate_argnums=0)
+        state = jax.jit(trainer.init)(jax.random.PRNGKey(0), spec)
+        for _ in range(-(-cfg.dqn.learning_starts // cfg.n_envs) + steps):
+            state = step(state, spec)
+        programs[label] = [step, jax.block_until_ready(state), spec]
+    times: dict[str, list[float]] = {label: [] for label in configs}
+    labels = list(configs)
+    for r in range(repeats):
+        for label in labels if r % 2 == 0 else labels[::-1]:
+            step, state, spec = programs[label]
+            before = int(state.env_steps)
+            start = time.perf_counter()
+            for _ in range(steps):
+                state = jax.block_until_ready(step(state, spec))
+            seconds = time.perf_counter() - start
+            programs[label][1] = state
+            times[label].append(seconds / max(int(state.env_steps) - before, 1))
+    return times
+
+
 def step_timing(res: results.Results, path) -> dict[str, list[float]] | None:
-    """The actions arms' per-run-step timings: read from ``path`` (JSON) when it holds
-    both arms' configs measured on this CPU (``results.cpu_id``), else measured
-    (``measure_step_seconds``) and written there."""
+    """The actions arms' step timings: label -> `[R]` seconds per run-step of the
+    vectorised program (``measure_step_seconds``, as the sweep runs it), and label +
+    ``SINGLE`` -> `[R]` seconds per env step unvectorised (``measure_single_step_seconds``,
+    as the paper ran it). Each part is read from ``path`` (JSON) when it holds both arms'
+    configs measured on this CPU (``results.cpu_id``), else measured; the file is
+    rewritten when a part was measured."""
     arms = {label: res.arm("actions", label) for label in ("joint", "reduced")}
     if any(a is None for a in arms.values()):
         return None
     keys = {label: a.key for label, a in arms.items()}
+    saved: dict = {}
     try:
-        saved = io.load_json(path)
-        if saved.get("arms") == keys and results.measured_here(saved["machine"]):
-            return saved["seconds_per_run_step"]
+        loaded = io.load_json(path)
+        if loaded.get("arms") == keys and results.measured_here(loaded["machine"]):
+            saved = loaded
     except (FileNotFoundError, io.CorruptFileError):
         pass
-    seconds = measure_step_seconds({label: a.config for label, a in arms.items()})
-    io.atomic_write_json(path, {"arms": keys, "machine": results.machine(),
-                                "seconds_per_run_step": seconds})  # fmt: skip
-    return seconds
+    configs = {label: a.config for label, a in arms.items()}
+    vectorised = saved.get("seconds_per_run_step")
+    single = saved.get("seconds_per_env_step_single")
+    if vectorised is None or single is None:
+        vectorised = vectorised or measure_step_seconds(configs)
+        single = single or measure_single_step_seconds(configs)
+        io.atomic_write_json(path, {"arms": keys, "machine": results.machine(),
+                                    "seconds_per_run_step": vectorised,
+                                    "seconds_per_env_step_single": single})  # fmt: skip
+    return {**vectorised, **{label + SINGLE: t for label, t in single.items()}}
 
 
 VERDICT_RULE = f"""\
@@ -610,6 +880,13 @@ k of every arm starts from the same initialisation and random stream), so the bo
 is **paired**: one draw of seed indices resamples both arms, and a run's stages go with
 the run; the table gives the between-arm correlation of the per-seed values. An arm
 against a fixed value resamples its own seeds.
+
+A claim on a **spread** (a detrended fluctuation: a ratio scale) compares the logs of
+the per-seed values: its interval is of IQM(log A) − IQM(log B), paired as above, its
+margin ±log(1.25), and the tables give it as the ratio A / B = exp of it (×0.80: a
+fifth less); their IQMs of A and B are then exp(IQM(log x)), whose ratio it is. A
+claim on a step's cost pairs the timing repeats (repeat r of both programs ran side by
+side) as the others pair seeds.
 
 Each claim declares, before any data, a **margin** m in its own units: the smallest
 difference that matters. With the interval [lo, hi] and the paper's direction:
@@ -628,4 +905,10 @@ p-value is below 0.05 exactly when the 95% interval says so. **Holm's correction
 across the family of claims adjusts those p-values; the *adjusted* verdict keeps the raw
 one when its adjusted p-value is below 0.05 and reads inconclusive otherwise. Read the
 adjusted column for the family's claims at once, the raw one claim by claim.
+
+**Primary** claims are the paper's headline statements: each Sec. V subsection's result
+and the conclusion's (Sec. VI-A). **Secondary** ones are its hedged remarks, another
+reading of a statement (e.g. the final greedy policy where the paper reads a training
+curve) and the parts a statement decomposes into (a compute time: the cost of a step
+and the steps). Both are judged by the same rule, in one Holm family.
 """

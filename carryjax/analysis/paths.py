@@ -21,18 +21,17 @@ from typing import Any, NamedTuple
 
 import jax
 import numpy as np
-from flax import traverse_util
 
 from carryjax import env
 from carryjax.env import optimal
 from carryjax.learn import config, evaluate, networks, runspec, train
-from carryjax.run import io, results
+from carryjax.run import results
 
 PATH_SEEDS = 3  # seeds drawn in the path figures
 
 
 class Path2D(NamedTuple):
-    cells: np.ndarray  # (T + 1, 2, 2) int cells until success or the first repeated state
+    cells: np.ndarray  # (T + 1, 2, 2) int cells until success, a drop or the first repeat
     steps: int  # steps to success, -1 if the greedy policy never gets there
     loops: bool  # the policy revisits a state (a deterministic greedy policy then cycles)
     discounted_return: float  # of the whole rollout (``horizon`` steps at most)
@@ -51,8 +50,11 @@ def greedy_path(q_table, env_params, horizon: int, heads: int = 1) -> Path2D:
     ret = float(rollout.discounted_return)
     if steps >= 0:
         return Path2D(cells[: steps + 1], steps, False, ret)
+    drop = first_drop(cells, env_params)
     seen: set[bytes] = set()
     for t, c in enumerate(cells):
+        if t == drop:  # the episode ends at the drop: not a loop
+            return Path2D(cells[: t + 1], -1, False, ret)
         if c.tobytes() in seen:
             return Path2D(cells[: t + 1], -1, True, ret)
         seen.add(c.tobytes())
@@ -119,8 +121,7 @@ def compute_paths(res: results.Results) -> PathSet | None:
     # fit() keys run ``seed`` with PRNGKey(seed) and ``init`` splits it: the same weights.
     keys = jax.numpy.stack([jax.random.PRNGKey(int(seed)) for seed in arm.seeds])
     untrained = jax.jit(jax.vmap(lambda key: trainer.init(key, spec).params))(keys)
-    flat = io.load_npz(res.directory / arm.key / "params.npz")
-    trained = traverse_util.unflatten_dict({k: v[arm.kept] for k, v in flat.items()}, sep="/")
+    trained = results.load_params(res.directory, arm)  # checked against the arm's network
     horizon, heads = train_config.eval_horizon, trainer.network.heads
     n, drawn = len(arm.seeds), min(PATH_SEEDS, len(arm.seeds))
     path = lambda tree, i: greedy_path(
@@ -145,9 +146,9 @@ def compute_paths(res: results.Results) -> PathSet | None:
 
 
 class Constraints(NamedTuple):
-    """Per greedy path (``[S]`` over seeds, or ``[]`` for the optimum), counted over the
-    states after each step, up to success, else up to the first repeated state (the
-    path the figures draw), else the whole horizon."""
+    """Per greedy path (``[S]`` over seeds, or ``[1]`` for the optimum), counted over the
+    states after each step, up to success, else up to a drop (counted once), else up to
+    the first repeated state (the path the figures draw), else the whole horizon."""
 
     beyond_separation: np.ndarray  # steps with the robots farther apart than the limit
     on_obstacle: np.ndarray  # steps with a robot within the obstacle radius of one
@@ -155,14 +156,30 @@ class Constraints(NamedTuple):
     success: np.ndarray  # the path reaches the target
 
 
-def path_length(cells: np.ndarray, steps: int) -> int:
-    """Steps of a rollout's path `[T + 1, 2, 2]`: to success (``steps >= 0``), else to
-    the first repeated state, else all ``T``."""
+def first_drop(cells: np.ndarray, env_params) -> int:
+    """The first step ``t >= 1`` of a rollout's path `[T + 1, 2, 2]` whose state drops
+    the object (``env.is_failure``: the episode ends there, and ``optimal.rollout``
+    repeats that state after it), or -1: none, or the task's carry cannot fail (a start
+    that is a drop does not end the path)."""
+    if env_params is None or not env_params.fail or len(cells) < 2:
+        return -1
+    drops = np.asarray(jax.vmap(env.is_failure, (0, None))(jax.numpy.asarray(cells[1:]),
+                                                            env_params))  # fmt: skip
+    return int(np.argmax(drops)) + 1 if drops.any() else -1
+
+
+def path_length(cells: np.ndarray, steps: int, env_params=None) -> int:
+    """Steps of a rollout's path `[T + 1, 2, 2]`: to success (``steps >= 0``), else to a
+    drop (with ``env_params`` of a task whose carry can fail: ``first_drop``; the
+    repeats of the drop state after it are no steps), else to the first repeated state,
+    else all ``T``."""
     if steps >= 0:
         return int(steps)
+    cells = np.asarray(cells)
+    drop = first_drop(cells, env_params)
     seen: set[bytes] = set()
     for t, c in enumerate(cells):
-        if c.tobytes() in seen:
+        if t == drop or c.tobytes() in seen:
             return t
         seen.add(c.tobytes())
     return len(cells) - 1
@@ -170,8 +187,8 @@ def path_length(cells: np.ndarray, steps: int) -> int:
 
 def count_constraints(cells: np.ndarray, steps: int, env_params) -> tuple[int, int, int]:
     """(steps beyond the separation limit, steps on an obstacle, steps counted) of one
-    rollout's path `[T + 1, 2, 2]` (the start state not counted)."""
-    length = path_length(np.asarray(cells), int(steps))
+    rollout's path `[T + 1, 2, 2]` (the start state not counted; a drop state once)."""
+    length = path_length(np.asarray(cells), int(steps), env_params)
     after = jax.numpy.asarray(cells[1 : length + 1])
     beyond = jax.vmap(env.beyond_separation, (0, None))(after, env_params)
     touch = jax.vmap(env.on_obstacle, (0, None))(after, env_params)
@@ -191,8 +208,7 @@ def arm_constraints(arm: results.ArmData, directory) -> tuple[Constraints, Const
     train_config = arm.config
     env_params = config.env_params(train_config.env, train_config.stages[-1])
     trainer = train.make_train(train_config)
-    flat = io.load_npz(directory / arm.key / "params.npz")
-    trained = traverse_util.unflatten_dict({k: v[arm.kept] for k, v in flat.items()}, sep="/")
+    trained = results.load_params(directory, arm)  # checked against the arm's network
     horizon = train_config.eval_horizon
 
     def one(params):

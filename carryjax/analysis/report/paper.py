@@ -154,12 +154,39 @@ def _censored(row: claims.Row) -> str:
 
 
 def _diff(row: claims.Row) -> str:
+    """The effect and its interval: A − B, a percentage of B's (relative claims), or the
+    ratio A / B (log-ratio claims: a spread)."""
+    if row.claim.log_ratio and row.diff is not None:
+        return text.ratio_text(row.diff)
     return _ci(row.diff, pct=row.claim.relative)
 
 
+_CLAIMS_HEADER = [
+    "| claim | Sec. | paper's statement | metric | A | B | IQM of A [95% CI] | IQM of B "
+    "[95% CI] | effect: A − B, or A / B [95% CI] | paper | margin (units) | ρ | censored | "
+    "verdict | Holm-adjusted (p) | figure |",
+    "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+]
+
+
+def _claim_line(row: claims.Row, drawn: list[str]) -> str:
+    c = row.claim
+    figure = f"[{c.figure}]({c.figure}.png)" if c.figure in drawn else "not drawn"
+    b_iqm = _ci(row.b_iqm) if row.b_iqm is not None else (
+        _fmt(row.b.reference) if row.b is not None else "n/a")  # fmt: skip
+    return (
+        f"| {c.id} | {c.section} | {_cell(c.paper)} | {_cell(c.metric)} | {_side(row, 'a')} "
+        f"| {_side(row, 'b')} | {_ci(row.a_iqm)} | {b_iqm} | {_diff(row)} | "
+        f"{text.DIRECTION[c.direction]} | {text.margin_text(c)} ({c.units}) | "
+        f"{text.rho_text(row)} | {_censored(row)} | **{row.verdict}** | **{row.adjusted}** "
+        f"({text.p_text(row.p_adjusted)}) | {figure} |"
+    )
+
+
 def _claims_section(rows: list[claims.Row], drawn: list[str]) -> list[str]:
-    """The verdict rule, the margins, one table row per claim, the count of each verdict
-    (and the claims not run, if any)."""
+    """The verdict rule, the margins, one table row per claim (the primary claims' table,
+    then the secondary ones'), the count of each verdict (and the claims not run, if
+    any)."""
     lines = [
         "## Verdict rule",
         "",
@@ -168,26 +195,24 @@ def _claims_section(rows: list[claims.Row], drawn: list[str]) -> list[str]:
         "",
         "Time-to-threshold claims give the censored runs (never converged, counted at their "
         "total: a lower bound) as A · B. ρ: the between-arm correlation of the per-seed "
-        "values (paired claims).",
-        "",
-        "| claim | Sec. | paper's statement | metric | A | B | IQM of A [95% CI] | IQM of B "
-        "[95% CI] | A − B [95% CI] | paper | margin (units) | ρ | censored | verdict | "
-        "Holm-adjusted (p) | figure |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "values (paired claims; of their logs for a ratio). The effect is A − B in the "
+        "claim's units, a percentage of B's (units \"fraction of B's\"), or the ratio A / B "
+        'with its percentage (units "ratio A / B": a spread, judged on the log scale).',
     ]
-    for row in rows:
-        c = row.claim
-        figure = f"[{c.figure}]({c.figure}.png)" if c.figure in drawn else "not drawn"
-        b_iqm = _ci(row.b_iqm) if row.b_iqm is not None else (
-            _fmt(row.b.reference) if row.b is not None else "n/a")  # fmt: skip
-        lines.append(
-            f"| {c.id} | {c.section} | {_cell(c.paper)} | {_cell(c.metric)} | {_side(row, 'a')} "
-            f"| {_side(row, 'b')} | {_ci(row.a_iqm)} | {b_iqm} | {_diff(row)} | "
-            f"{text.DIRECTION[c.direction]} | {text.margin_text(c)} ({c.units}) | "
-            f"{text.rho_text(row)} | {_censored(row)} | **{row.verdict}** | **{row.adjusted}** "
-            f"({text.p_text(row.p_adjusted)}) | {figure} |"
-        )
+    for primary, title in ((True, "Primary claims"), (False, "Secondary claims")):
+        part = [r for r in rows if r.claim.primary == primary]
+        if not part:
+            continue
+        what = ("the paper's headline statements (Sec. V's results, Sec. VI-A's conclusion)"
+                if primary else "hedged remarks, other readings of a statement and the "
+                "parts a statement decomposes into")  # fmt: skip
+        lines += ["", f"### {title}", "", f"{title}: {what}.", "", *_CLAIMS_HEADER]
+        lines += [_claim_line(row, drawn) for row in part]
     lines += ["", _count_line(rows, "raw"), _count_line(rows, "adjusted")]
+    primaries = [r for r in rows if r.claim.primary]
+    if primaries and len(primaries) < len(rows):
+        lines.append(_count_line(primaries, "raw", "primary "))
+        lines.append(_count_line(primaries, "adjusted", "primary "))
     not_run = [r.claim.id for r in rows if r.verdict == claims.NOT_RUN]
     if not_run:
         lines.append(f"- Not run (the sweep did not run their arms; outside Holm's family): "
@@ -198,10 +223,12 @@ def _claims_section(rows: list[claims.Row], drawn: list[str]) -> list[str]:
     return lines + list(reasons) + [""]
 
 
-def _count_line(rows: list[claims.Row], which: str) -> str:
+def _count_line(rows: list[claims.Row], which: str, kind: str = "") -> str:
+    """How many of ``rows`` have each raw or adjusted verdict (``kind``: "primary " for
+    the primary claims' line; Holm's adjustment is the whole family's either way)."""
     pick = (lambda r: r.verdict) if which == "raw" else (lambda r: r.adjusted)
     counts = text.verdict_counts(pick(r) for r in rows)
-    return f"- {which.capitalize()} verdicts of the {len(rows)} claims: {counts}."
+    return f"- {which.capitalize()} verdicts of the {len(rows)} {kind}claims: {counts}."
 
 
 def _grids_section(rows: list[claims.Row], replication: Grid | None) -> list[str]:
@@ -218,16 +245,16 @@ def _grids_section(rows: list[claims.Row], replication: Grid | None) -> list[str
         f"{', '.join(map(str, replication.res.summary['seeds']))}); a flip is a claim whose "
         "verdict differs between the grids.",
         "",
-        "| claim | paper grid: A − B [95% CI] | raw | adjusted | replication: A − B [95% CI] "
-        "| raw | adjusted | flips |",
-        "|---|---|---|---|---|---|---|---|",
+        "| claim | role | paper grid: effect [95% CI] | raw | adjusted | replication: effect "
+        "[95% CI] | raw | adjusted | flips |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for x, y in zip(rows, replication.rows, strict=True):
         flip = [w for w, f in (("raw", x.verdict != y.verdict),
                                ("adjusted", x.adjusted != y.adjusted)) if f]  # fmt: skip
         lines.append(
-            f"| {x.claim.id} | {_diff(x)} | {x.verdict} | {x.adjusted} | {_diff(y)} | "
-            f"{y.verdict} | {y.adjusted} | {', '.join(flip) or '—'} |"
+            f"| {x.claim.id} | {text.role_text(x.claim)} | {_diff(x)} | {x.verdict} | "
+            f"{x.adjusted} | {_diff(y)} | {y.verdict} | {y.adjusted} | {', '.join(flip) or '—'} |"
         )
     n = len(rows)
     raw, adj = claims.flips(rows, replication.rows), claims.flips(rows, replication.rows, True)
@@ -246,12 +273,14 @@ def _constraints_section(
     if not constraints:
         return lines + ["Not computed.", ""]
     lines += [
-        "Per greedy path from the arm's final task's start (to the target, else to the first "
-        "repeated state): steps with the robots farther apart than the separation limit, and "
-        "steps with a robot within the obstacle radius of an obstacle (the states after each "
-        "step). Trained: mean per path over seeds [min, max], and the seeds with any; "
-        "optimum: the exact Q*'s greedy path. The reward charges −2 × separation per step "
-        "beyond the limit and −1 per step at an obstacle.",
+        "Per greedy path from the arm's final task's start (to the target, else to a drop, "
+        "counted once, else to the first repeated state): steps with the robots farther "
+        "apart than the separation limit, and steps with a robot within the obstacle radius "
+        "of an obstacle (the states after each step). Trained: mean per path over seeds "
+        "[min, max], and the seeds with any; optimum: the exact Q*'s greedy path, which the "
+        "claims paths-separation and paths-obstacles judge the trained counts against. The "
+        "reward charges −2 × separation per step beyond the limit and −1 per step at an "
+        "obstacle.",
         "",
         "| arm | task | trained: steps beyond limit | seeds with any | trained: steps at an "
         "obstacle | seeds with any | trained path length | optimum: beyond limit | "
@@ -272,27 +301,53 @@ def _constraints_section(
     return lines + [""]
 
 
+def _timing_rows(timing: dict, single: bool) -> list[str]:
+    """One table row per program of the vectorised or the unvectorised timings."""
+    out = []
+    for label, values in timing.items():
+        if label.endswith(claims.SINGLE) != single:
+            continue
+        v = np.asarray(values) * 1e6
+        q1, q3 = np.percentile(v, [25, 75])
+        name = label.removesuffix(claims.SINGLE)
+        out.append(f"| {name} | {np.median(v):.2f} µs | {q1:.2f}-{q3:.2f} µs | "
+                   f"{v.min():.2f}-{v.max():.2f} µs | {len(v)} |")  # fmt: skip
+    return out
+
+
 def _timing_section(timing: dict | None) -> list[str]:
-    """The controlled per-step timings of the two action sets."""
+    """The controlled per-step timings of the two action sets, vectorised and not."""
     lines = ["## Step timing of the two action sets", ""]
     if not timing:
         return lines + ["Not measured.", ""]
+    header = ["| program | median | 25%-75% | min-max | repeats |", "|---|---|---|---|---|"]
     lines += [
-        "actions-time's per-step costs (`step_timing.json`, with the CPU that measured them): "
-        "each program (joint, reduced; curriculum, 8 runs vmapped on one device) timed for "
-        "repeated chunks of 500 lockstep steps, the two taking turns, after its learning "
-        "start, in one process. The spread shows how steady the machine was; actions-time's "
-        "interval resamples these repeats. Seconds per run-step:",
+        "The cost of a step of each program (`step_timing.json`, with the CPU that measured "
+        "them), in one process, the two programs taking turns, after their learning start. "
+        "The spread shows how steady the machine was; the claims' intervals resample these "
+        "repeats, repeat r of both programs paired.",
         "",
-        "| program | median | 25%-75% | min-max | repeats |",
-        "|---|---|---|---|---|",
+        "**Vectorised**, as the sweep runs it (actions-step-cost-vmap; actions-time scales "
+        "each run's env steps by its median): each program (joint, reduced; curriculum) "
+        "steps 8 runs vmapped on one device in repeated chunks of 500 lockstep steps. "
+        "Seconds per run-step:",
+        "",
+        *header,
+        *_timing_rows(timing, single=False),
+        "",
     ]
-    for label, values in timing.items():
-        v = np.asarray(values) * 1e6
-        q1, q3 = np.percentile(v, [25, 75])
-        lines.append(f"| {label} | {np.median(v):.2f} µs | {q1:.2f}-{q3:.2f} µs | "
-                     f"{v.min():.2f}-{v.max():.2f} µs | {len(v)} |")  # fmt: skip
-    return lines + [""]
+    single = _timing_rows(timing, single=True)
+    if single:
+        lines += [
+            "**Unvectorised**, as the paper ran it (actions-step-cost): one run of one "
+            "environment, its jitted training step called and waited for once per "
+            "environment step. Seconds per environment step:",
+            "",
+            *header,
+            *single,
+            "",
+        ]
+    return lines
 
 
 def _policies_section(res: results.Results) -> list[str]:

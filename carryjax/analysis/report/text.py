@@ -26,20 +26,38 @@ def rho_text(row: claims.Row) -> str:
     return f"{row.correlation:+.2f}" if np.isfinite(row.correlation) else "—"
 
 
+def ratio_text(d) -> str:
+    """A log-ratio interval (``stats.Interval`` of log(A) − log(B)) as the ratio A / B
+    and its interval, with the point as a percentage: "×0.78 [×0.70, ×0.90] (−22%)"."""
+    r, lo, hi = (float(np.exp(x)) for x in d)
+    pct = f"{100 * (r - 1):+.0f}%" if np.isfinite(r) else "n/a"
+    return f"×{r:.2f} [×{lo:.2f}, ×{hi:.2f}] ({pct})"
+
+
 def interval_text(row: claims.Row) -> str:
     """A claim row's difference and 95% interval as the tables print it (percent where
-    the claim is relative)."""
+    the claim is relative, the ratio A / B where it is a log ratio)."""
     d = row.diff
     if d is None:
         return "n/a"
+    if row.claim.log_ratio:
+        return ratio_text(d)
     if row.claim.relative:
         return f"{100 * d.point:+.1f}% [{100 * d.lo:+.1f}%, {100 * d.hi:+.1f}%]"
     return f"{d.point:+.3f} [{d.lo:+.3f}, {d.hi:+.3f}]"
 
 
 def margin_text(claim: claims.Claim) -> str:
-    """A claim's margin: a percentage where the claim is relative."""
+    """A claim's margin: a percentage where the claim is relative, the ratio bounds
+    where it is a log ratio ("×0.80-×1.25")."""
+    if claim.log_ratio:
+        return f"×{np.exp(-claim.margin):.2f}-×{np.exp(claim.margin):.2f}"
     return f"±{100 * claim.margin:.0f}%" if claim.relative else f"{claim.margin:g}"
+
+
+def role_text(claim: claims.Claim) -> str:
+    """The claim's role: primary (the paper's headline statement) or secondary."""
+    return "primary" if claim.primary else "secondary"
 
 
 def censored_text(row: claims.Row) -> str:
