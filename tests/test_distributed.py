@@ -30,7 +30,8 @@ WORKER = textwrap.dedent(
         coordinator_address=sys.argv[1], num_processes=2, process_id=int(sys.argv[2])
     )
     import numpy as np
-    from carryjax import config, fit
+    from carryjax.learn import config
+    from carryjax.run import fit
     assert jax.process_count() == 2 and len(jax.devices()) == 2
     cfg = config.apply_overrides(config.TrainConfig(schedule="easy"), sys.argv[4:])
     result = fit.fit([cfg] * 2, [0, 1], progress=False, checkpoint=sys.argv[3] + ".ckpt.npz")

@@ -571,10 +571,10 @@ def test_fit__compile_seconds_count_the_all_starts_and_run_inputs_compiles(monke
             time.sleep(delay)
             return self.program.lower(*args)
 
-    def timed(self, program, args):
-        t0 = time.perf_counter()
+    def timed(self, program, args):  # what each compile added to the fit's count
+        before = self.seconds
         out = compiled(self, Slow(program) if program is last[0] else program, args)
-        seconds.append(time.perf_counter() - t0)
+        seconds.append(self.seconds - before)
         return out
 
     def made(*args):
@@ -596,5 +596,7 @@ def test_fit__compile_seconds_count_the_all_starts_and_run_inputs_compiles(monke
     monkeypatch.setattr(fit, "_programs", named)
     result = run_fit(LOCKSTEP, SEEDS)
     assert len(seconds) >= 4  # init, a chunk program, the evaluation, all starts
-    assert seconds[-1] >= delay, "the all-starts program is compiled last"
-    assert result.compile_seconds >= sum(seconds) + inputs
+    assert seconds[-1] >= delay, "the all-starts program's compile, counted last"
+    assert min(seconds) > 0, "every compile counted"
+    # and the run inputs' (the one recorded here and their own, if any):
+    assert result.compile_seconds >= sum(seconds) + inputs - 1e-9

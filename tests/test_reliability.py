@@ -135,7 +135,7 @@ def cli_env(cache: Path) -> dict[str, str]:
 
 def sweep_command(toml: Path, out: Path) -> list[str]:
     return [
-        sys.executable, "-m", "carryjax.run.sweep", str(toml), "--out", str(out),
+        sys.executable, "-m", "carryjax", "sweep", str(toml), "--out", str(out),
         "--no-progress", "--checkpoint-every", "0", "--workers", "0",
     ]  # fmt: skip
 
