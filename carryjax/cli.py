@@ -21,12 +21,15 @@ import os
 import sys
 from collections.abc import Sequence
 
-# command -> (the module whose ``main(argv)`` runs it, what it does)
+# command -> (the module whose ``main(argv, prog)`` runs it, or ``module:function``, what it does)
 COMMANDS = {
     "train": ("carryjax.run.train_command", "train one config over N seeds, print a summary"),
     "sweep": ("carryjax.run.sweep", "run a sweep file (sweeps/*.toml) into runs/"),
     "figures": ("carryjax.analysis.figures", "draw figures/ and REPORT.md from a sweep's results"),
-    "report": ("carryjax.analysis.report", "write a study's page (agents, difficulty)"),
+    "report": (
+        "carryjax.analysis.figures:report_main",
+        "write a study's page (agents, difficulty)",
+    ),
     "tasks": ("carryjax.env.catalogue", "list the named tasks, each solved exactly"),
     "bench": ("carryjax.bench.__main__", "measure carryjax's speed against its peers"),
     "digests": ("carryjax.run.digests", "record or check a sweep's arrays' SHA-256 digests"),
@@ -54,8 +57,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     command, rest = argv[0], argv[1:]
     if "device_count" not in os.environ.get("XLA_FLAGS", ""):
         os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {DEVICES}".strip()
-    module = importlib.import_module(COMMANDS[command][0])
-    return module.main(rest, prog=f"python -m carryjax {command}")
+    module, _, function = COMMANDS[command][0].partition(":")
+    run = getattr(importlib.import_module(module), function or "main")
+    return run(rest, prog=f"python -m carryjax {command}")
 
 
 def entry_point(old: str, name: str, command: str, module: str, works: bool) -> None:

@@ -190,5 +190,5 @@ def test_machine_text__names_the_cpu_and_counts_the_devices():
 
 def test_report_command__each_study_runs_through_the_figures_module(tmp_path, capsys):
     for study in report.STUDIES:  # missing results: its own one-line error, exit 2
-        assert report.main([study, str(tmp_path / "missing")]) == 2
+        assert figures.report_main([study, str(tmp_path / "missing")]) == 2
         assert "error:" in capsys.readouterr().err

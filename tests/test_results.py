@@ -19,7 +19,7 @@ import pytest
 import smoke
 from flax import traverse_util
 
-from carryjax.analysis import figures, paths, report
+from carryjax.analysis import figures, paths
 from carryjax.learn import config, records, runspec, train
 from carryjax.run import fit, io, results
 
@@ -458,7 +458,7 @@ def test_cli__a_wrong_shape_exits_2_with_one_line_naming_the_array(smoke_runs, t
     assert capsys.readouterr().err.strip() == line
     assert not (tmp_path / "figs" / "REPORT.md").exists()
     for study in ("agents", "difficulty"):
-        assert report.main([study, str(runs), "--out", str(tmp_path / study)]) == 2
+        assert figures.report_main([study, str(runs), "--out", str(tmp_path / study)]) == 2
         assert capsys.readouterr().err.strip() == line
     done = subprocess.run(
         [sys.executable, "-m", "carryjax", "figures", str(runs), "--out", str(tmp_path / "f")],

@@ -52,7 +52,7 @@ import numpy as np
 from matplotlib import animation
 from matplotlib.patches import Circle, Rectangle
 
-from carryjax.analysis import claims, paths, stats
+from carryjax.analysis import claims, paths, report, stats
 from carryjax.analysis.report import agents, difficulty, paper, text
 from carryjax.learn import config
 from carryjax.run import io, results
@@ -798,6 +798,16 @@ def _bench_main(bench_json: Path, png: Path) -> int:
     bench_chart(bench, png)
     print(f"wrote {png}", file=sys.stderr)
     return 0
+
+
+def report_main(argv: Sequence[str] | None = None, prog: str = "python -m carryjax report") -> int:
+    """``report STUDY RUNS ...``: a study's page and figures, by the study's own command
+    line (``STUDY --help``): ``agents_main`` or ``difficulty_main``."""
+    parser = argparse.ArgumentParser(prog=prog, description="Write a study's page and figures.")
+    parser.add_argument("study", choices=report.STUDIES, help="which study's page")
+    args, rest = parser.parse_known_args(argv)
+    command = {"agents": agents_main, "difficulty": difficulty_main}[args.study]
+    return command(rest, prog=f"{prog} {args.study}")
 
 
 def agents_main(

@@ -38,7 +38,8 @@ import numpy as np
 from flax import struct
 from jax.experimental import checkify
 
-from carryjax.env import rng, tasks
+import carryjax.env.rng as rng
+import carryjax.env.tasks as tasks
 from carryjax.env.tasks import TASKS, EnvConfig
 
 # Moves in cell units, paper order: UP, DOWN, LEFT, RIGHT, STOP.
