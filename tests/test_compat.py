@@ -173,8 +173,9 @@ def test_gymnasium_adapter__an_action_outside_its_space_is_a_value_error():
 
 @pytest.mark.parametrize(
     "task",
-    # large_band's start distribution (V* on the 29 x 29 lattice) takes the time: slow
-    [pytest.param(t, marks=pytest.mark.slow) if t == "large_band" else t for t in env.TASKS],
+    # The paper's two tasks in the fast tier; the other 11 (each its own compiles, and
+    # large_band's start distribution, V* on the 29 x 29 lattice) in the slow one and CI.
+    [t if t in ("easy", "hard") else pytest.param(t, marks=pytest.mark.slow) for t in env.TASKS],
 )
 def test_gymnasium_adapter__every_task_passes_the_env_checker(task):
     gymnasium = pytest.importorskip("gymnasium")

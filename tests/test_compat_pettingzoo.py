@@ -59,7 +59,10 @@ def test_parallel_env__rejects_the_reduced_action_set():
         CarryParallelEnv("easy", action_set="reduced")
 
 
-@pytest.mark.parametrize("task", list(env.TASKS))
+@pytest.mark.parametrize(
+    "task",  # the paper's two in the fast tier, the other 11 in the slow one and CI
+    [t if t in ("easy", "hard") else pytest.param(t, marks=pytest.mark.slow) for t in env.TASKS],
+)
 def test_parallel_env__every_task_passes_pettingzoos_api_and_seed_tests(task, capsys):
     parallel_api_test(CarryParallelEnv(task), num_cycles=100)
     parallel_seed_test(lambda: CarryParallelEnv(task, slip=0.2), num_cycles=100)
