@@ -9,25 +9,14 @@ import subprocess
 import sys
 from pathlib import Path
 
-import numpy as np
 import pytest
-from test_sweep import TIMINGS
-from test_workers import GRID2, KILLED, kill_after_first_part
+from test_workers import GRID2, KILLED, assert_sweeps_equal, kill_after_first_part
 
 from carryjax.run import io, sweep
 
 pytest.importorskip("ray")
 
 pytestmark = pytest.mark.slow
-
-
-def _assert_same(a: Path, b: Path, text: str) -> None:
-    for key in sweep.parse_sweep(text).arms:
-        for name in ("results.npz", "params.npz"):
-            x, y = io.load_npz(a / key / name), io.load_npz(b / key / name)
-            assert x.keys() == y.keys()
-            for array in sorted(set(x) - set(TIMINGS)):
-                np.testing.assert_array_equal(x[array], y[array], err_msg=f"{key}/{name}:{array}")
 
 
 def _command(sweep_file: Path, out: Path) -> list[str]:
@@ -43,7 +32,7 @@ def test_ray__a_sweep_gives_the_local_backends_bits(tmp_path):
     out = tmp_path / "ray"
     done = subprocess.run(_command(sweep_file, out), capture_output=True, text=True, timeout=900)
     assert done.returncode == 0, done.stderr[-3000:]
-    _assert_same(out, local, GRID2)
+    assert_sweeps_equal(out, local, GRID2)
     devices = io.load_json(out / next(iter(sweep.parse_sweep(GRID2).arms)) / "run.json")["devices"]
     assert len(devices) == 2 and all("worker" in d for d in devices)
     assert list((out / ".checkpoints").iterdir()) == []
@@ -62,4 +51,4 @@ def test_ray__a_killed_driver_resumes_to_the_same_bits(tmp_path):
     subprocess.run([ray_cli, "stop", "--force"], capture_output=True)  # the killed driver's Ray
     done = subprocess.run(_command(sweep_file, out), capture_output=True, text=True, timeout=900)
     assert done.returncode == 0, done.stderr[-3000:]
-    _assert_same(out, local, KILLED)
+    assert_sweeps_equal(out, local, KILLED)

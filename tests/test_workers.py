@@ -32,8 +32,10 @@ class _Interrupted(Exception):
     pass
 
 
-def assert_sweeps_equal(a: Path, b: Path) -> None:
-    for key in sweep.parse_sweep(GRID2).arms:
+def assert_sweeps_equal(a: Path, b: Path, text: str = GRID2) -> None:
+    """Every result and weight array of the sweep ``text``'s arms the same in ``a`` and ``b``
+    (but the wall-clock ``TIMINGS``)."""
+    for key in sweep.parse_sweep(text).arms:
         for name in ("results.npz", "params.npz"):
             x, y = io.load_npz(a / key / name), io.load_npz(b / key / name)
             assert x.keys() == y.keys()
@@ -295,9 +297,5 @@ def test_sweep__a_driver_killed_with_sigkill_resumes_bit_identical(tmp_path):
         time.sleep(0.2)
     done = subprocess.run(_sweep_command(sweep_file, out), capture_output=True, text=True)
     assert done.returncode == 0, done.stderr[-2000:]
-    for key in sweep.parse_sweep(KILLED).arms:
-        for name in ("results.npz", "params.npz"):
-            x, y = io.load_npz(out / key / name), io.load_npz(whole / key / name)
-            for array in sorted(set(x) - set(TIMINGS)):
-                np.testing.assert_array_equal(x[array], y[array], err_msg=f"{key}/{name}:{array}")
+    assert_sweeps_equal(out, whole, KILLED)
     assert list((out / ".checkpoints").iterdir()) == []
