@@ -15,8 +15,10 @@ apart from the secondary ones; one family all the same).
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator, Mapping
 from typing import NamedTuple
 
 import jax
@@ -104,10 +106,32 @@ def _real_evals(arm: results.ArmData) -> tuple[list[np.ndarray], list[np.ndarray
     ]
 
 
+_THRESHOLD = contextvars.ContextVar("converged", default=CONVERGED)
+
+
+@contextlib.contextmanager
+def converged_threshold(value: float) -> Iterator[None]:
+    """Within the block, a run counts as converged at ``value`` of V* instead of
+    ``CONVERGED`` (the sensitivity of a verdict to its threshold)."""
+    if not 0.0 < value <= 1.0:
+        raise ValueError(f"threshold={value} must be in (0, 1]")
+    token = _THRESHOLD.set(float(value))
+    try:
+        yield
+    finally:
+        _THRESHOLD.reset(token)
+
+
+def threshold() -> float:
+    """The greedy return / V* that counts as converged here (``CONVERGED`` unless set by
+    ``converged_threshold``)."""
+    return _THRESHOLD.get()
+
+
 def converged_at(frac: np.ndarray) -> int:
     """Index of the first evaluation from which ``RUN_OF_EVALS`` in a row (or all that are
-    left) reach ``CONVERGED``; -1 if none does."""
-    hit = np.asarray(frac) >= CONVERGED
+    left) reach the threshold (``threshold()``); -1 if none does."""
+    hit = np.asarray(frac) >= threshold()
     for c in range(len(hit)):
         if hit[c : c + RUN_OF_EVALS].all():
             return c
@@ -736,8 +760,9 @@ def evaluate_claims(
     constraints: dict | None = None,
     timing: dict | None = None,
     family: tuple[Claim, ...] = CLAIMS,
+    families: Mapping[str, str] | None = None,
 ) -> list[Row]:
-    """Every claim's row, with Holm's adjusted verdict across the family.
+    """Every claim's row, with Holm's adjusted verdict within its family.
 
     Holm's step-down correction is applied to the p-value of each claim's raw verdict
     (one test per claim): a raw verdict keeps its name when its adjusted p-value is below
@@ -745,18 +770,28 @@ def evaluate_claims(
     ``NOT_RUN``, raw and adjusted, and is not in the family (its p-value is NaN: Holm
     counts only the claims tested). ``family``: the paper's claims by default; another
     family (e.g. ``carryjax.analysis.report.agents``'s) is judged by the same rule.
+    ``families``: claim id -> the name of the family it is corrected in (a plan's
+    ``family``); None: all of ``family`` is one.
     """
     ctx = Context(path_set, constraints, timing)
     rows = [_row(claim, claim.measure(res, ctx), ctx) for claim in family]
-    decisive = [r.p if r.verdict != "inconclusive" else np.nan for r in rows]
-    tested = [r.p for r in rows]
-    adjusted = stats.holm(tested)
+    return adjust(rows, families)
+
+
+def adjust(rows: list[Row], families: Mapping[str, str] | None = None) -> list[Row]:
+    """The rows with Holm's adjusted p-value and verdict, within each family (claim id ->
+    family name; None: one family), as ``evaluate_claims`` describes."""
+    names = [None if families is None else families[r.claim.id] for r in rows]
+    adjusted = np.full(len(rows), np.nan)
+    for name in dict.fromkeys(names):
+        members = [i for i, x in enumerate(names) if x == name]
+        adjusted[members] = stats.holm([rows[i].p for i in members])
     out = []
-    for row, p_adj, p_raw in zip(rows, adjusted, decisive, strict=True):
+    for row, p_adj in zip(rows, adjusted, strict=True):
         if row.verdict == NOT_RUN:
             out.append(row)
             continue
-        keep = np.isfinite(p_raw) and p_adj < ALPHA
+        keep = row.verdict != "inconclusive" and np.isfinite(row.p) and p_adj < ALPHA
         out.append(row._replace(p_adjusted=p_adj, adjusted=row.verdict if keep else "inconclusive"))
     return out
 

@@ -72,35 +72,51 @@ def _check(reps: int, alpha: float) -> None:
         raise ValueError(f"alpha={alpha} must be in (0, 1)")
 
 
+def _sizes(claims, size: int | Mapping[str, int], what: str) -> dict[str, int]:
+    """Each claim's rows per draw: ``size`` for all, or ``size[claim]`` (every claim's)."""
+    if isinstance(size, Mapping):
+        missing = [c for c in claims if c not in size]
+        if missing:
+            raise ValueError(f"{what}: no size for claim {missing[0]!r}")
+        sizes = {c: size[c] for c in claims}
+    else:
+        sizes = dict.fromkeys(claims, size)
+    for claim, k in sizes.items():
+        if int(k) != k or k < 1:
+            raise ValueError(f"{what}={k} (claim {claim!r}) must be an integer >= 1")
+    return {c: int(k) for c, k in sizes.items()}
+
+
 def _indices(
     claims: dict[str, tuple[tuple[np.ndarray, ...], bool]],
-    size: int,
+    size: dict[str, int],
     reps: int,
     rng: np.random.Generator,
     *,
     replace: bool,
     shared: bool,
 ) -> dict[str, list[np.ndarray]]:
-    """Row indices `[reps, size]` for every array of every claim (one draw for all of them
-    if ``shared``); with replacement, or distinct rows of each draw if not ``replace``."""
+    """Row indices `[reps, size[claim]]` for every array of every claim (one draw for all
+    of them if ``shared``); with replacement, or distinct rows of each draw if not
+    ``replace``."""
     rows = {claim: [x.shape[0] for x in arrays] for claim, (arrays, _) in claims.items()}
     if not replace:
         for claim, ms in rows.items():
-            if size > min(ms):
-                raise ValueError(f"claim {claim!r}: subsets of {size} from {min(ms)} rows")
+            if size[claim] > min(ms):
+                raise ValueError(f"claim {claim!r}: subsets of {size[claim]} from {min(ms)} rows")
 
-    def draw(m: int) -> np.ndarray:
+    def draw(m: int, k: int) -> np.ndarray:
         if replace:
-            return rng.integers(0, m, size=(reps, size))
-        return np.argsort(rng.random((reps, m)), axis=1)[:, :size]
+            return rng.integers(0, m, size=(reps, k))
+        return np.argsort(rng.random((reps, m)), axis=1)[:, :k]
 
     if shared:
         sizes = {m for ms in rows.values() for m in ms}
-        if len(sizes) != 1:
+        if len(sizes) != 1 or len(set(size.values())) != 1:
             raise ValueError(f"shared_seeds needs one seed axis, got row counts {rows}")
-        idx = draw(sizes.pop())
+        idx = draw(sizes.pop(), next(iter(size.values())))
         return {claim: [idx] * len(ms) for claim, ms in rows.items()}
-    return {claim: [draw(m) for m in ms] for claim, ms in rows.items()}
+    return {claim: [draw(m, size[claim]) for m in ms] for claim, ms in rows.items()}
 
 
 def _resampled(claims, idx) -> dict[str, Values]:
@@ -135,9 +151,17 @@ def _p_values(judge: Judge, samples, target, order: list[str], reps: int, batche
     return np.stack([table(judge(_one(samples, r), target), ()) for r in range(reps)])
 
 
-def _rejected(p: np.ndarray, alpha: float, holm: bool) -> np.ndarray:
-    """`[reps, m]` bool: (Holm-adjusted within each row, if ``holm``) p < ``alpha``."""
-    adjusted = np.stack([stats.holm(row) for row in p]) if holm else p
+def _rejected(
+    p: np.ndarray, alpha: float, holm: bool, order: list[str], families: Mapping[str, str] | None
+) -> np.ndarray:
+    """`[reps, m]` bool: (Holm-adjusted within each row and family, if ``holm``) p <
+    ``alpha``; ``families`` maps a claim to its family (None: one family)."""
+    adjusted = p.copy()
+    if holm:
+        names = [None if families is None else families[c] for c in order]
+        for name in dict.fromkeys(names):
+            cols = [j for j, x in enumerate(names) if x == name]
+            adjusted[:, cols] = np.stack([stats.holm(row) for row in p[:, cols]])
     with np.errstate(invalid="ignore"):
         return adjusted < alpha  # NaN: not rejected
 
@@ -146,7 +170,7 @@ def power_at(
     pilot: Mapping[str, Any],
     judge: Judge,
     target: Any,
-    n: int,
+    n: int | Mapping[str, int],
     *,
     reps: int = 1_000,
     seed: int = 0,
@@ -154,6 +178,7 @@ def power_at(
     holm: bool = True,
     shared_seeds: bool = False,
     batched: bool = False,
+    families: Mapping[str, str] | None = None,
 ) -> dict[str, float]:
     """Power of each claim at ``n`` seeds: how often its (Holm-adjusted) p is below alpha.
 
@@ -167,26 +192,27 @@ def power_at(
         `[m_a, ...]`, `[m_b, ...]`.
       judge: ``judge(samples, target) -> {claim_id: p}`` (see the module docstring).
       target: passed to the judge as is (the outcome each claim is powered for).
-      n: seeds per arm in each resample, >= 1.
+      n: seeds per arm in each resample, >= 1; or ``{claim_id: n}``, each claim's own
+        (e.g. a claim on timing repeats, not seeds).
       reps: number of resamples, >= 1.
       seed: seed of the resampling generator (the result is reproducible).
       alpha: the family-wise level (the per-claim level if not ``holm``), in (0, 1).
       holm: adjust across the family; False counts raw p-values.
       shared_seeds: one seed axis for all claims (see the module docstring).
       batched: call the judge once on `[reps, n, ...]` arrays.
+      families: claim id -> the family Holm's correction runs within; None: one.
 
     Returns:
       ``{claim_id: power}``, fractions of ``reps`` in [0, 1].
     """
-    if int(n) != n or n < 1:
-        raise ValueError(f"n={n} must be an integer >= 1")
-    _check(reps, alpha)
     claims = _claims(pilot)
+    sizes = _sizes(claims, n, "n")
+    _check(reps, alpha)
     rng = np.random.default_rng(seed)
-    idx = _indices(claims, int(n), int(reps), rng, replace=True, shared=shared_seeds)
+    idx = _indices(claims, sizes, int(reps), rng, replace=True, shared=shared_seeds)
     order = list(claims)
     p = _p_values(judge, _resampled(claims, idx), target, order, int(reps), batched)
-    power = _rejected(p, alpha, holm).mean(axis=0)
+    power = _rejected(p, alpha, holm, order, families).mean(axis=0)
     return {claim: float(power[j]) for j, claim in enumerate(order)}
 
 
@@ -246,6 +272,7 @@ def stability(
     holm: bool = True,
     shared_seeds: bool = False,
     batched: bool = False,
+    families: Mapping[str, str] | None = None,
 ) -> dict[str, float]:
     """How often a random ``n_subset`` of the seeds gives each claim's full-sample verdict.
 
@@ -258,20 +285,20 @@ def stability(
       judge: ``judge(samples, target) -> {claim_id: p}``.
       n_subset: rows per subset, 1 to the fewest rows of any array.
       target: passed to the judge.
-      reps, seed, alpha, holm, shared_seeds, batched: as in ``power_at``.
+      reps, seed, alpha, holm, shared_seeds, batched, families: as in ``power_at``.
 
     Returns:
       ``{claim_id: fraction of subsets whose verdict equals the full sample's}``.
     """
-    if int(n_subset) != n_subset or n_subset < 1:
-        raise ValueError(f"n_subset={n_subset} must be an integer >= 1")
-    _check(reps, alpha)
     claims = _claims(values_by_claim)
+    sizes = _sizes(claims, n_subset, "n_subset")
+    _check(reps, alpha)
     order = list(claims)
     full = {c: tuple(x[None] for x in a) if arms else a[0][None] for c, (a, arms) in claims.items()}
-    full_verdict = _rejected(_p_values(judge, full, target, order, 1, batched), alpha, holm)
+    p_full = _p_values(judge, full, target, order, 1, batched)
+    full_verdict = _rejected(p_full, alpha, holm, order, families)
     rng = np.random.default_rng(seed)
-    idx = _indices(claims, int(n_subset), int(reps), rng, replace=False, shared=shared_seeds)
+    idx = _indices(claims, sizes, int(reps), rng, replace=False, shared=shared_seeds)
     p = _p_values(judge, _resampled(claims, idx), target, order, int(reps), batched)
-    agree = (_rejected(p, alpha, holm) == full_verdict).mean(axis=0)
+    agree = (_rejected(p, alpha, holm, order, families) == full_verdict).mean(axis=0)
     return {claim: float(agree[j]) for j, claim in enumerate(order)}

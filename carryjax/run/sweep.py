@@ -54,7 +54,7 @@ from carryjax.run.progress import SWEEP_SMOOTHING
 from carryjax.run.progress import bar as progress_bar
 from carryjax.run.workers import at_once, default_workers, pays_off
 
-SWEEP_KEYS = ("name", "seeds", "first_seed", "base", "ablation")
+SWEEP_KEYS = ("name", "seeds", "first_seed", "plan", "base", "ablation")
 ABLATION_KEYS = ("name", "claim", "arms")
 
 
@@ -80,6 +80,10 @@ class Sweep:
     arms: dict[str, Arm]  # key -> Arm, in first-seen order
     ablations: tuple[Ablation, ...]
     source: str  # the sweep file's text, kept with the results
+    # The analysis plan the sweep is judged under (a file beside the sweep file), and its
+    # SHA-256 when the sweep was read: recorded in sweep.json.
+    plan: Path | None = None
+    plan_sha256: str | None = None
 
 
 def _arm_key(cfg: config.TrainConfig) -> str:
@@ -117,6 +121,14 @@ def parse_sweep(text: str, source: str = "<sweep>") -> Sweep:
     first = raw.get("first_seed", 0)  # seeds first_seed .. first_seed + seeds - 1
     if isinstance(first, bool) or not isinstance(first, int) or first < 0:
         raise config.ConfigError(f"first_seed: must be an integer >= 0, got {first!r}")
+    plan, plan_sha = raw.get("plan"), None
+    if plan is not None:
+        if not isinstance(plan, str) or not plan:
+            raise config.ConfigError(f"plan: must be a file name, got {plan!r}")
+        plan = Path(source).parent / plan
+        if not plan.is_file():
+            raise config.ConfigError(f"plan: {plan}: no such plan file")
+        plan_sha = hashlib.sha256(plan.read_bytes()).hexdigest()
     base = raw.get("base", {})
     if not isinstance(base, dict):
         raise config.ConfigError("base: must be a table of overrides")
@@ -156,7 +168,8 @@ def parse_sweep(text: str, source: str = "<sweep>") -> Sweep:
             arms[key] = Arm(key=key, config=cfg, overrides=merged, labels=names)
             labels[label] = key
         ablations.append(Ablation(table["name"], str(table.get("claim", "")), labels))
-    return Sweep(name, tuple(range(first, first + seeds)), arms, tuple(ablations), text)
+    seed_range = tuple(range(first, first + seeds))
+    return Sweep(name, seed_range, arms, tuple(ablations), text, plan, plan_sha)
 
 
 def load_sweep(path: Path | str) -> Sweep:
@@ -313,6 +326,8 @@ def run_sweep(
         "devices": device_names,
         "machine": results.machine(),
     }
+    if sweep.plan is not None:
+        summary |= {"plan": str(sweep.plan), "plan_sha256": sweep.plan_sha256}
     if jax.process_index() == 0:
         io.atomic_write_json(out / "sweep.json", summary)
     return summary

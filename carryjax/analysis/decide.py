@@ -1,0 +1,516 @@
+"""Decisive verdicts: each claim's per-seed rows, the power of the plan's tests at n seeds,
+how stable a verdict is under another seed draw, and how it moves with its margin and
+threshold.
+
+A claim's **rows** are its per-seed values as its test sees them: `[S, 2, k]`, A's and
+B's ``k`` values of seed ``s`` (a fixed reference as B's column; logs for a log-ratio
+claim; a run's seconds for ``actions-time``), rows of several grids (the pilot: the paper
+grid's seeds 0-9 and the replication grid's 10-19) stacked. ``rows_of`` reads them
+through the claims' own measures, so the power analysis sees what the verdict sees.
+
+The **judge** is the verdict's test made cheap enough to repeat thousands of times: the
+statistic (``IQM(A) - IQM(B)``, pooled over a run's ``k`` values, relative where the
+claim is) on a resample, its standard error from ``inner`` paired bootstrap resamples of
+that resample, and each outcome's p-value read off the normal distribution of that mean
+and spread (two-sided, as ``claims.outcome_p_values`` reads the percentile bootstrap).
+On the claims' own resamples of 10,000 it agrees with the percentile test on most rows;
+it is what the power table and the stability column use, never a verdict.
+
+* ``power_table``: per claim, the power at each candidate n of the plan's target outcome
+  after Holm within its family (``carryjax.analysis.power.power_at``, the pilot's rows
+  resampled with replacement);
+* ``stability``: per claim, how often ``reps`` random subsets of ``n_subset`` seeds of
+  a grid give the grid's adjusted verdict (the same outcome, or inconclusive again);
+* ``sensitivity``: the verdicts re-judged (the full procedure) with each margin ×0.5
+  and ×2, and with the convergence threshold at 0.85 and 0.95.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import NamedTuple
+
+import numpy as np
+import scipy.stats
+
+from carryjax.analysis import claims, power, stats
+
+# The verdicts a judge can reach, in ``claims.verdict``'s order of checking.
+OUTCOMES = ("reproduced", "no meaningful effect", "opposite")
+# Candidate seeds per arm of the power table.
+NS = (10, 20, 30, 40, 50, 60, 80, 100, 150, 200)
+# The convergence thresholds and margin factors of ``sensitivity``.
+THRESHOLDS = (0.85, 0.95)
+MARGIN_FACTORS = (0.5, 2.0)
+REPEATS = "repeats"  # the pairing index of the step-cost claims: timing repeats, not seeds
+
+
+class Judge(NamedTuple):
+    """The power analysis' settings (a plan's ``[judge]``)."""
+
+    resamples: int = 400  # outer resamples per n (the power's standard error <= 2.5%)
+    inner: int = 100  # inner bootstrap resamples for each outer resample's standard error
+    seed: int = 0
+
+
+DEFAULT_JUDGE = Judge()
+
+
+def pairs_on(claim: claims.Claim) -> str:
+    """What a claim's rows pair on: seeds, or the timing repeats of a step's cost."""
+    return REPEATS if claim.id.startswith("actions-step-cost") else "seeds"
+
+
+# ------------------------------------------------------------------------------- rows
+
+
+def _rows(claim: claims.Claim, a: claims.Side, b: claims.Side, timing) -> np.ndarray | None:
+    """`[S, 2, k]` rows of one grid's sides (None: fewer than ``claims.MIN_RUNS``)."""
+    if claim.log_ratio:
+        a, b = claims._on_log_scale(a), claims._on_log_scale(b)
+    av = stats._runs(a.values)
+    if b.values is None:
+        bv = np.full_like(av, b.reference)
+    else:
+        pair = claims._paired_rows(a, b)
+        if pair is None:
+            return None
+        av, bv = stats._runs(pair[0]), stats._runs(pair[1])
+    if claim.id == "actions-time":  # env steps x the arm's median seconds per run-step
+        av = av * float(np.median(timing[a.label]))
+        bv = bv * float(np.median(timing[b.label]))
+    if av.shape != bv.shape:
+        raise ValueError(f"claim {claim.id!r}: A's values {av.shape}, B's {bv.shape}")
+    return np.stack([av, bv], axis=1)
+
+
+def rows_of(
+    grids: Sequence[tuple[object, claims.Context]],
+    family: tuple[claims.Claim, ...] = claims.CLAIMS,
+) -> dict[str, np.ndarray]:
+    """Each claim's rows `[S, 2, k]` over the ``grids`` (``(results, Context)`` pairs),
+    stacked in order; a claim with no rows in any grid (not run, not measured) is left
+    out. A step-cost claim's rows are the first grid's timing repeats (the grids share
+    one timing)."""
+    out = {}
+    for claim in family:
+        parts = []
+        for res, ctx in grids[:1] if pairs_on(claim) == REPEATS else grids:
+            sides = claim.measure(res, ctx)
+            if sides is None or sides == claims.NOT_RUN:
+                continue
+            rows = _rows(claim, *sides, ctx.timing)
+            if rows is not None:
+                parts.append(rows)
+        if parts:
+            out[claim.id] = np.concatenate(parts, axis=0)
+    return out
+
+
+# ------------------------------------------------------------------------------ judge
+
+
+def statistic(x: np.ndarray, relative: bool) -> np.ndarray:
+    """``IQM(A) - IQM(B)`` of `[..., n, 2, k]` rows (over ``|IQM(B)|`` if ``relative``),
+    each arm's IQM over its ``n * k`` pooled values: `[...]`."""
+    lead = x.shape[:-3]
+    a = stats.iqm(x[..., 0, :].reshape(*lead, -1), axis=-1)
+    b = stats.iqm(x[..., 1, :].reshape(*lead, -1), axis=-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return (a - b) / np.abs(b) if relative else a - b
+
+
+def _tail(point: np.ndarray, se: np.ndarray, t: float, above: bool) -> np.ndarray:
+    """P(N(point, se) >= t) (``above``) or <= t; a step where se is 0."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        z = (point - t) / se
+        p = scipy.stats.norm.cdf(z if above else -z)
+    step = np.where(point >= t if above else point <= t, 1.0, 0.0)
+    return np.where(se > 0, p, step)
+
+
+def outcome_p(point: np.ndarray, se: np.ndarray, direction: int, margin: float) -> np.ndarray:
+    """`[..., 3]` p-values of ``OUTCOMES`` (NaN where an outcome does not apply) from the
+    statistic's mean and standard error, as ``claims.outcome_p_values`` reads a bootstrap
+    (two-sided: twice the tail, at most 1)."""
+    tail = lambda t, above: np.minimum(1.0, 2 * _tail(point, se, t, above))
+    inside = np.maximum(tail(-margin, False), tail(margin, True))
+    nan = np.full_like(point, np.nan, dtype=np.float64)
+    if direction == 0:
+        opposite = np.minimum(tail(margin, False), tail(-margin, True))
+        out = [inside, nan, opposite]
+    else:
+        d = direction
+        out = [tail(d * margin, d < 0), inside, tail(0.0, d > 0)]
+    p = np.stack(out, axis=-1)
+    return np.where(np.isfinite(point)[..., None], p, np.nan)
+
+
+def judge_p(
+    x: np.ndarray, claim: claims.Claim, inner: int, rng: np.random.Generator, block: int = 50
+) -> np.ndarray:
+    """`[R, 3]` outcome p-values of `[R, n, 2, k]` resampled rows: the statistic, its
+    standard error from ``inner`` paired resamples (one set of inner indices for all R),
+    read as normal."""
+    n = x.shape[1]
+    idx = rng.integers(0, n, size=(inner, n))
+    point = statistic(x, claim.relative)
+    se = np.empty_like(point)
+    for lo in range(0, x.shape[0], block):  # [block, inner, n, 2, k] at a time
+        inner_stats = statistic(x[lo : lo + block][:, idx], claim.relative)
+        with np.errstate(invalid="ignore"):
+            se[lo : lo + block] = np.nanstd(inner_stats, axis=1, ddof=1)
+    return outcome_p(point, se, claim.direction, claim.margin)
+
+
+def make_judge(family: tuple[claims.Claim, ...], settings: Judge = DEFAULT_JUDGE):
+    """A batched judge for ``power.power_at``: ``judge(samples, target)`` with
+    ``samples[c]`` `[R, n, 2, k]` and ``target[c]`` an outcome of ``OUTCOMES`` returns
+    ``{c: [R] p-values of that outcome}``."""
+    by_id = {c.id: c for c in family}
+    rng = np.random.default_rng(settings.seed + 1)
+
+    def judge(samples: Mapping[str, np.ndarray], target: Mapping[str, str]):
+        out = {}
+        for cid, x in samples.items():
+            p = judge_p(np.asarray(x, np.float64), by_id[cid], settings.inner, rng)
+            out[cid] = p[:, OUTCOMES.index(target[cid])]
+        return out
+
+    return judge
+
+
+def pilot_target(point: float, direction: int, margin: float) -> str:
+    """The outcome the pilot's point estimate lies in: the one its claim is powered for
+    (``direction == 0``: inside the margin is "reproduced")."""
+    if not np.isfinite(point):
+        return "reproduced"
+    inside = abs(point) < margin
+    if direction == 0:
+        return "reproduced" if inside else "opposite"
+    if direction * point >= margin:
+        return "reproduced"
+    return "opposite" if direction * point <= -margin else "no meaningful effect"
+
+
+class PowerRow(NamedTuple):
+    claim: str
+    target: str
+    point: float  # the pilot's statistic on all its rows
+    rows: int  # the pilot's rows (seeds, or timing repeats)
+    power: dict[int, float]  # n -> power of the target after Holm within the family
+
+
+def power_table(
+    pilot: Mapping[str, np.ndarray],
+    family: tuple[claims.Claim, ...],
+    families: Mapping[str, str],
+    *,
+    ns: Sequence[int] = NS,
+    fixed: Mapping[str, int] | None = None,
+    settings: Judge = DEFAULT_JUDGE,
+    alpha: float = stats.ALPHA,
+) -> list[PowerRow]:
+    """Per claim of ``pilot`` (rows `[S, 2, k]`), the power at each n of ``ns`` of the
+    outcome its pilot point lies in (``pilot_target``), Holm within ``families`` over the
+    claims in ``pilot``. ``fixed``: claims whose n does not grow with the seeds (the timing
+    repeats of a step's cost) and their n at every candidate."""
+    by_id = {c.id: c for c in family}
+    ids = [c.id for c in family if c.id in pilot]
+    fixed = dict(fixed or {})
+    point = {c: float(statistic(pilot[c], by_id[c].relative)) for c in ids}
+    target = {c: pilot_target(point[c], by_id[c].direction, by_id[c].margin) for c in ids}
+    table: dict[str, dict[int, float]] = {c: {} for c in ids}
+    judge = make_judge(family, settings)
+    for n in ns:
+        sizes = {c: fixed.get(c, n) for c in ids}
+        got = power.power_at({c: pilot[c] for c in ids}, judge, target, sizes,
+                             reps=settings.resamples, seed=settings.seed, alpha=alpha,
+                             batched=True, families={c: families[c] for c in ids})  # fmt: skip
+        for c in ids:
+            table[c][int(n)] = got[c]
+    return [PowerRow(c, target[c], point[c], len(pilot[c]), table[c]) for c in ids]
+
+
+def n_for(row: PowerRow, target_power: float) -> int | None:
+    """The smallest n of the row reaching ``target_power``; None if none does."""
+    for n in sorted(row.power):
+        if row.power[n] >= target_power:
+            return n
+    return None
+
+
+# -------------------------------------------------------------------------- stability
+
+
+def _verdicts(p: np.ndarray, names: list[str | None], alpha: float) -> np.ndarray:
+    """`[R, m]` adjusted verdicts (index into ``OUTCOMES``, 3 = inconclusive) from `[R, m,
+    3]` outcome p-values: each claim's first outcome below ``alpha`` and its p, Holm within
+    each family (``names[j]``), kept where its adjusted p is below ``alpha``."""
+    reps, m, _ = p.shape
+    with np.errstate(invalid="ignore"):
+        below = np.where(np.isfinite(p), p < alpha, False)
+    first = np.where(below.any(axis=2), np.argmax(below, axis=2), 3)
+    smallest = np.nanmin(np.where(np.isfinite(p), p, np.inf), axis=2)
+    chosen = np.where(first < 3, np.take_along_axis(p, np.minimum(first, 2)[..., None], 2)[..., 0],
+                      smallest)  # fmt: skip
+    chosen = np.where(np.isfinite(chosen), chosen, np.nan)
+    adjusted = np.full_like(chosen, np.nan)
+    for name in dict.fromkeys(names):
+        cols = [j for j, x in enumerate(names) if x == name]
+        adjusted[:, cols] = np.stack([stats.holm(row) for row in chosen[:, cols]])
+    with np.errstate(invalid="ignore"):
+        return np.where((first < 3) & (adjusted < alpha), first, 3)
+
+
+def stability(
+    rows: Mapping[str, np.ndarray],
+    family: tuple[claims.Claim, ...],
+    families: Mapping[str, str],
+    verdicts: Mapping[str, str],
+    n_subset: int,
+    *,
+    fixed: Mapping[str, int] | None = None,
+    reps: int = 200,
+    settings: Judge = DEFAULT_JUDGE,
+    alpha: float = stats.ALPHA,
+) -> dict[str, float]:
+    """Per claim of ``rows``, the share of ``reps`` random subsets of ``n_subset`` seeds
+    (drawn without replacement, one draw for all claims whose rows are seeds; ``fixed``
+    claims keep all their rows) whose adjusted verdict, by the judge and Holm within
+    ``families``, is the grid's adjusted verdict ``verdicts[claim]`` ("inconclusive"
+    included)."""
+    by_id = {c.id: c for c in family}
+    ids = [c.id for c in family if c.id in rows]
+    fixed = dict(fixed or {})
+    seeds = {len(rows[c]) for c in ids if c not in fixed}
+    if n_subset > min(seeds):
+        raise ValueError(f"subsets of {n_subset} seeds from {min(seeds)}")
+    rng = np.random.default_rng(settings.seed + 2)
+    order = {m: np.argsort(rng.random((reps, m)), axis=1)[:, :n_subset] for m in sorted(seeds)}
+    p = np.empty((reps, len(ids), 3))
+    for j, c in enumerate(ids):
+        x = rows[c]
+        sub = x[None].repeat(reps, 0) if c in fixed else x[order[len(x)]]
+        p[:, j] = judge_p(sub, by_id[c], settings.inner, rng)
+    got = _verdicts(p, [families[c] for c in ids], alpha)
+    want = np.array([(OUTCOMES + ("inconclusive",)).index(verdicts[c]) for c in ids])
+    agree = (got == want[None]).mean(axis=0)
+    return {c: float(agree[j]) for j, c in enumerate(ids)}
+
+
+# ------------------------------------------------------------------------ sensitivity
+
+
+def with_margins(family: tuple[claims.Claim, ...], factor: float) -> tuple[claims.Claim, ...]:
+    """The claims with every margin times ``factor``."""
+    return tuple(c._replace(margin=c.margin * factor) for c in family)
+
+
+def sensitivity(evaluate, family: tuple[claims.Claim, ...]) -> dict[str, dict[str, str]]:
+    """Each claim's adjusted verdict under each variant: ``evaluate(family)`` -> rows (the
+    full procedure), run with the margins ×0.5 and ×2 and, within
+    ``claims.converged_threshold``, at each of ``THRESHOLDS``. Returns ``{claim_id:
+    {variant: verdict}}``, the variants named "margin x0.5", "margin x2", "threshold 0.85",
+    "threshold 0.95"."""
+    out: dict[str, dict[str, str]] = {c.id: {} for c in family}
+    for factor in MARGIN_FACTORS:
+        for row in evaluate(with_margins(family, factor)):
+            out[row.claim.id][f"margin x{factor:g}"] = row.adjusted
+    for value in THRESHOLDS:
+        with claims.converged_threshold(value):
+            for row in evaluate(family):
+                out[row.claim.id][f"threshold {value:g}"] = row.adjusted
+    return out
+
+
+# ------------------------------------------------------------------------ the plan file
+
+PLAN_HEADER = """\
+# The frozen analysis plan of the confirmation grid ({sweep}), written by
+# `python -m carryjax plan` from the pilot ({pilot}: seeds {pilot_seeds}, exploratory)
+# and committed before the confirmation grid ran. The confirmation's sweep.json records
+# this file's SHA-256; the report judges the run only against a plan of that hash.
+#
+# Per claim: the metric (as the code computes it), the paper's direction (+1: A > B,
+# -1: A < B, 0: A and B differ little), the margin (the smallest difference that
+# matters, in the claim's units; a log ratio on the "log-ratio" scale), primary or
+# secondary, the test, the family Holm's correction runs within, the outcome the claim
+# is powered for (where the pilot's point estimate lies), n (seeds per arm; timing
+# repeats for a step's cost), the smallest n of the power table reaching the target
+# power (absent: none up to {n_max}), the pilot's power at n, and whether the claim is
+# underpowered at n (declared here, in advance), and its power at each n of [judge].ns.
+#
+# The power analysis: {resamples} resamples of the pilot's per-seed rows at each n (with
+# replacement), each judged by the bootstrap-normal test (the statistic, its standard
+# error from {inner} inner paired resamples, normal tails), Holm within the family;
+# the power is the share of resamples whose adjusted p of the target is below alpha.
+#
+# The verdicts: each claim's test on the confirmation grid's seeds, Holm within its
+# family; an inconclusive claim declared underpowered here reads "underpowered". Beside
+# them, without verdicts of their own: P(A > B) with its paired bootstrap interval; each
+# ablation's success rate (final greedy return >= 0.9 V*) with its Clopper-Pearson
+# interval and McNemar's exact test (paired by seed); each time to the threshold as
+# censored data (Kaplan-Meier curves, the two-sided log-rank test); performance profiles
+# of the final greedy return / V*; each verdict's stability (how often 200 random subsets
+# of the pilot's size, 10 seeds, of the confirmation's give its adjusted verdict, by the
+# test above) and its sensitivity (the full procedure with every margin x0.5 and x2, and
+# with the convergence threshold at 0.85 and 0.95).
+"""
+
+
+def _toml(value) -> str:
+    import json
+
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return json.dumps(value, ensure_ascii=False)
+    if isinstance(value, float):
+        return repr(round(value, 6))
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_toml(v) for v in value) + "]"
+    return str(value)
+
+
+def plan_text(
+    table: list[PowerRow],
+    family: tuple[claims.Claim, ...],
+    *,
+    pilot: Sequence[str],
+    pilot_seeds: str,
+    sweep: str,
+    first_seed: int,
+    seeds: int,
+    fixed: Mapping[str, int],
+    settings: Judge,
+    alpha: float = stats.ALPHA,
+    target_power: float = 0.8,
+) -> str:
+    """The plan file's text (``carryjax.analysis.plan`` reads it) from the power table."""
+    from carryjax.analysis import plan
+
+    by_row = {r.claim: r for r in table}
+    ns = sorted({n for r in table for n in r.power})
+    lines = PLAN_HEADER.format(sweep=sweep, pilot=", ".join(pilot), pilot_seeds=pilot_seeds,
+                               n_max=max(ns), resamples=settings.resamples,
+                               inner=settings.inner).splitlines()  # fmt: skip
+    lines += [
+        "",
+        f"alpha = {alpha}",
+        f"target_power = {target_power}",
+        f"pilot = {_toml(list(pilot))}",
+        "",
+        "[confirmation]",
+        f"sweep = {_toml(sweep)}",
+        f"first_seed = {first_seed}",
+        f"seeds = {seeds}",
+        "",
+        "[judge]",
+        f"resamples = {settings.resamples}",
+        f"inner = {settings.inner}",
+        f"seed = {settings.seed}",
+        f"ns = {_toml(ns)}",
+    ]
+    for claim in family:
+        row = by_row.get(claim.id)
+        n = fixed.get(claim.id, seeds)
+        at_n = float("nan") if row is None else _power_at(row, n)
+        n_power = None if row is None else n_for(row, target_power)
+        entry = {
+            "metric": claim.metric,
+            "direction": claim.direction,
+            "margin": float(claim.margin),
+            "scale": plan.scale_of(claim),
+            "primary": claim.primary,
+            "test": plan.test_of(claim),
+            "family": "primary" if claim.primary else "secondary",
+            "target": "reproduced" if row is None else row.target,
+            "n": n,
+            "power_at_n": 0.0 if not np.isfinite(at_n) else at_n,
+            "underpowered": not (np.isfinite(at_n) and at_n >= target_power),
+            "pilot_effect": 0.0 if row is None or not np.isfinite(row.point) else row.point,
+            "power": [] if row is None else [row.power[k] for k in ns],
+        }
+        if n_power is not None:
+            entry["n_for_power"] = n_power
+        lines += ["", f'[claim."{claim.id}"]']
+        lines += [f"{key} = {_toml(value)}" for key, value in entry.items()]
+    return "\n".join(lines) + "\n"
+
+
+def _power_at(row: PowerRow, n: int) -> float:
+    """The row's power at ``n``: its value there, else linear between its two nearest ns
+    (the last one's beyond them)."""
+    ns = sorted(row.power)
+    if n in row.power:
+        return row.power[n]
+    return float(np.interp(n, ns, [row.power[k] for k in ns]))
+
+
+def main(argv: Sequence[str] | None = None, prog: str = "python -m carryjax plan") -> int:
+    """``plan PILOT... --out sweeps/plan.toml``: the power table of the pilot grids and
+    the plan file written from it."""
+    import argparse
+    import sys
+    import tomllib
+    from pathlib import Path
+
+    from carryjax.analysis import paths
+    from carryjax.run import io, results
+
+    parser = argparse.ArgumentParser(prog=prog, description=main.__doc__.splitlines()[0])
+    parser.add_argument("pilot", type=Path, nargs="+", help="the pilot sweeps' folders")
+    parser.add_argument(
+        "--confirmation",
+        type=Path,
+        default=Path("sweeps/confirmation.toml"),
+        help="the confirmation sweep file (its seeds are the plan's n)",
+    )
+    parser.add_argument(
+        "--timing",
+        type=Path,
+        default=Path("figures/step_timing.json"),
+        help="the actions arms' step timings (measured if absent)",
+    )
+    parser.add_argument("--out", type=Path, default=Path("sweeps/plan.toml"))
+    parser.add_argument("--resamples", type=int, default=DEFAULT_JUDGE.resamples)
+    parser.add_argument("--inner", type=int, default=DEFAULT_JUDGE.inner)
+    args = parser.parse_args(argv)  # fmt: skip
+    try:  # the seeds alone: the sweep file names the plan this command is to write
+        raw = tomllib.loads(args.confirmation.read_text())
+        first = int(raw.get("first_seed", 0))
+        conf_seeds = tuple(range(first, first + int(raw.get("seeds", 1))))
+    except (OSError, ValueError, tomllib.TOMLDecodeError) as err:
+        print(f"error: {args.confirmation}: {err}", file=sys.stderr)
+        return 2
+    try:
+        grids = []
+        for directory in args.pilot:
+            res = results.load_results(directory)
+            timing = claims.step_timing(res, args.timing)
+            ctx = claims.Context(paths.compute_paths(res), paths.constraint_counts(res), timing)
+            grids.append((res, ctx))
+    except results.MissingResults as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    used = sorted({int(s) for res, _ in grids for s in res.summary["seeds"]})
+    if set(used) & set(conf_seeds):
+        print(f"error: {args.confirmation}: its seeds overlap the pilot's", file=sys.stderr)
+        return 2
+    family = claims.CLAIMS
+    rows = rows_of(grids, family)
+    repeats = {c.id: len(rows[c.id]) for c in family if pairs_on(c) == REPEATS and c.id in rows}
+    settings = Judge(args.resamples, args.inner)
+    families = {c.id: "primary" if c.primary else "secondary" for c in family}
+    table = power_table(rows, family, families, fixed=repeats, settings=settings)
+    for row in table:
+        cells = " ".join(f"{n}:{row.power[n]:.2f}" for n in sorted(row.power))
+        print(f"{row.claim:24s} {row.target:22s} {cells}")
+    text = plan_text(table, family, pilot=[r.summary["name"] for r, _ in grids],
+                     pilot_seeds=f"{used[0]}-{used[-1]}", sweep=args.confirmation.name,
+                     first_seed=conf_seeds[0], seeds=len(conf_seeds), fixed=repeats,
+                     settings=settings)  # fmt: skip
+    io.atomic_write_bytes(args.out, text.encode())
+    print(f"wrote {args.out}", file=sys.stderr)
+    return 0

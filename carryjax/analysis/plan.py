@@ -1,0 +1,254 @@
+"""The frozen analysis plan: per claim, what is tested, how, and on how many seeds.
+
+A plan file (``sweeps/plan.toml``) is written from the pilot (``python -m carryjax plan``)
+and committed *before* the confirmation grid runs. It fixes, for every claim of
+``claims.CLAIMS``: the metric, the paper's direction, the margin and its scale
+(a difference, a relative difference, or a log ratio), primary or secondary, the test,
+the family it is Holm-corrected in, the outcome it is powered for, the seeds per arm
+``n`` and the power at ``n`` the pilot predicts (a claim the budget cannot power is
+marked underpowered). The confirmation sweep names the plan (``plan = "plan.toml"``):
+the sweep records the plan's SHA-256 in its ``sweep.json``, and the report judges the
+run only against a plan of that hash (``check_run``).
+
+The plan governs: ``family`` gives the claims with the plan's direction, margin, scale
+and primary flag, so a verdict follows the file, not the code's defaults. The metric
+and the test are what the code computes; ``load`` refuses a plan whose metric or test
+differs from the code's (the plan was written for other code).
+
+    p = plan.load("sweeps/plan.toml")           # Plan, or PlanError (one line)
+    plan.check_run(p, results.summary)           # PlanMismatch if the hashes differ
+    rows = claims.evaluate_claims(res, ..., family=plan.family(p), families=p.families)
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import tomllib
+from pathlib import Path
+from typing import Any, NamedTuple
+
+from carryjax.analysis import claims
+
+SCALES = ("difference", "relative", "log-ratio")
+OUTCOMES = ("reproduced", "no meaningful effect", "opposite")
+FAMILIES = ("primary", "secondary")
+PLAN_KEYS = ("alpha", "target_power", "pilot", "confirmation", "judge", "claim")
+CONFIRMATION_KEYS = ("sweep", "first_seed", "seeds")
+JUDGE_KEYS = ("resamples", "inner", "seed", "ns")
+ENTRY_KEYS = (
+    *("metric", "direction", "margin", "scale", "primary", "test", "family", "target", "n"),
+    *("n_for_power", "power_at_n", "underpowered", "pilot_effect", "power"),
+)
+
+
+class PlanError(ValueError):
+    """A plan file that cannot be read as a plan: one line naming the file and the key."""
+
+
+class PlanMismatch(PlanError):
+    """A run judged against a plan other than the one it ran under."""
+
+
+class Entry(NamedTuple):
+    """One claim's line of the plan."""
+
+    id: str
+    metric: str
+    direction: int  # +1 / -1: the paper says A > B / A < B; 0: A and B differ little
+    margin: float  # in the claim's units (a log ratio for "log-ratio")
+    scale: str  # SCALES
+    primary: bool
+    test: str  # claims.test_of(claim)
+    family: str  # FAMILIES: Holm's correction runs within a family
+    target: str  # OUTCOMES: the outcome the claim is powered for (the pilot's point)
+    n: int  # seeds per arm of the confirmation (timing repeats for a step's cost)
+    n_for_power: int | None  # the pilot's n for target_power; None: beyond the grid
+    power_at_n: float  # the pilot's power at n (NaN: not computed)
+    underpowered: bool  # power_at_n < target_power: declared in advance
+    pilot_effect: float  # the pilot's point estimate (seeds of both pilot grids)
+    power: tuple[float, ...]  # the pilot's power at each n of the plan's judge.ns
+
+
+class Plan(NamedTuple):
+    path: Path
+    sha256: str
+    alpha: float
+    target_power: float
+    pilot: tuple[str, ...]  # the pilot sweeps' names (exploratory)
+    sweep: str  # the confirmation sweep file, relative to the plan
+    first_seed: int
+    seeds: int
+    judge: dict[str, Any]  # the power analysis' settings (decide.judge)
+    entries: dict[str, Entry]
+
+    @property
+    def families(self) -> dict[str, str]:
+        """claim id -> its family (``claims.evaluate_claims``' ``families``)."""
+        return {k: e.family for k, e in self.entries.items()}
+
+
+def sha256(path: Path | str) -> str:
+    """The SHA-256 of a file's bytes, hex."""
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def scale_of(claim: claims.Claim) -> str:
+    """The claim's scale: "log-ratio", "relative" or "difference"."""
+    return "log-ratio" if claim.log_ratio else "relative" if claim.relative else "difference"
+
+
+def test_of(claim: claims.Claim) -> str:
+    """The test the code runs for a claim, in words (a plan's ``test``)."""
+    if claim.id.startswith("actions-step-cost"):
+        return "paired bootstrap of the IQM difference over timing repeats"
+    if claim.id == "actions-time":
+        return "bootstrap of the relative compute-time difference over seeds and timing repeats"
+    if claim.id.startswith("paths-") and claim.id != "paths-reach":
+        return "one-sample bootstrap of the IQM against the optimal path's count"
+    return "paired bootstrap of the IQM difference over seeds"
+
+
+def _fail(path: Path, where: str, what: str) -> PlanError:
+    return PlanError(f"{path}: {where}: {what}")
+
+
+def _keys(path: Path, table: Any, allowed: tuple[str, ...], where: str) -> dict:
+    if not isinstance(table, dict):
+        raise _fail(path, where, "must be a table")
+    for key in table:
+        if key not in allowed:
+            raise _fail(path, f"{where}.{key}" if where else key, "unknown key")
+    return table
+
+
+def _number(path, where, value, *, lo=-math.inf, hi=math.inf, integer=False) -> Any:
+    kind = int if integer else (int, float)
+    if isinstance(value, bool) or not isinstance(value, kind) or not lo <= value <= hi:
+        want = "an integer" if integer else "a number"
+        raise _fail(path, where, f"must be {want} in [{lo}, {hi}], got {value!r}")
+    return value
+
+
+def _entry(path: Path, cid: str, raw: dict, claim: claims.Claim, ns: list) -> Entry:
+    where = f"claim.{cid}"
+    _keys(path, raw, ENTRY_KEYS, where)
+    missing = [k for k in ENTRY_KEYS if k not in raw and k != "n_for_power"]
+    if missing:
+        raise _fail(path, where, f"missing {', '.join(missing)}")
+
+    def choice(key: str, allowed: tuple[str, ...]) -> str:
+        if raw[key] not in allowed:
+            raise _fail(path, f"{where}.{key}", f"must be one of {allowed}, got {raw[key]!r}")
+        return raw[key]
+
+    if raw["metric"] != claim.metric:
+        raise _fail(
+            path, f"{where}.metric", "differs from the code's metric (a plan for other code)"
+        )
+    if raw["test"] != test_of(claim):
+        raise _fail(path, f"{where}.test", f"the code runs {test_of(claim)!r}")
+    if not isinstance(raw["primary"], bool) or not isinstance(raw["underpowered"], bool):
+        raise _fail(path, where, "primary and underpowered must be true or false")
+    n_for = raw.get("n_for_power")
+    curve = raw["power"]
+    if not isinstance(curve, list) or len(curve) not in (0, len(ns)):
+        raise _fail(path, f"{where}.power", f"must list a power for each of judge.ns ({len(ns)})")
+    return Entry(
+        id=cid,
+        metric=raw["metric"],
+        direction=_number(path, f"{where}.direction", raw["direction"], lo=-1, hi=1, integer=True),
+        margin=float(_number(path, f"{where}.margin", raw["margin"], lo=1e-12)),
+        scale=choice("scale", SCALES),
+        primary=raw["primary"],
+        test=raw["test"],
+        family=choice("family", FAMILIES),
+        target=choice("target", OUTCOMES),
+        n=_number(path, f"{where}.n", raw["n"], lo=1, integer=True),
+        n_for_power=None
+        if n_for is None
+        else _number(path, f"{where}.n_for_power", n_for, lo=1, integer=True),  # fmt: skip
+        power_at_n=float(_number(path, f"{where}.power_at_n", raw["power_at_n"], lo=0, hi=1)),
+        underpowered=raw["underpowered"],
+        pilot_effect=float(_number(path, f"{where}.pilot_effect", raw["pilot_effect"])),
+        power=tuple(float(_number(path, f"{where}.power", x, lo=0, hi=1)) for x in curve),
+    )
+
+
+def load(path: Path | str, family: tuple[claims.Claim, ...] = claims.CLAIMS) -> Plan:
+    """Read and check a plan file against the claims ``family``.
+
+    Raises:
+      PlanError: one line naming the file and the key at fault (no such file, not TOML,
+        an unknown or missing key, a value out of range, a claim the code lacks or a
+        claim of the code the plan lacks, a metric or test other than the code's).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise PlanError(f"{path}: no such plan file")
+    try:
+        raw = tomllib.loads(path.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
+        raise PlanError(f"{path}: not valid TOML ({err})") from None
+    _keys(path, raw, PLAN_KEYS, "")
+    for key in PLAN_KEYS:
+        if key not in raw:
+            raise _fail(path, key, "missing")
+    conf = _keys(path, raw["confirmation"], CONFIRMATION_KEYS, "confirmation")
+    judge = _keys(path, raw["judge"], JUDGE_KEYS, "judge")
+    table = _keys(path, raw["claim"], tuple(raw["claim"]), "claim")
+    by_id = {c.id: c for c in family}
+    unknown = [cid for cid in table if cid not in by_id]
+    if unknown:
+        raise _fail(path, f"claim.{unknown[0]}", "no such claim in carryjax.analysis.claims")
+    absent = [cid for cid in by_id if cid not in table]
+    if absent:
+        raise _fail(path, f"claim.{absent[0]}", "missing (every claim needs its line)")
+    pilot = raw["pilot"]
+    if not isinstance(pilot, list) or not all(isinstance(x, str) for x in pilot):
+        raise _fail(path, "pilot", "must be a list of sweep names")
+    ns = judge.get("ns")
+    if not isinstance(ns, list) or not all(isinstance(n, int) and n >= 1 for n in ns):
+        raise _fail(path, "judge.ns", "must be a list of integers >= 1")
+    if not isinstance(conf.get("sweep"), str):
+        raise _fail(path, "confirmation.sweep", "must be a sweep file's name")
+    return Plan(
+        path=path,
+        sha256=sha256(path),
+        alpha=float(_number(path, "alpha", raw["alpha"], lo=1e-6, hi=0.5)),
+        target_power=float(_number(path, "target_power", raw["target_power"], lo=0.01, hi=1)),
+        pilot=tuple(pilot),
+        sweep=conf["sweep"],
+        first_seed=_number(
+            path, "confirmation.first_seed", conf.get("first_seed"), lo=0, integer=True
+        ),  # fmt: skip
+        seeds=_number(path, "confirmation.seeds", conf.get("seeds"), lo=1, integer=True),
+        judge=dict(judge),
+        entries={c.id: _entry(path, c.id, table[c.id], c, ns) for c in family},
+    )
+
+
+def family(
+    plan: Plan, family: tuple[claims.Claim, ...] = claims.CLAIMS
+) -> tuple[claims.Claim, ...]:
+    """The claims as the plan states them: each with the plan's direction, margin, scale
+    and primary flag (the code's measure and metric)."""
+    out = []
+    for claim in family:
+        e = plan.entries[claim.id]
+        out.append(claim._replace(direction=e.direction, margin=e.margin, primary=e.primary,
+                                  relative=e.scale == "relative",
+                                  log_ratio=e.scale == "log-ratio"))  # fmt: skip
+    return tuple(out)
+
+
+def check_run(plan: Plan, summary: dict, directory: Path | str = "the run") -> None:
+    """Raise ``PlanMismatch`` unless the run's ``sweep.json`` names this plan's hash."""
+    ran = summary.get("plan_sha256")
+    if ran is None:
+        raise PlanMismatch(f"{directory}: ran under no plan; judge it without --plan")
+    if ran != plan.sha256:
+        raise PlanMismatch(
+            f"{directory} ran under plan {ran[:12]}, but {plan.path} is {plan.sha256[:12]}: "
+            "judge it against the plan it ran under"
+        )
