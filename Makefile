@@ -51,20 +51,26 @@ lint: $(STAMP)
 	$(BIN)/ruff format --check .
 	$(BIN)/lint-imports
 
-# Both grids: the paper's seeds 0-9 and the replication's 10-19 (same arms), then the
-# figures and REPORT.md with each claim's verdict in both side by side. No benchmark runs:
-# each sweep prints its wall time, steps and cores' busy share, and sweep.json keeps each
-# program's steps, compile and run seconds. Its utilisation comes afterwards, from a full
-# rate of the same CPU: `python -m carryjax bench --rate` measures one (about 45 s on 2 cores,
-# into runs/rate.json), then `python -m carryjax bench --utilisation runs/paper --rate
-# runs/rate.json` prints it (default --rate figures/bench.json, `make bench`'s report).
+# The pilot and the confirmation: the paper grid (seeds 0-9) and the replication grid
+# (10-19), the pilot from which sweeps/plan.toml was written, then the confirmation grid
+# (sweeps/confirmation.toml: 50 seeds per arm from 1000 on, run under that plan, its
+# SHA-256 in runs/confirmation/sweep.json), then the figures and REPORT.md: the
+# confirmation's verdicts under the plan first, the pilot's tables after, exploratory.
+# No benchmark runs: each sweep prints its wall time, steps and cores' busy share, and
+# sweep.json keeps each program's steps, compile and run seconds. Its utilisation comes
+# afterwards, from a full rate of the same CPU: `python -m carryjax bench --rate`
+# measures one (about 45 s on 2 cores, into runs/rate.json), then `python -m carryjax
+# bench --utilisation runs/paper --rate runs/rate.json` prints it.
 # The figures are `make figures`' (a sub-make, so that it sees the runs this recipe made):
 # an agents or difficulty sweep already in runs/ keeps its section in REPORT.md. The last
 # line says how many of the paper grid's arrays match the digests in sweeps/paper.sha256
 # (recorded on a 2-core AMD EPYC with AVX-512; another CPU model gives other bits).
+# To write the plan anew from the pilot (before a new confirmation grid is run):
+# `python -m carryjax plan runs/paper runs/replication`.
 sweep: $(STAMP)
 	$(BIN)/python -m carryjax sweep sweeps/paper.toml
 	$(BIN)/python -m carryjax sweep sweeps/replication.toml
+	$(BIN)/python -m carryjax sweep sweeps/confirmation.toml
 	$(MAKE) --no-print-directory figures
 	@$(BIN)/python -m carryjax digests runs/paper --check sweeps/paper.sha256
 
@@ -75,6 +81,7 @@ quick: $(STAMP)
 figures: $(STAMP)
 	$(BIN)/python -m carryjax figures runs/paper \
 		$(if $(wildcard runs/replication/sweep.json),--replication runs/replication) \
+		$(if $(wildcard runs/confirmation/sweep.json),--confirmation runs/confirmation --plan sweeps/plan.toml) \
 		$(if $(wildcard runs/agents/sweep.json),--agents runs/agents) \
 		$(if $(wildcard runs/difficulty/sweep.json),--difficulty runs/difficulty)
 

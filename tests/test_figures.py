@@ -11,6 +11,7 @@ import pytest
 import smoke
 
 from carryjax.analysis import claims, figures, paths
+from carryjax.analysis import plan as plan_file
 from carryjax.learn import config
 from carryjax.run import io, results
 
@@ -35,10 +36,24 @@ def drawn(smoke_runs, tmp_path_factory):
     runs = tmp_path_factory.mktemp("failed") / "runs"
     shutil.copytree(smoke_runs, runs)
     key = smoke.mark_failed(runs, "bounds", "clamp")
+    conf = confirmation_of(runs, tmp_path_factory.mktemp("confirmation") / "runs", PLAN)
     out = tmp_path_factory.mktemp("figures")
     argv = [str(runs), "--out", str(out), "--replication", str(runs)]
+    argv += ["--confirmation", str(conf), "--plan", str(PLAN)]
     assert figures.main(argv) == 0
     return out, runs, key
+
+
+PLAN = ROOT / "sweeps" / "plan.toml"
+
+
+def confirmation_of(runs: Path, out: Path, plan: Path) -> Path:
+    """A copy of ``runs`` as if swept under ``plan`` (its sweep.json names the hash)."""
+    shutil.copytree(runs, out)
+    summary = io.load_json(out / "sweep.json")
+    summary["plan"], summary["plan_sha256"] = str(plan), plan_file.sha256(plan)
+    io.atomic_write_json(out / "sweep.json", summary)
+    return out
 
 
 @pytest.mark.slow
@@ -76,6 +91,41 @@ def test_figures__report_sets_the_replication_grid_beside_and_keeps_the_timing(d
     assert "## Constraints along the greedy paths" in report
     timing = io.load_json(out / "step_timing.json")
     assert set(timing["seconds_per_run_step"]) == {"joint", "reduced"}
+
+
+def test_figures__report_opens_with_the_confirmation_under_its_plan(drawn):
+    out, _, _ = drawn
+    report = (out / "REPORT.md").read_text()
+    head, pilot = report.split("# The pilot (exploratory)")
+    assert "## Verdicts: the confirmation grid under the frozen plan" in head
+    assert plan_file.sha256(PLAN) in head  # the hash the run and the plan share
+    for claim in claims.CLAIMS:  # one row per claim in the one table
+        assert f"| {claim.id} | {'primary' if claim.primary else 'secondary'} |" in head
+    for part in ("### Sensitivity", "### Power table", "McNemar", "log-rank"):
+        assert part in head
+    assert "## The paper's claims (paper grid)" in pilot
+
+
+def test_cli__a_plan_other_than_the_runs_exits_2_and_writes_nothing(smoke_runs, tmp_path, capsys):
+    other = tmp_path / "plan.toml"
+    other.write_text(PLAN.read_text().replace("target_power = 0.8", "target_power = 0.9"))
+    conf = confirmation_of(smoke_runs, tmp_path / "conf", PLAN)
+    out = tmp_path / "figs"
+    argv = [str(smoke_runs), "--out", str(out), "--confirmation", str(conf), "--plan", str(other)]
+    assert figures.main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "ran under plan" in err and str(other) in err
+    assert not out.exists()
+    # A run under no plan, and a plan without its run, are refused alike.
+    bare = tmp_path / "bare"
+    shutil.copytree(smoke_runs, bare)
+    argv[4] = str(bare)
+    argv[6] = str(PLAN)
+    assert figures.main(argv) == 2
+    assert "ran under no plan" in capsys.readouterr().err
+    assert figures.main([str(smoke_runs), "--out", str(out), "--plan", str(PLAN)]) == 2
+    assert "go together" in capsys.readouterr().err
+    assert not out.exists()
 
 
 @pytest.mark.slow

@@ -514,3 +514,153 @@ def main(argv: Sequence[str] | None = None, prog: str = "python -m carryjax plan
     io.atomic_write_bytes(args.out, text.encode())
     print(f"wrote {args.out}", file=sys.stderr)
     return 0
+
+
+# -------------------------------------------------------------- the confirmation's verdicts
+
+# The pilot's size: the stability column draws subsets of this many seeds.
+PILOT_SEEDS = 10
+UNDERPOWERED = "underpowered"  # an inconclusive verdict the plan declared underpowered
+# The ablations whose two arms the rate and survival tables compare, A first.
+PAIRS = (("bounds", "clamp", "penalty"), ("sampling", "revised", "random"),
+         ("curriculum", "curriculum", "normal"), ("actions", "reduced", "joint"))  # fmt: skip
+
+
+class RateRow(NamedTuple):
+    ablation: str
+    a: str
+    b: str
+    what: str  # "success" (final greedy >= threshold) or "never converged"
+    n: int  # the seeds both arms ran
+    test: object  # rates.RateTest
+
+
+class SurvivalRow(NamedTuple):
+    claim: str
+    a: claims.Side
+    b: claims.Side
+    logrank_p: float  # two-sided
+    curves: tuple  # (survival.Curve of A, of B)
+
+
+class Confirmation(NamedTuple):
+    """A grid judged under a plan: ``rows`` (the full procedure), the final ``verdicts``
+    (an inconclusive underpowered claim reads ``UNDERPOWERED``), and beside them
+    P(A > B), stability, sensitivity, the exact rate tests and the censored times."""
+
+    plan: object  # plan.Plan
+    rows: list[claims.Row]
+    verdicts: dict[str, str]
+    improvement: dict[str, stats.Interval | None]
+    stability: dict[str, float]
+    sensitivity: dict[str, dict[str, str]]
+    rates: list[RateRow]
+    survival: list[SurvivalRow]
+    profiles: dict[str, dict[str, np.ndarray]]  # ablation -> arm label -> [S] greedy / V*
+
+
+def final_verdict(row: claims.Row, underpowered: bool) -> str:
+    """The verdict the report gives: the adjusted one, "underpowered" for an inconclusive
+    claim the plan declared underpowered."""
+    return UNDERPOWERED if row.adjusted == "inconclusive" and underpowered else row.adjusted
+
+
+def improvement(row: claims.Row) -> stats.Interval | None:
+    """P(A > B) over the claim's seeds (paired), on the runs whose values are all finite;
+    None for a claim against a fixed value or with under ``claims.MIN_RUNS`` such runs."""
+    if row.a is None or row.b is None or row.b.values is None:
+        return None
+    pair = claims._paired_rows(row.a, row.b)
+    if pair is None:
+        return None
+    a, b = stats._runs(pair[0]), stats._runs(pair[1])
+    ok = np.isfinite(a).all(axis=1) & np.isfinite(b).all(axis=1)
+    if ok.sum() < claims.MIN_RUNS:
+        return None
+    return stats.probability_of_improvement(a[ok], b[ok], paired=True)
+
+
+def rate_rows(res) -> list[RateRow]:
+    """Per ablation of ``PAIRS`` the sweep ran: its two arms' success rates (final greedy
+    return / V* at least ``claims.threshold()``) and their rates of never converging
+    (``claims.greedy_time``'s censored runs), each pair by McNemar's exact test on their
+    common seeds."""
+    from carryjax.analysis import rates
+
+    out = []
+    for ablation, la, lb in PAIRS:
+        arm_a, arm_b = res.arm(ablation, la), res.arm(ablation, lb)
+        if arm_a is None or arm_b is None or len(arm_a.seeds) == 0 or len(arm_b.seeds) == 0:
+            continue
+        side = lambda arm, v: claims.Side(arm.name(), np.asarray(v, np.float64), arm.seeds)
+        success = [claims.final_greedy(arm) >= claims.threshold() for arm in (arm_a, arm_b)]
+        never = [claims.greedy_time(arm, "steps")[1] for arm in (arm_a, arm_b)]
+        for what, (va, vb) in (("success", success), ("never converged", never)):
+            pair = claims._paired_rows(side(arm_a, va), side(arm_b, vb))
+            if pair is None:
+                continue
+            test = rates.compare_rates(pair[0] > 0.5, pair[1] > 0.5, paired=True)
+            out.append(RateRow(ablation, la, lb, what, len(pair[0]), test))
+    return out
+
+
+def survival_rows(rows: list[claims.Row]) -> list[SurvivalRow]:
+    """Each time-to-threshold claim with two measured arms: both arms' Kaplan-Meier
+    curves and the two-sided log-rank test (censored runs as censored, not as times)."""
+    from carryjax.analysis import survival
+
+    out = []
+    for row in rows:
+        if not row.claim.time_to_threshold or row.a is None or row.b is None:
+            continue
+        if row.a.censored is None or row.b.censored is None or row.b.values is None:
+            continue
+        sides = (row.a, row.b)
+        curves = tuple(survival.kaplan_meier(s.values, ~s.censored) for s in sides)
+        p = survival.logrank(row.a.values, ~row.a.censored, row.b.values, ~row.b.censored)
+        out.append(SurvivalRow(row.claim.id, row.a, row.b, p, curves))
+    return out
+
+
+def confirm(res, ctx: claims.Context, the_plan, *, reps: int = 200) -> Confirmation:
+    """Judge ``res`` (with its paths, constraints and timing in ``ctx``) under the plan:
+    the claims as the plan states them, Holm within its families; then the columns
+    beside the verdicts (``Confirmation``)."""
+    from carryjax.analysis import plan as plan_module
+
+    family = plan_module.family(the_plan)
+    families = the_plan.families
+
+    def evaluate(fam):
+        return claims.evaluate_claims(res, ctx.paths, ctx.constraints, ctx.timing,
+                                      family=fam, families=families)  # fmt: skip
+
+    rows = evaluate(family)
+    entries = the_plan.entries
+    verdicts = {r.claim.id: final_verdict(r, entries[r.claim.id].underpowered) for r in rows}
+    grid_rows = rows_of([(res, ctx)], family)
+    repeats = {c.id: len(grid_rows[c.id]) for c in family
+               if pairs_on(c) == REPEATS and c.id in grid_rows}  # fmt: skip
+    settings = Judge(**{k: v for k, v in the_plan.judge.items() if k != "ns"})
+    seeds = [len(x) for c, x in grid_rows.items() if c not in repeats]
+    stable = {}  # subsets of the pilot's size need more seeds than it had
+    if seeds and min(seeds) > PILOT_SEEDS:
+        verdict_of = {r.claim.id: r.adjusted for r in rows}
+        stable = stability(grid_rows, family, families, verdict_of, PILOT_SEEDS,
+                           fixed=repeats, reps=reps, settings=settings)  # fmt: skip
+    profiles = {}
+    for ablation, la, lb in PAIRS:
+        arms = {label: res.arm(ablation, label) for label in (la, lb)}
+        if all(a is not None and len(a.seeds) for a in arms.values()):
+            profiles[ablation] = {label: claims.final_greedy(a) for label, a in arms.items()}
+    return Confirmation(
+        plan=the_plan,
+        rows=rows,
+        verdicts=verdicts,
+        improvement={r.claim.id: improvement(r) for r in rows},
+        stability=stable,
+        sensitivity=sensitivity(evaluate, family),
+        rates=rate_rows(res),
+        survival=survival_rows(rows),
+        profiles=profiles,
+    )

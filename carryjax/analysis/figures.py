@@ -52,8 +52,9 @@ import numpy as np
 from matplotlib import animation
 from matplotlib.patches import Circle, Rectangle
 
-from carryjax.analysis import claims, paths, report, stats
-from carryjax.analysis.report import agents, difficulty, paper, text
+from carryjax.analysis import claims, decide, paths, report, stats
+from carryjax.analysis import plan as plan_file
+from carryjax.analysis.report import agents, difficulty, paper, text, verdicts
 from carryjax.learn import config
 from carryjax.run import io, results
 
@@ -680,14 +681,103 @@ def bench_chart(bench: dict[str, Any], path: Path) -> None:
 # ------------------------------------------------------------------------------- main
 
 
+def fig_km(conf: decide.Confirmation, out: Path) -> bool:
+    """Kaplan-Meier curves of each time-to-threshold claim's two arms (the confirmation
+    grid): the share of runs not yet converged against the time, censored runs ticked."""
+    rows = conf.survival
+    if not rows:
+        _skip("fig_km", "no time-to-threshold claim with two measured arms")
+        return False
+    cols = min(3, len(rows))
+    lines = -(-len(rows) // cols)
+    fig, axes = plt.subplots(lines, cols, figsize=(4.2 * cols, 3.2 * lines), squeeze=False)
+    for ax, row in zip(axes.flat, rows, strict=False):
+        for side, curve, color in zip((row.a, row.b), row.curves, ("tab:blue", "tab:orange"),
+                                      strict=True):  # fmt: skip
+            t = np.concatenate([[0.0], curve.t])
+            surv = np.concatenate([[1.0], curve.survival])
+            ax.step(
+                t, surv, where="post", color=color, label=f"{side.label} (n={len(side.values)})"
+            )
+            cens = side.values[side.censored]
+            if len(cens):
+                at = np.interp(cens, t, surv)  # the curve's value where a run is censored
+                ax.plot(cens, at, "|", color=color, ms=8)
+        ax.set_title(f"{row.claim}\nlog-rank p = {text.p_text(row.logrank_p)}", fontsize=9)
+        ax.set_ylim(-0.02, 1.02)
+        ax.set_ylabel("runs not converged")
+        ax.set_xlabel("episodes" if "episodes" in row.claim or "rise" in row.claim else "env steps")
+        ax.legend(fontsize=7)
+    for ax in list(axes.flat)[len(rows) :]:
+        ax.set_visible(False)
+    fig.suptitle("Times to the threshold, censored runs as censored (Kaplan-Meier)")
+    fig.tight_layout()
+    _save(fig, out, "fig_km")
+    return True
+
+
+def fig_profiles(conf: decide.Confirmation, out: Path) -> bool:
+    """Performance profiles of the final greedy return / V* (rliable's): per ablation, the
+    share of each arm's seeds at or above each tau, with a 95% bootstrap band."""
+    if not conf.profiles:
+        _skip("fig_profiles", "no ablation with both arms")
+        return False
+    taus = np.linspace(0.0, 1.05, 106)
+    fig, axes = plt.subplots(1, len(conf.profiles), figsize=(4 * len(conf.profiles), 3.2),
+                             squeeze=False)  # fmt: skip
+    for ax, (ablation, arms) in zip(axes[0], conf.profiles.items(), strict=True):
+        for (label, values), color in zip(arms.items(), ("tab:blue", "tab:orange"), strict=True):
+            v = np.asarray(values, np.float64)
+            v = v[np.isfinite(v)]
+            lo, hi = stats.performance_profile_band(v, taus)
+            ax.plot(
+                taus, stats.performance_profile(v, taus), color=color, label=f"{label} (n={len(v)})"
+            )
+            ax.fill_between(taus, lo, hi, color=color, alpha=0.2, lw=0)
+        ax.axvline(claims.CONVERGED, color="k", ls=":", lw=1)
+        ax.set_title(ablation)
+        ax.set_xlabel("final greedy return / V*  (tau)")
+        ax.set_ylabel("share of seeds >= tau")
+        ax.legend(fontsize=7)
+    fig.suptitle("Performance profiles, confirmation grid")
+    fig.tight_layout()
+    _save(fig, out, "fig_profiles")
+    return True
+
+
+def _context(res: results.Results, timing: dict | None) -> claims.Context:
+    return claims.Context(paths.compute_paths(res), paths.constraint_counts(res), timing)
+
+
+def confirm(directory: Path | str, plan_path: Path | str, out: Path, timing_path: Path):
+    """Judge a confirmation sweep under its plan (``plan.PlanMismatch`` if it ran under
+    another), draw its Kaplan-Meier and profile figures; returns the ``Confirmation`` and
+    the figures drawn."""
+    the_plan = plan_file.load(plan_path)
+    res = results.load_results(directory)
+    plan_file.check_run(the_plan, res.summary, directory)
+    conf = decide.confirm(res, _context(res, claims.step_timing(res, timing_path)), the_plan)
+    drawn = [f.__name__ for f in (fig_km, fig_profiles) if f(conf, out)]
+    return res, conf, drawn
+
+
 def make_figures(
     directory: Path | str,
     out: Path | str = "figures",
     replication: Path | str | None = None,
     agents: Path | str | None = None,
     difficulty: Path | str | None = None,
+    confirmation: Path | str | None = None,
+    plan: Path | str | None = None,
 ) -> list[claims.Row]:
-    """Draw every figure and write REPORT.md; returns the claims' rows.
+    """Draw every figure and write REPORT.md; returns the claims' rows (the
+    confirmation's, judged under ``plan``, when given; else the paper grid's).
+
+    With ``confirmation`` (a sweep of ``sweeps/confirmation.toml``) and ``plan`` (the plan
+    file it ran under), REPORT.md opens with its verdicts under the plan, and the paper
+    and replication grids' tables follow as the exploratory pilot, judged under the same
+    plan's claims and families (``plan.PlanMismatch`` before anything is drawn if the run
+    ran under another plan).
 
     With ``replication`` (a second sweep of the same arms on other seeds), REPORT.md sets
     each claim's verdicts in both grids side by side; with ``agents`` (a sweep of
@@ -697,6 +787,11 @@ def make_figures(
     res = results.load_results(directory)
     second = None if replication is None else results.load_results(replication)
     out = Path(out)
+    if (confirmation is None) != (plan is None):
+        raise plan_file.PlanError("--confirmation and --plan go together")
+    the_plan = None if plan is None else plan_file.load(plan)
+    if the_plan is not None:  # refuse a run of another plan before anything is written
+        plan_file.check_run(the_plan, results.load_results(confirmation).summary, confirmation)
     out.mkdir(parents=True, exist_ok=True)
     drawn = []
     timing = claims.step_timing(res, out / "step_timing.json")
@@ -716,20 +811,28 @@ def make_figures(
     if fig_greedy_fraction(res, out):
         drawn.append("fig_greedy_fraction")
     constraints = paths.constraint_counts(res)
-    rows = claims.evaluate_claims(res, path_set, constraints, timing)
+    judged = {} if the_plan is None else {"family": plan_file.family(the_plan),
+                                          "families": the_plan.families}  # fmt: skip
+    rows = claims.evaluate_claims(res, path_set, constraints, timing, **judged)
     grid = None
     if second is not None:
         rows2 = claims.evaluate_claims(
-            second, paths.compute_paths(second), paths.constraint_counts(second), timing
+            second, paths.compute_paths(second), paths.constraint_counts(second), timing, **judged
         )
         grid = paper.Grid(second, rows2)
+    confirmed = None
+    if the_plan is not None:
+        conf_res, conf, conf_drawn = confirm(confirmation, plan, out, out / "step_timing.json")
+        drawn += conf_drawn
+        confirmed = verdicts.section(conf, conf_res, drawn)
     section = None if agents is None else write_agents(agents, out)
     study = None if difficulty is None else write_difficulty(difficulty, out)
     paper.write_report(res, rows, drawn, out, path_set, replication=grid,
                        constraints=constraints, timing=timing, agents=section,
                        agents_dir=agents, difficulty=study,
-                       difficulty_dir=difficulty)  # fmt: skip
-    return rows
+                       difficulty_dir=difficulty, confirmation=confirmed,
+                       confirmation_dir=confirmation, plan=plan)  # fmt: skip
+    return rows if the_plan is None else conf.rows
 
 
 def write_agents(directory: Path | str, out: Path | str) -> list[str]:
@@ -767,6 +870,10 @@ def main(argv: Sequence[str] | None = None, prog: str = "python -m carryjax figu
     )
     parser.add_argument("--agents", type=Path, help="an agents sweep: its section in REPORT.md")
     parser.add_argument("--difficulty", type=Path, help="a difficulty sweep: its section too")
+    parser.add_argument(
+        "--confirmation", type=Path, help="a confirmation grid: its verdicts under --plan"
+    )
+    parser.add_argument("--plan", type=Path, help="the plan file the confirmation ran under")
     parser.add_argument("--bench", type=Path, help="draw the bench chart from this bench.json")
     parser.add_argument("--png", type=Path, help="the bench chart's file; default: beside --bench")
     args = parser.parse_args(argv)
@@ -779,8 +886,9 @@ def main(argv: Sequence[str] | None = None, prog: str = "python -m carryjax figu
     if args.replication is not None and args.results is None:
         parser.error("--replication goes with a results directory")
     try:
-        rows = make_figures(args.results, args.out, args.replication, args.agents, args.difficulty)
-    except results.MissingResults as err:
+        rows = make_figures(args.results, args.out, args.replication, args.agents,
+                            args.difficulty, args.confirmation, args.plan)  # fmt: skip
+    except (results.MissingResults, plan_file.PlanError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     for row in rows:

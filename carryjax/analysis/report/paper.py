@@ -71,6 +71,9 @@ def write_report(
     agents_dir: Path | str | None = None,
     difficulty: list[str] | None = None,
     difficulty_dir: Path | str | None = None,
+    confirmation: list[str] | None = None,
+    confirmation_dir: Path | str | None = None,
+    plan: Path | str | None = None,
 ) -> Path:
     """Write ``out/REPORT.md`` from the claims' rows, the figures drawn and the paths.
 
@@ -87,6 +90,10 @@ def write_report(
       agents_dir: the agents sweep's folder, named in the command the report gives.
       difficulty: the difficulty study's section (``difficulty.write``), or None.
       difficulty_dir: the difficulty sweep's folder, named in the command.
+      confirmation: the confirmation grid's section (``verdicts.section``), or None: then
+        it opens the report, and the paper and replication grids follow as the pilot.
+      confirmation_dir, plan: the confirmation sweep's folder and its plan, named in the
+        command.
 
     Returns:
       The path of the report written.
@@ -95,9 +102,20 @@ def write_report(
     options = "" if replication is None else f" --replication {replication.res.directory}"
     options += "" if agents_dir is None else f" --agents {agents_dir}"
     options += "" if difficulty_dir is None else f" --difficulty {difficulty_dir}"
+    if confirmation is not None:
+        options += f" --confirmation {confirmation_dir} --plan {plan}"
     lines[2] = lines[2].replace(f"{res.directory}`", f"{res.directory}{options}`")
     if replication is not None:
         lines = lines[:-1] + _header(replication.res, "replication grid")[4:]
+    if confirmation is not None:
+        lines += confirmation + [
+            "# The pilot (exploratory)",
+            "",
+            "The paper grid (seeds 0-9) and the replication grid (10-19), from which the "
+            "plan's power table came: judged by the same claims, margins and families, but "
+            "exploratory (the plan was written after them).",
+            "",
+        ]
     lines += _claims_section(rows, drawn)
     lines += _grids_section(rows, replication) + _constraints_section(res, constraints, paths)
     lines += _timing_section(timing) + _policies_section(res)
