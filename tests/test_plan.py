@@ -59,10 +59,10 @@ def test_family__follows_the_plans_margin_direction_and_scale(tmp_path):
     [
         ("alpha = 0.05", "alpha = 0.05\nbeta = 1", "beta: unknown key"),
         ("seeds = 50", "seeds = 0", "confirmation.seeds"),
-        ('family = "primary"', 'family = "tertiary"', 'claim.bounds-train-return.family'),
+        ('family = "primary"', 'family = "tertiary"', "claim.bounds-train-return.family"),
         ('target = "reproduced"', 'target = "likely"', "claim.bounds-train-return.target"),
         ("direction = 1", "direction = 2", "claim.bounds-train-return.direction"),
-        ("metric = \"per seed", "metric = \"each seed", "claim.bounds-train-return.metric"),
+        ('metric = "per seed', 'metric = "each seed', "claim.bounds-train-return.metric"),
         ('[claim."bounds-train-return"]', '[claim."bounds-new"]', "claim.bounds-new: no such"),
     ],
 )
