@@ -77,10 +77,10 @@ def _side(values, seeds, censored=None) -> claims.Side:
 def test_paired_rows__match_seeds_and_need_three_in_common():
     a = _side([1.0, 2.0, 3.0, 4.0], [0, 1, 2, 3])
     b = _side([30.0, 10.0, 20.0], [2, 0, 1])
-    pa, pb = claims._paired_rows(a, b)
+    pa, pb = claims.paired_rows(a, b)
     np.testing.assert_array_equal(pa, [1.0, 2.0, 3.0])
     np.testing.assert_array_equal(pb, [10.0, 20.0, 30.0])
-    assert claims._paired_rows(a, _side([1.0, 2.0], [0, 1])) is None
+    assert claims.paired_rows(a, _side([1.0, 2.0], [0, 1])) is None
 
 
 def test_evaluate__holm_adjusts_a_family_and_flips_count_differences():

@@ -111,10 +111,17 @@ def grid(tmp_path_factory) -> GridRun:
 
 @pytest.fixture(scope="module")
 def one_device(tmp_path_factory) -> Path:
-    """``PAIR`` (the grid's two same-shape arms) on one device."""
-    out = tmp_path_factory.mktemp("one_device") / "out"
-    sweep.run_sweep(sweep.parse_sweep(PAIR), out, devices=jax.devices()[:1], progress=False)
-    return out
+    """``PAIR`` (the grid's two same-shape arms) on one device, under a plan file beside
+    its sweep file (``plan = "plan.toml"``: its hash goes into sweep.json)."""
+    root = tmp_path_factory.mktemp("one_device")
+    (root / "plan.toml").write_text(PLAN_TEXT)
+    text = PAIR.replace('name = "pair"', 'name = "pair"\nplan = "plan.toml"')
+    parsed = sweep.parse_sweep(text, str(root / "pair.toml"))
+    sweep.run_sweep(parsed, root / "out", devices=jax.devices()[:1], progress=False)
+    return root / "out"
+
+
+PLAN_TEXT = "# a plan\n"
 
 
 # ----------------------------------------------------------------- sweep files
@@ -352,6 +359,15 @@ def test_run_sweep__already_done_groups_are_not_run_again(grid, monkeypatch, cap
 
 
 @pytest.mark.slow
+def test_run_sweep__records_the_plan_it_ran_under(grid, one_device):
+    import hashlib
+
+    summary = io.load_json(one_device / "sweep.json")
+    assert summary["plan_sha256"] == hashlib.sha256(PLAN_TEXT.encode()).hexdigest()
+    assert summary["plan"].endswith("plan.toml")
+    assert "plan_sha256" not in grid.summary  # a sweep file that names no plan
+
+
 def test_run_sweep__two_devices_give_the_results_of_one_device_bit_for_bit(grid, one_device):
     assert len(jax.devices()) == 2, "conftest forces two host devices"
     pair = sweep.parse_sweep(PAIR)

@@ -665,7 +665,7 @@ def censored_counts(row: Row) -> tuple[int | None, int | None]:
     return count(row.a), count(row.b)
 
 
-def _paired_rows(a: Side, b: Side) -> tuple[np.ndarray, np.ndarray] | None:
+def paired_rows(a: Side, b: Side) -> tuple[np.ndarray, np.ndarray] | None:
     """A's and B's values on their common seeds, in A's order (None: fewer than MIN_RUNS)."""
     common = [s for s in a.seeds if s in set(b.seeds.tolist())]
     if len(common) < MIN_RUNS:
@@ -682,7 +682,7 @@ def log_values(values: np.ndarray) -> np.ndarray:
         return np.where(v > 0, np.log(np.where(v > 0, v, 1.0)), np.nan)
 
 
-def _on_log_scale(side: Side) -> Side:
+def on_log_scale(side: Side) -> Side:
     if side.values is None:
         return side._replace(reference=float(log_values(side.reference)))
     return side._replace(values=log_values(side.values))
@@ -692,7 +692,7 @@ def _bootstrap(claim: Claim, a: Side, b: Side, ctx: Context) -> tuple[stats.Boot
     """The difference's bootstrap, whether it was paired, and the between-arm correlation
     (of a log-ratio claim: of the logs)."""
     if claim.log_ratio:
-        a, b = _on_log_scale(a), _on_log_scale(b)
+        a, b = on_log_scale(a), on_log_scale(b)
     kw = {"relative": claim.relative, "reps": CLAIM_REPS}
     if b.values is None:
         return (
@@ -702,7 +702,7 @@ def _bootstrap(claim: Claim, a: Side, b: Side, ctx: Context) -> tuple[stats.Boot
         )
     if claim.id == "actions-time":
         return _time_bootstrap(a, b, ctx.timing), True, stats.correlation(a.values, b.values)
-    pair = _paired_rows(a, b)
+    pair = paired_rows(a, b)
     if pair is None:
         return stats.independent_difference(a.values, b.values, **kw), False, np.nan
     return stats.paired_difference(*pair, **kw), True, stats.correlation(*pair)

@@ -67,15 +67,15 @@ def pairs_on(claim: claims.Claim) -> str:
 def _rows(claim: claims.Claim, a: claims.Side, b: claims.Side, timing) -> np.ndarray | None:
     """`[S, 2, k]` rows of one grid's sides (None: fewer than ``claims.MIN_RUNS``)."""
     if claim.log_ratio:
-        a, b = claims._on_log_scale(a), claims._on_log_scale(b)
-    av = stats._runs(a.values)
+        a, b = claims.on_log_scale(a), claims.on_log_scale(b)
+    av = stats.as_runs(a.values)
     if b.values is None:
         bv = np.full_like(av, b.reference)
     else:
-        pair = claims._paired_rows(a, b)
+        pair = claims.paired_rows(a, b)
         if pair is None:
             return None
-        av, bv = stats._runs(pair[0]), stats._runs(pair[1])
+        av, bv = stats.as_runs(pair[0]), stats.as_runs(pair[1])
     if claim.id == "actions-time":  # env steps x the arm's median seconds per run-step
         av = av * float(np.median(timing[a.label]))
         bv = bv * float(np.median(timing[b.label]))
@@ -570,10 +570,10 @@ def improvement(row: claims.Row) -> stats.Interval | None:
     None for a claim against a fixed value or with under ``claims.MIN_RUNS`` such runs."""
     if row.a is None or row.b is None or row.b.values is None:
         return None
-    pair = claims._paired_rows(row.a, row.b)
+    pair = claims.paired_rows(row.a, row.b)
     if pair is None:
         return None
-    a, b = stats._runs(pair[0]), stats._runs(pair[1])
+    a, b = stats.as_runs(pair[0]), stats.as_runs(pair[1])
     ok = np.isfinite(a).all(axis=1) & np.isfinite(b).all(axis=1)
     if ok.sum() < claims.MIN_RUNS:
         return None
@@ -596,7 +596,7 @@ def rate_rows(res) -> list[RateRow]:
         success = [claims.final_greedy(arm) >= claims.threshold() for arm in (arm_a, arm_b)]
         never = [claims.greedy_time(arm, "steps")[1] for arm in (arm_a, arm_b)]
         for what, (va, vb) in (("success", success), ("never converged", never)):
-            pair = claims._paired_rows(side(arm_a, va), side(arm_b, vb))
+            pair = claims.paired_rows(side(arm_a, va), side(arm_b, vb))
             if pair is None:
                 continue
             test = rates.compare_rates(pair[0] > 0.5, pair[1] > 0.5, paired=True)

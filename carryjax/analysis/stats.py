@@ -220,7 +220,7 @@ class Bootstrap(NamedTuple):
     values: np.ndarray  # [reps] the statistic on each resample (NaN where undefined)
 
 
-def _runs(x: np.ndarray) -> np.ndarray:
+def as_runs(x: np.ndarray) -> np.ndarray:
     """`[n]` or `[n, k]` per-run values as `[n, k]` float64 rows (one row a run)."""
     x = np.asarray(x, np.float64)
     if x.ndim == 1:
@@ -267,7 +267,7 @@ def paired_difference(
       a, b: `[n]` or `[n, k]` per-run values (``k`` per run, e.g. one per stage), the
         same ``n`` for both.
     """
-    a, b = _runs(a), _runs(b)
+    a, b = as_runs(a), as_runs(b)
     if a.shape[0] != b.shape[0]:
         raise ValueError(f"paired arms need the same runs, got {a.shape[0]} and {b.shape[0]}")
     idx = stratified_indices(np.random.default_rng(seed), [a.shape[0]], reps)[0]
@@ -292,14 +292,14 @@ def independent_difference(
     Args:
       a, b: `[n_a]` or `[n_a, k]`, `[n_b]` or `[n_b, k']` per-run values.
     """
-    a = _runs(a)
+    a = as_runs(a)
     rng = np.random.default_rng(seed)
     if b is None:
         (ia,) = stratified_indices(rng, [a.shape[0]], reps)
         point = _pooled_difference(a[None], None, reference, relative)[0]
         values = _pooled_difference(a[ia], None, reference, relative)
     else:
-        b = _runs(b)
+        b = as_runs(b)
         ia, ib = stratified_indices(rng, [a.shape[0], b.shape[0]], reps)
         point = _pooled_difference(a[None], b[None], 0.0, relative)[0]
         values = _pooled_difference(a[ia], b[ib], 0.0, relative)
@@ -309,7 +309,7 @@ def independent_difference(
 def correlation(a: np.ndarray, b: np.ndarray) -> float:
     """Pearson correlation across seeds of two arms' per-run values (each run's mean over
     its `[k]` values); NaN if either has no spread or fewer than 3 runs."""
-    a, b = _runs(a).mean(axis=1), _runs(b).mean(axis=1)
+    a, b = as_runs(a).mean(axis=1), as_runs(b).mean(axis=1)
     ok = np.isfinite(a) & np.isfinite(b)
     a, b = a[ok], b[ok]
     if len(a) < 3 or np.std(a) == 0 or np.std(b) == 0:
