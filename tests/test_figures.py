@@ -38,6 +38,7 @@ def drawn(smoke_runs, tmp_path_factory):
     key = smoke.mark_failed(runs, "bounds", "clamp")
     conf = confirmation_of(runs, tmp_path_factory.mktemp("confirmation") / "runs", PLAN)
     out = tmp_path_factory.mktemp("figures")
+    write_step_timing(runs, out / "step_timing.json")
     argv = [str(runs), "--out", str(out), "--replication", str(runs)]
     argv += ["--confirmation", str(conf), "--plan", str(PLAN)]
     assert figures.main(argv) == 0
@@ -45,6 +46,22 @@ def drawn(smoke_runs, tmp_path_factory):
 
 
 PLAN = ROOT / "sweeps" / "plan.toml"
+
+
+def write_step_timing(runs: Path, path: Path) -> None:
+    """The actions arms' step timings, measured as ``claims.step_timing`` does but with
+    few repeats of few steps (the report reads the file; test_claims times the
+    measurement itself)."""
+    res = results.load_results(runs)
+    arms = {label: res.arm("actions", label) for label in ("joint", "reduced")}
+    configs = {label: a.config for label, a in arms.items()}
+    io.atomic_write_json(path, {
+        "arms": {label: a.key for label, a in arms.items()},
+        "machine": results.machine(),
+        "seconds_per_run_step": claims.measure_step_seconds(configs, width=2, steps=50, repeats=3),
+        "seconds_per_env_step_single": claims.measure_single_step_seconds(
+            configs, steps=20, repeats=3),
+    })  # fmt: skip
 
 
 def confirmation_of(runs: Path, out: Path, plan: Path) -> Path:
@@ -89,8 +106,13 @@ def test_figures__report_sets_the_replication_grid_beside_and_keeps_the_timing(d
     n = len(claims.CLAIMS)
     assert f"Raw verdicts flip in 0 of {n} claims; Holm-adjusted verdicts in 0 of {n}." in report
     assert "## Constraints along the greedy paths" in report
-    timing = io.load_json(out / "step_timing.json")
+    timing = io.load_json(out / "step_timing.json")  # the fixture's, read and kept
     assert set(timing["seconds_per_run_step"]) == {"joint", "reduced"}
+    section = report.split("## Step timing of the two action sets")[1].split("\n## ")[0]
+    for label in ("joint", "reduced"):  # each program's row gives the file's 3 repeats
+        assert any(
+            r.startswith(f"| {label} |") and r.endswith("| 3 |") for r in section.splitlines()
+        )
 
 
 def test_figures__report_opens_with_the_confirmation_under_its_plan(drawn):

@@ -74,10 +74,14 @@ def test_cli__an_unknown_command_exits_2_naming_it():
 
 
 @pytest.mark.parametrize("command", sorted(cli.COMMANDS))
-def test_cli__each_command_answers_help_under_its_own_name(command):
-    done = _python("-m", "carryjax", command, "--help")
-    assert done.returncode == 0, done.stderr
-    assert done.stdout.startswith(f"usage: python -m carryjax {command}"), done.stdout[:200]
+def test_cli__each_command_answers_help_under_its_own_name(command, capsys):
+    # In this process (``cli.main`` as ``python -m carryjax`` calls it): a new interpreter a
+    # command costs seconds of imports; the subprocess tests above cover ``__main__``.
+    with pytest.raises(SystemExit) as done:
+        cli.main([command, "--help"])
+    out = capsys.readouterr().out
+    assert done.value.code == 0
+    assert out.startswith(f"usage: python -m carryjax {command}"), out[:200]
 
 
 @pytest.mark.parametrize(
