@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable
-from functools import partial
+from functools import lru_cache, partial
 from typing import Any, NamedTuple
 
 import jax
@@ -107,6 +107,18 @@ class PathSet:
     after_fraction: np.ndarray  # [S] the same, trained (from results.npz)
 
 
+@lru_cache(maxsize=32)
+def _path_programs(train_config: config.TrainConfig):
+    """The trainer, its jitted Q table over the hard task's lattice (``network_q_table``)
+    and its jitted ``keys [S] -> untrained params``: one set a config, shared by the grids
+    of one report."""
+    env_params = config.env_params(train_config.env, train_config.hard)
+    trainer = train.make_train(train_config)
+    spec = runspec.make_spec(train_config)
+    init = jax.jit(jax.vmap(lambda key: trainer.init(key, spec).params))
+    return trainer, network_q_table(trainer, env_params), init
+
+
 def compute_paths(res: results.Results) -> PathSet | None:
     """Greedy paths from the hard start, before and after training, and the optimum."""
     arm = _path_arm(res)
@@ -115,12 +127,10 @@ def compute_paths(res: results.Results) -> PathSet | None:
     train_config = arm.config
     stage = arm.stage_index("hard")
     env_params = config.env_params(train_config.env, train_config.hard)
-    trainer = train.make_train(train_config)
-    spec = runspec.make_spec(train_config)
-    q_table = network_q_table(trainer, env_params)
+    trainer, q_table, init = _path_programs(train_config)
     # fit() keys run ``seed`` with PRNGKey(seed) and ``init`` splits it: the same weights.
     keys = jax.numpy.stack([jax.random.PRNGKey(int(seed)) for seed in arm.seeds])
-    untrained = jax.jit(jax.vmap(lambda key: trainer.init(key, spec).params))(keys)
+    untrained = init(keys)
     trained = results.load_params(res.directory, arm)  # checked against the arm's network
     horizon, heads = train_config.eval_horizon, trainer.network.heads
     n, drawn = len(arm.seeds), min(PATH_SEEDS, len(arm.seeds))
@@ -156,6 +166,14 @@ class Constraints(NamedTuple):
     success: np.ndarray  # the path reaches the target
 
 
+@jax.jit
+def _flags(cells, env_params):
+    """`[T + 1]` each: beyond the separation limit, on an obstacle, a drop, of every state
+    of a path `[T + 1, 2, 2]` (one program a path length, not one a slice)."""
+    each = lambda fn: jax.vmap(fn, (0, None))(cells, env_params)
+    return each(env.beyond_separation), each(env.on_obstacle), each(env.is_failure)
+
+
 def first_drop(cells: np.ndarray, env_params) -> int:
     """The first step ``t >= 1`` of a rollout's path `[T + 1, 2, 2]` whose state drops
     the object (``env.is_failure``: the episode ends there, and ``optimal.rollout``
@@ -163,8 +181,7 @@ def first_drop(cells: np.ndarray, env_params) -> int:
     that is a drop does not end the path)."""
     if env_params is None or not env_params.fail or len(cells) < 2:
         return -1
-    drops = np.asarray(jax.vmap(env.is_failure, (0, None))(jax.numpy.asarray(cells[1:]),
-                                                            env_params))  # fmt: skip
+    drops = np.asarray(_flags(jax.numpy.asarray(cells), env_params)[2])[1:]
     return int(np.argmax(drops)) + 1 if drops.any() else -1
 
 
@@ -188,11 +205,10 @@ def path_length(cells: np.ndarray, steps: int, env_params=None) -> int:
 def count_constraints(cells: np.ndarray, steps: int, env_params) -> tuple[int, int, int]:
     """(steps beyond the separation limit, steps on an obstacle, steps counted) of one
     rollout's path `[T + 1, 2, 2]` (the start state not counted; a drop state once)."""
-    length = path_length(np.asarray(cells), int(steps), env_params)
-    after = jax.numpy.asarray(cells[1 : length + 1])
-    beyond = jax.vmap(env.beyond_separation, (0, None))(after, env_params)
-    touch = jax.vmap(env.on_obstacle, (0, None))(after, env_params)
-    return int(np.sum(beyond)), int(np.sum(touch)), length
+    cells = np.asarray(cells)
+    length = path_length(cells, int(steps), env_params)
+    beyond, touch, _ = (np.asarray(x) for x in _flags(jax.numpy.asarray(cells), env_params))
+    return int(np.sum(beyond[1 : length + 1])), int(np.sum(touch[1 : length + 1])), length
 
 
 def _counts(rollouts: list[tuple[np.ndarray, int]], env_params) -> Constraints:
@@ -201,22 +217,30 @@ def _counts(rollouts: list[tuple[np.ndarray, int]], env_params) -> Constraints:
     return Constraints(counted[:, 0], counted[:, 1], counted[:, 2], success)
 
 
+@lru_cache(maxsize=32)
+def _trained_rollouts(train_config: config.TrainConfig):
+    """Jitted ``params [S] -> (cells, steps)``: each seed's greedy rollout from the final
+    task's start, the network queried at each step; one program a config (the grids of
+    one report share it)."""
+    env_params = config.env_params(train_config.env, train_config.stages[-1])
+    trainer = train.make_train(train_config)
+
+    def one(params):
+        policy = lambda c: evaluate.greedy_action(trainer.network, params, c, env_params)
+        path = optimal.rollout(policy, env_params.start, env_params, train_config.eval_horizon)
+        return path.cells, path.steps
+
+    return jax.jit(jax.vmap(one))
+
+
 def arm_constraints(arm: results.ArmData, directory) -> tuple[Constraints, Constraints]:
     """Constraint counts of the arm's trained greedy policies `[S]` (the network queried
     at each step, so penalty mode may leave the map) and of the exact optimum `[1]`, from
     the final task's start."""
     train_config = arm.config
     env_params = config.env_params(train_config.env, train_config.stages[-1])
-    trainer = train.make_train(train_config)
     trained = results.load_params(directory, arm)  # checked against the arm's network
-    horizon = train_config.eval_horizon
-
-    def one(params):
-        policy = lambda c: evaluate.greedy_action(trainer.network, params, c, env_params)
-        path = optimal.rollout(policy, env_params.start, env_params, horizon)
-        return path.cells, path.steps
-
-    cells, steps = jax.jit(jax.vmap(one))(trained)
+    cells, steps = _trained_rollouts(train_config)(trained)
     learned = _counts(list(zip(np.asarray(cells), np.asarray(steps), strict=True)), env_params)
     best = optimal.greedy_rollout(results.exact_solution(train_config).q, env_params)
     exact = _counts([(np.asarray(best.cells), int(best.steps))], env_params)
