@@ -115,6 +115,7 @@ def test_figures__report_sets_the_replication_grid_beside_and_keeps_the_timing(d
         )
 
 
+@pytest.mark.slow
 def test_figures__report_opens_with_the_confirmation_under_its_plan(drawn):
     out, _, _ = drawn
     report = (out / "REPORT.md").read_text()

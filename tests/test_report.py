@@ -4,14 +4,17 @@ writers' markdown."""
 import re
 import shutil
 import types
+from pathlib import Path
 
 import numpy as np
 import pytest
 import smoke
 
-from carryjax.analysis import claims, stats
-from carryjax.analysis.report import paper, text
+from carryjax.analysis import claims, decide, plan, stats
+from carryjax.analysis.report import paper, text, verdicts
 from carryjax.run import results
+
+PLAN = Path(__file__).resolve().parents[1] / "sweeps" / "plan.toml"
 
 VERDICTS = tuple(f"**{v}**" for v in claims.VERDICTS)
 
@@ -223,3 +226,27 @@ def test_timing_section__vectorised_and_unvectorised_tables():
     # A timing file from before the unvectorised timings: the vectorised table alone.
     old = paper._timing_section({"joint": [1e-6], "reduced": [1e-6]})
     assert not any(x.startswith("**Unvectorised**") for x in old)
+
+
+def test_verdicts_section__the_plans_hash_and_one_row_per_claim_in_its_role(smoke_runs):
+    # The smoke sweep's 2 seeds are under claims.MIN_RUNS: no claim is tested, so each
+    # reads "underpowered" where the plan declared it so, else "inconclusive" (no paths,
+    # timings or confirmation seeds are given here: the cheap end of the section).
+    res = results.load_results(smoke_runs)
+    p = plan.load(PLAN)
+    conf = decide.confirm(res, claims.Context(), p)
+    section = "\n".join(verdicts.section(conf, res, []))
+    assert p.sha256 in section and str(p.path) in section
+    for c in claims.CLAIMS:
+        want = decide.UNDERPOWERED if p.entries[c.id].underpowered else "inconclusive"
+        line = next(x for x in section.splitlines() if x.startswith(f"| {c.id} | "))
+        assert line.startswith(f"| {c.id} | {text.role_text(c)} |")
+        assert f"| **{want}** |" in line, line
+        assert f"{p.entries[c.id].power_at_n:.2f}" in line
+    n_under = sum(e.underpowered for e in p.entries.values())
+    assert (
+        f"All claims: 0 of 24 decided ({n_under} underpowered, {24 - n_under} inconclusive)"
+        in section
+    )
+    for title in ("### Sensitivity", "### Power table", "### Success and failure rates"):
+        assert title in section
