@@ -63,8 +63,9 @@ lint: $(STAMP)
 # bench --utilisation runs/paper --rate runs/rate.json` prints it.
 # The figures are `make figures`' (a sub-make, so that it sees the runs this recipe made):
 # an agents or difficulty sweep already in runs/ keeps its section in REPORT.md. The last
-# line says how many of the paper grid's arrays match the digests in sweeps/paper.sha256
-# (recorded on a 2-core AMD EPYC with AVX-512; another CPU model gives other bits).
+# two lines say how many of the paper grid's and the confirmation grid's arrays match the
+# digests in sweeps/paper.sha256 and sweeps/confirmation.sha256 (recorded on a 2-core AMD
+# EPYC with AVX-512; another CPU model gives other bits).
 # To write the plan anew from the pilot (before a new confirmation grid is run):
 # `python -m carryjax plan runs/paper runs/replication`.
 sweep: $(STAMP)
@@ -73,6 +74,7 @@ sweep: $(STAMP)
 	$(BIN)/python -m carryjax sweep sweeps/confirmation.toml
 	$(MAKE) --no-print-directory figures
 	@$(BIN)/python -m carryjax digests runs/paper --check sweeps/paper.sha256
+	@$(BIN)/python -m carryjax digests runs/confirmation --check sweeps/confirmation.sha256
 
 quick: $(STAMP)
 	$(BIN)/python -m carryjax sweep sweeps/quick.toml
