@@ -27,13 +27,19 @@ it is what the power table and the stability column use, never a verdict.
 
 from __future__ import annotations
 
+import argparse
+import json
+import sys
+import tomllib
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
 import scipy.stats
 
-from carryjax.analysis import claims, power, stats
+from carryjax.analysis import claims, paths, plan, power, rates, stats, survival
+from carryjax.run import io, results
 
 # The verdicts a judge can reach, in ``claims.verdict``'s order of checking.
 OUTCOMES = ("reproduced", "no meaningful effect", "opposite")
@@ -360,8 +366,6 @@ PLAN_HEADER = """\
 
 
 def _toml(value) -> str:
-    import json
-
     if isinstance(value, bool):
         return "true" if value else "false"
     if isinstance(value, str):
@@ -388,8 +392,6 @@ def plan_text(
     target_power: float = 0.8,
 ) -> str:
     """The plan file's text (``carryjax.analysis.plan`` reads it) from the power table."""
-    from carryjax.analysis import plan
-
     by_row = {r.claim: r for r in table}
     ns = sorted({n for r in table for n in r.power})
     lines = PLAN_HEADER.format(sweep=sweep, pilot=", ".join(pilot), pilot_seeds=pilot_seeds,
@@ -451,14 +453,6 @@ def _power_at(row: PowerRow, n: int) -> float:
 def main(argv: Sequence[str] | None = None, prog: str = "python -m carryjax plan") -> int:
     """``plan PILOT... --out sweeps/plan.toml``: the power table of the pilot grids and
     the plan file written from it."""
-    import argparse
-    import sys
-    import tomllib
-    from pathlib import Path
-
-    from carryjax.analysis import paths
-    from carryjax.run import io, results
-
     parser = argparse.ArgumentParser(prog=prog, description=main.__doc__.splitlines()[0])
     parser.add_argument("pilot", type=Path, nargs="+", help="the pilot sweeps' folders")
     parser.add_argument(
@@ -585,8 +579,6 @@ def rate_rows(res) -> list[RateRow]:
     return / V* at least ``claims.threshold()``) and their rates of never converging
     (``claims.greedy_time``'s censored runs), each pair by McNemar's exact test on their
     common seeds."""
-    from carryjax.analysis import rates
-
     out = []
     for ablation, la, lb in PAIRS:
         arm_a, arm_b = res.arm(ablation, la), res.arm(ablation, lb)
@@ -607,8 +599,6 @@ def rate_rows(res) -> list[RateRow]:
 def survival_rows(rows: list[claims.Row]) -> list[SurvivalRow]:
     """Each time-to-threshold claim with two measured arms: both arms' Kaplan-Meier
     curves and the two-sided log-rank test (censored runs as censored, not as times)."""
-    from carryjax.analysis import survival
-
     out = []
     for row in rows:
         if not row.claim.time_to_threshold or row.a is None or row.b is None:
@@ -626,9 +616,7 @@ def confirm(res, ctx: claims.Context, the_plan, *, reps: int = 200) -> Confirmat
     """Judge ``res`` (with its paths, constraints and timing in ``ctx``) under the plan:
     the claims as the plan states them, Holm within its families; then the columns
     beside the verdicts (``Confirmation``)."""
-    from carryjax.analysis import plan as plan_module
-
-    family = plan_module.family(the_plan)
+    family = plan.family(the_plan)
     families = the_plan.families
 
     def evaluate(fam):
