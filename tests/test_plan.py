@@ -105,3 +105,33 @@ def test_sweep__records_the_plan_it_names_and_refuses_a_missing_one(tmp_path):
     with pytest.raises(config.ConfigError, match="plan: .*plan.toml: no such plan file"):
         sweep.load_sweep(tmp_path / "conf.toml")
     assert sweep.load_sweep(ROOT / "sweeps" / "paper.toml").plan is None
+
+
+def test_plan_text__what_the_plan_command_writes_loads_back(tmp_path):
+    from carryjax.analysis import decide
+
+    ns = (10, 50, 100)
+    table = [
+        decide.PowerRow(
+            c.id,
+            "reproduced",
+            0.1 * (i + 1),
+            20,
+            dict(zip(ns, (0.1, 0.5 + i / 100, 0.9), strict=True)),
+        )
+        for i, c in enumerate(claims.CLAIMS[:-1])  # the last claim has no pilot rows
+    ]
+    fixed = {"actions-step-cost": 15}
+    text = decide.plan_text(table, claims.CLAIMS, pilot=["a", "b"], pilot_seeds="0-19",
+                            sweep="conf.toml", first_seed=1000, seeds=50, fixed=fixed,
+                            settings=decide.Judge(40, 10, 0))  # fmt: skip
+    path = tmp_path / "plan.toml"
+    path.write_text(text)
+    p = plan.load(path)
+    assert (p.seeds, p.first_seed, p.pilot, p.judge["ns"]) == (50, 1000, ("a", "b"), list(ns))
+    first = p.entries[claims.CLAIMS[0].id]
+    assert first.power == (0.1, 0.5, 0.9) and first.power_at_n == 0.5 and first.underpowered
+    assert first.n_for_power == 100 and first.pilot_effect == pytest.approx(0.1)
+    assert p.entries["actions-step-cost"].n == 15
+    last = p.entries[claims.CLAIMS[-1].id]
+    assert last.underpowered and last.power == () and last.n_for_power is None
