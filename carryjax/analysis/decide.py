@@ -535,6 +535,9 @@ class SurvivalRow(NamedTuple):
     b: claims.Side
     logrank_p: float  # two-sided
     curves: tuple  # (survival.Curve of A, of B)
+    tau: float  # the restriction of the mean times: the shorter arm's longest time
+    rmst: stats.Interval | None  # RMST(A) - RMST(B) up to tau, paired by seed
+    rmst_b: float  # RMST(B) up to tau (the difference's scale)
 
 
 class Confirmation(NamedTuple):
@@ -598,17 +601,28 @@ def rate_rows(res) -> list[RateRow]:
 
 def survival_rows(rows: list[claims.Row]) -> list[SurvivalRow]:
     """Each time-to-threshold claim with two measured arms: both arms' Kaplan-Meier
-    curves and the two-sided log-rank test (censored runs as censored, not as times)."""
+    curves, the two-sided log-rank test, and the restricted mean times' difference up to
+    the shorter arm's longest time (paired by seed; censored runs as censored, not as
+    times)."""
     out = []
     for row in rows:
         if not row.claim.time_to_threshold or row.a is None or row.b is None:
             continue
-        if row.a.censored is None or row.b.censored is None or row.b.values is None:
+        a, b = row.a, row.b
+        if a.censored is None or b.censored is None or b.values is None:
             continue
-        sides = (row.a, row.b)
-        curves = tuple(survival.kaplan_meier(s.values, ~s.censored) for s in sides)
-        p = survival.logrank(row.a.values, ~row.a.censored, row.b.values, ~row.b.censored)
-        out.append(SurvivalRow(row.claim.id, row.a, row.b, p, curves))
+        curves = tuple(survival.kaplan_meier(s.values, ~s.censored) for s in (a, b))
+        p = survival.logrank(a.values, ~a.censored, b.values, ~b.censored)
+        tau = float(min(np.max(a.values), np.max(b.values)))
+        times = claims.paired_rows(a, b)
+        flags = claims.paired_rows(a._replace(values=a.censored), b._replace(values=b.censored))
+        diff, rmst_b = None, float("nan")
+        if times is not None and tau > 0:
+            ta, tb = (np.asarray(x, np.float64) for x in times)
+            oa, ob = (~np.asarray(x, bool) for x in flags)
+            diff = survival.rmst_difference(ta, oa, tb, ob, tau=tau, paired=True)
+            rmst_b = survival.rmst(tb, ob, tau)
+        out.append(SurvivalRow(row.claim.id, a, b, p, curves, tau, diff, rmst_b))
     return out
 
 

@@ -170,7 +170,9 @@ def _survival(conf: decide.Confirmation, drawn: list[str]) -> list[str]:
         "",
         "Each time-to-threshold claim's two arms as censored data: a run that never reached "
         "the threshold is censored at its budget, not counted as a time. Kaplan-Meier "
-        f"curves: {figure}; the log-rank test (two-sided). Performance profiles of the "
+        f"curves: {figure}; the log-rank test (two-sided); the restricted mean time up to τ "
+        "(the shorter arm's longest time: nothing extrapolated), A's minus B's as a "
+        "percentage of B's, with its paired bootstrap interval. Performance profiles of the "
         f"final greedy return / V* per ablation: {profile}.",
         "",
         "| claim | A | B | censored A | censored B | median time A | median time B | log-rank p |",
@@ -179,10 +181,20 @@ def _survival(conf: decide.Confirmation, drawn: list[str]) -> list[str]:
     for r in conf.survival:
         med = [_median(c) for c in r.curves]
         ca, cb = int(r.a.censored.sum()), int(r.b.censored.sum())
+        tau = text.steps_text(r.tau)
         lines.append(f"| {r.claim} | {r.a.label} | {r.b.label} | {ca}/{len(r.a.values)} | "
                      f"{cb}/{len(r.b.values)} | {med[0]} | {med[1]} | "
-                     f"{text.p_text(r.logrank_p)} |")  # fmt: skip
+                     f"{text.p_text(r.logrank_p)} | {_rmst(r)} | {tau} |")  # fmt: skip
     return lines + [""]
+
+
+def _rmst(r: decide.SurvivalRow) -> str:
+    """The restricted mean times' difference, as a percentage of B's."""
+    d = r.rmst
+    if d is None or not np.isfinite(r.rmst_b) or r.rmst_b <= 0:
+        return "n/a"
+    pct = [100 * float(x) / r.rmst_b for x in d]
+    return f"{pct[0]:+.1f}% [{pct[1]:+.1f}%, {pct[2]:+.1f}%] of B's"
 
 
 def _median(curve) -> str:
