@@ -180,6 +180,18 @@ def test_main__writes_the_section_and_the_figure_from_a_sweep(tmp_path, capsys):
     assert text.strip() in report_text and (report_out / "fig_agents.png").is_file()
     assert figures.agents_main([str(tmp_path / "missing")]) == 2
     assert "error:" in capsys.readouterr().err
+    # Weights of another network (joint's 25 outputs where vdn's head has 10): one line
+    # naming the file (every reader of the weights goes through results.load_params).
+    import shutil
+
+    from carryjax.run import io
+
+    arms = {a["name"]: a["arms"] for a in io.load_json(runs / "sweep.json")["ablations"]}
+    joint, vdn = (runs / arms["agents"][k] / "params.npz" for k in ("joint", "vdn"))
+    shutil.copy(joint, vdn)
+    assert figures.agents_main([str(runs), "--out", str(tmp_path / "again")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "params.npz" in err and "expected" in err
 
 
 def test_machine_text__names_the_cpu_and_counts_the_devices():

@@ -44,7 +44,6 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-from flax import traverse_util
 
 from carryjax import env
 from carryjax.analysis import claims, stats
@@ -126,14 +125,15 @@ MARGINS = {
 # ------------------------------------------------------------------------ metrics
 
 
-def q_tables(arm: results.ArmData, params_file: Path) -> np.ndarray:
-    """`[S, nx, ny, nx, ny, A]` each kept seed's final network outputs over the lattice."""
+def q_tables(arm: results.ArmData, directory: Path | str) -> np.ndarray:
+    """`[S, nx, ny, nx, ny, A]` each kept seed's final network outputs over the lattice,
+    from the sweep ``directory``'s weights (``results.load_params``: checked against the
+    arm's network, ``WrongShape`` if they are not its)."""
     cfg = arm.config
     env_params = config.env_params(cfg.env, cfg.hard)
     trainer = train.make_train(cfg)
     obs = jax.vmap(env.observation, (0, None))(optimal.all_cells(env_params), env_params)
-    flat = io.load_npz(params_file)
-    params = traverse_util.unflatten_dict({k: v[arm.kept] for k, v in flat.items()}, sep="/")
+    params = results.load_params(directory, arm)
     q = jax.jit(jax.vmap(lambda p: trainer.network.apply(p, obs)))(params)
     return np.asarray(q).reshape(len(arm.seeds), *env_params.lattice_shape, q.shape[-1])
 
@@ -193,7 +193,7 @@ def arm_metrics(
     valid = np.asarray(
         jax.vmap(env.valid_start, (0, None))(optimal.all_cells(env_params), env_params)
     ).reshape(env_params.lattice_shape)
-    q = q_tables(arm, res.directory / arm.key / "params.npz")
+    q = q_tables(arm, res.directory)
     value_err, q_err = q_errors(cfg.dqn.learner, q, results.exact_solution(cfg), valid)
     return ArmMetrics(
         seeds=np.asarray(arm.seeds),
