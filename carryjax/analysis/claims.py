@@ -945,5 +945,7 @@ adjusted column for the family's claims at once, the raw one claim by claim.
 and the conclusion's (Sec. VI-A). **Secondary** ones are its hedged remarks, another
 reading of a statement (e.g. the final greedy policy where the paper reads a training
 curve) and the parts a statement decomposes into (a compute time: the cost of a step
-and the steps). Both are judged by the same rule, in one Holm family.
+and the steps). Both are judged by the same rule; Holm's family is all the claims, or,
+under a plan (``carryjax.analysis.plan``: the confirmation grid, and the pilot grids
+beside it), each of the plan's families on its own (primary, secondary).
 """
