@@ -32,9 +32,5 @@ def compile_cache() -> Path:
 
 @pytest.fixture(scope="module")
 def smoke_runs(tmp_path_factory) -> Path:
-    """A copy of the smoke sweep's results for one test module (swept once a session; once
-    for all the session's pytest-xdist workers, in their shared temporary folder)."""
-    shared = None
-    if os.environ.get("PYTEST_XDIST_WORKER"):
-        shared = tmp_path_factory.getbasetemp().parent
-    return smoke.run_smoke_sweep(tmp_path_factory.mktemp("smoke") / "runs", shared)
+    """A copy of the smoke sweep's results for one test module (swept once a session)."""
+    return smoke.run_smoke_sweep(tmp_path_factory.mktemp("smoke") / "runs")
