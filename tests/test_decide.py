@@ -4,7 +4,7 @@ the stability of a verdict, Holm within families, the threshold and margin varia
 import numpy as np
 import pytest
 
-from carryjax.analysis import claims, decide, stats
+from carryjax.analysis import claims, decide, power, stats
 
 CLAIM = claims.CLAIMS[0]  # a difference claim: direction +1, margin 0.02
 
@@ -71,8 +71,8 @@ def test_power_table__grows_with_n_for_the_outcome_the_pilot_points_to():
     strong, null = table
     assert strong.target == "reproduced" and null.target == "no meaningful effect"
     assert strong.power[5] < strong.power[60] and strong.power[60] > 0.95
-    assert decide.n_for(strong, 0.8) in (20, 60)
-    assert decide.n_for(strong, 1.01) is None
+    assert power.smallest_n(strong.power, 0.8) in (20, 60)
+    assert power.smallest_n(strong.power, 1.01) is None
     assert null.power[60] > 0.95  # a tight zero effect: "no meaningful effect" decided
     # A claim held at its own n (timing repeats) has about the same power at every
     # candidate (other draws of the same size).

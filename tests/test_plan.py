@@ -122,7 +122,7 @@ def test_plan_text__what_the_plan_command_writes_loads_back(tmp_path):
         for i, c in enumerate(claims.CLAIMS[:-1])  # the last claim has no pilot rows
     ]
     fixed = {"actions-step-cost": 15}
-    text = decide.plan_text(table, claims.CLAIMS, pilot=["a", "b"], pilot_seeds="0-19",
+    text = plan.plan_text(table, claims.CLAIMS, pilot=["a", "b"], pilot_seeds="0-19",
                             sweep="conf.toml", first_seed=1000, seeds=50, fixed=fixed,
                             settings=decide.Judge(40, 10, 0))  # fmt: skip
     path = tmp_path / "plan.toml"

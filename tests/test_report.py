@@ -96,7 +96,7 @@ def test_ci__point_and_interval_or_percent():
 
 
 def test_cell__escapes_the_column_bar():
-    assert paper._cell("a | b") == "a \\| b"
+    assert text.cell("a | b") == "a \\| b"
 
 
 def _row(claim_id: str, verdict: str, adjusted: str) -> claims.Row:

@@ -326,3 +326,27 @@ def test_improvement_and_profiles__reject_bad_input():
         stats.performance_profile(np.ones(3), np.array([]))
     with pytest.raises(ValueError, match="alpha"):
         stats.performance_profile_band(np.ones(3), np.array([1.0]), alpha=1.5)
+
+
+def test_holm_within__each_family_its_own_holm_and_one_family_by_default():
+    p = np.array([[0.01, 0.04, 0.03, np.nan], [0.2, 0.01, 0.5, 0.02]])
+    families = ["f", "g", "f", "g"]
+    got = stats.holm_within(p, families)
+    for r in range(2):
+        for name in ("f", "g"):
+            cols = [j for j, x in enumerate(families) if x == name]
+            np.testing.assert_array_equal(got[r, cols], stats.holm(p[r, cols]))
+    np.testing.assert_array_equal(stats.holm_within(p[0]), stats.holm(p[0]))
+    with pytest.raises(ValueError, match="families names 2 tests"):
+        stats.holm_within(p, ["f", "g"])
+
+
+def test_arm_indices__one_draw_for_paired_arms_and_their_own_for_unpaired():
+    ia, ib = stats.arm_indices(np.random.default_rng(0), 5, 5, 7, paired=True)
+    assert ia.shape == (7, 5) and ia is ib
+    ua, ub = stats.arm_indices(np.random.default_rng(0), 5, 3, 7, paired=False)
+    want = stats.stratified_indices(np.random.default_rng(0), [5, 3], 7)
+    np.testing.assert_array_equal(ua, want[0])
+    np.testing.assert_array_equal(ub, want[1])
+    with pytest.raises(ValueError, match="paired arms need the same seeds, got 5 and 3"):
+        stats.arm_indices(np.random.default_rng(0), 5, 3, 7, paired=True, unit="seeds")

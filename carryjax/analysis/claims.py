@@ -588,6 +588,15 @@ CLAIMS = (
 )  # fmt: skip
 
 
+REPEATS = "repeats"  # what the step-cost claims pair on: timing repeats, not seeds
+
+
+def pairs_on(claim: Claim) -> str:
+    """What a claim's per-run values pair on: seeds, or (a step's cost, ``_step_cost``)
+    the timing repeats, side by side."""
+    return REPEATS if claim.id.startswith("actions-step-cost") else "seeds"
+
+
 def margin_reason(claim: Claim) -> str:
     """Why the claim's margin is what it is (REPORT.md prints it)."""
     if claim.id == "paths-reach":
@@ -781,11 +790,8 @@ def evaluate_claims(
 def adjust(rows: list[Row], families: Mapping[str, str] | None = None) -> list[Row]:
     """The rows with Holm's adjusted p-value and verdict, within each family (claim id ->
     family name; None: one family), as ``evaluate_claims`` describes."""
-    names = [None if families is None else families[r.claim.id] for r in rows]
-    adjusted = np.full(len(rows), np.nan)
-    for name in dict.fromkeys(names):
-        members = [i for i, x in enumerate(names) if x == name]
-        adjusted[members] = stats.holm([rows[i].p for i in members])
+    names = None if families is None else [families[r.claim.id] for r in rows]
+    adjusted = stats.holm_within([r.p for r in rows], names)
     out = []
     for row, p_adj in zip(rows, adjusted, strict=True):
         if row.verdict == NOT_RUN:

@@ -28,7 +28,6 @@ it is what the power table and the stability column use, never a verdict.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import tomllib
 from collections.abc import Mapping, Sequence
@@ -42,13 +41,12 @@ from carryjax.analysis import claims, paths, plan, power, rates, stats, survival
 from carryjax.run import io, results
 
 # The verdicts a judge can reach, in ``claims.verdict``'s order of checking.
-OUTCOMES = ("reproduced", "no meaningful effect", "opposite")
+OUTCOMES = claims.VERDICTS[:-1]
 # Candidate seeds per arm of the power table.
 NS = (10, 20, 30, 40, 50, 60, 80, 100, 150, 200)
 # The convergence thresholds and margin factors of ``sensitivity``.
 THRESHOLDS = (0.85, 0.95)
 MARGIN_FACTORS = (0.5, 2.0)
-REPEATS = "repeats"  # the pairing index of the step-cost claims: timing repeats, not seeds
 
 
 class Judge(NamedTuple):
@@ -60,11 +58,6 @@ class Judge(NamedTuple):
 
 
 DEFAULT_JUDGE = Judge()
-
-
-def pairs_on(claim: claims.Claim) -> str:
-    """What a claim's rows pair on: seeds, or the timing repeats of a step's cost."""
-    return REPEATS if claim.id.startswith("actions-step-cost") else "seeds"
 
 
 # ------------------------------------------------------------------------------- rows
@@ -101,7 +94,7 @@ def rows_of(
     out = {}
     for claim in family:
         parts = []
-        for res, ctx in grids[:1] if pairs_on(claim) == REPEATS else grids:
+        for res, ctx in grids[:1] if claims.pairs_on(claim) == claims.REPEATS else grids:
             sides = claim.measure(res, ctx)
             if sides is None or sides == claims.NOT_RUN:
                 continue
@@ -223,27 +216,13 @@ def power_table(
     repeats of a step's cost) and their n at every candidate."""
     by_id = {c.id: c for c in family}
     ids = [c.id for c in family if c.id in pilot]
-    fixed = dict(fixed or {})
     point = {c: float(statistic(pilot[c], by_id[c].relative)) for c in ids}
     target = {c: pilot_target(point[c], by_id[c].direction, by_id[c].margin) for c in ids}
-    table: dict[str, dict[int, float]] = {c: {} for c in ids}
-    judge = make_judge(family, settings)
-    for n in ns:
-        sizes = {c: fixed.get(c, n) for c in ids}
-        got = power.power_at({c: pilot[c] for c in ids}, judge, target, sizes,
-                             reps=settings.resamples, seed=settings.seed, alpha=alpha,
-                             batched=True, families={c: families[c] for c in ids})  # fmt: skip
-        for c in ids:
-            table[c][int(n)] = got[c]
-    return [PowerRow(c, target[c], point[c], len(pilot[c]), table[c]) for c in ids]
-
-
-def n_for(row: PowerRow, target_power: float) -> int | None:
-    """The smallest n of the row reaching ``target_power``; None if none does."""
-    for n in sorted(row.power):
-        if row.power[n] >= target_power:
-            return n
-    return None
+    curve = power.power_curve({c: pilot[c] for c in ids}, make_judge(family, settings), target,
+                              ns, fixed=fixed, reps=settings.resamples, seed=settings.seed,
+                              alpha=alpha, batched=True,
+                              families={c: families[c] for c in ids})  # fmt: skip
+    return [PowerRow(c, target[c], point[c], len(pilot[c]), curve[c]) for c in ids]
 
 
 # -------------------------------------------------------------------------- stability
@@ -261,10 +240,7 @@ def _verdicts(p: np.ndarray, names: list[str | None], alpha: float) -> np.ndarra
     chosen = np.where(first < 3, np.take_along_axis(p, np.minimum(first, 2)[..., None], 2)[..., 0],
                       smallest)  # fmt: skip
     chosen = np.where(np.isfinite(chosen), chosen, np.nan)
-    adjusted = np.full_like(chosen, np.nan)
-    for name in dict.fromkeys(names):
-        cols = [j for j, x in enumerate(names) if x == name]
-        adjusted[:, cols] = np.stack([stats.holm(row) for row in chosen[:, cols]])
+    adjusted = stats.holm_within(chosen, names)
     with np.errstate(invalid="ignore"):
         return np.where((first < 3) & (adjusted < alpha), first, 3)
 
@@ -300,7 +276,7 @@ def stability(
         sub = x[None].repeat(reps, 0) if c in fixed else x[order[len(x)]]
         p[:, j] = judge_p(sub, by_id[c], settings.inner, rng)
     got = _verdicts(p, [families[c] for c in ids], alpha)
-    want = np.array([(OUTCOMES + ("inconclusive",)).index(verdicts[c]) for c in ids])
+    want = np.array([claims.VERDICTS.index(verdicts[c]) for c in ids])
     agree = (got == want[None]).mean(axis=0)
     return {c: float(agree[j]) for j, c in enumerate(ids)}
 
@@ -328,126 +304,6 @@ def sensitivity(evaluate, family: tuple[claims.Claim, ...]) -> dict[str, dict[st
             for row in evaluate(family):
                 out[row.claim.id][f"threshold {value:g}"] = row.adjusted
     return out
-
-
-# ------------------------------------------------------------------------ the plan file
-
-PLAN_HEADER = """\
-# The frozen analysis plan of the confirmation grid ({sweep}), written by
-# `python -m carryjax plan` from the pilot ({pilot}: seeds {pilot_seeds}, exploratory)
-# and committed before the confirmation grid ran. The confirmation's sweep.json records
-# this file's SHA-256; the report judges the run only against a plan of that hash.
-#
-# Per claim: the metric (as the code computes it), the paper's direction (+1: A > B,
-# -1: A < B, 0: A and B differ little), the margin (the smallest difference that
-# matters, in the claim's units; a log ratio on the "log-ratio" scale), primary or
-# secondary, the test, the family Holm's correction runs within, the outcome the claim
-# is powered for (where the pilot's point estimate lies), n (seeds per arm; timing
-# repeats for a step's cost), the smallest n of the power table reaching the target
-# power (absent: none up to {n_max}), the pilot's power at n, and whether the claim is
-# underpowered at n (declared here, in advance), and its power at each n of [judge].ns.
-#
-# The power analysis: {resamples} resamples of the pilot's per-seed rows at each n (with
-# replacement), each judged by the bootstrap-normal test (the statistic, its standard
-# error from {inner} inner paired resamples, normal tails), Holm within the family;
-# the power is the share of resamples whose adjusted p of the target is below alpha.
-#
-# The verdicts: each claim's test on the confirmation grid's seeds, Holm within its
-# family; an inconclusive claim declared underpowered here reads "underpowered". Beside
-# them, without verdicts of their own: P(A > B) with its paired bootstrap interval; each
-# ablation's success rate (final greedy return >= 0.9 V*) with its Clopper-Pearson
-# interval and McNemar's exact test (paired by seed); each time to the threshold as
-# censored data (Kaplan-Meier curves, the two-sided log-rank test); performance profiles
-# of the final greedy return / V*; each verdict's stability (how often 200 random subsets
-# of the pilot's size, 10 seeds, of the confirmation's give its adjusted verdict, by the
-# test above) and its sensitivity (the full procedure with every margin x0.5 and x2, and
-# with the convergence threshold at 0.85 and 0.95).
-"""
-
-
-def _toml(value) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, str):
-        return json.dumps(value, ensure_ascii=False)
-    if isinstance(value, float):
-        return repr(round(value, 6))
-    if isinstance(value, (list, tuple)):
-        return "[" + ", ".join(_toml(v) for v in value) + "]"
-    return str(value)
-
-
-def plan_text(
-    table: list[PowerRow],
-    family: tuple[claims.Claim, ...],
-    *,
-    pilot: Sequence[str],
-    pilot_seeds: str,
-    sweep: str,
-    first_seed: int,
-    seeds: int,
-    fixed: Mapping[str, int],
-    settings: Judge,
-    alpha: float = stats.ALPHA,
-    target_power: float = 0.8,
-) -> str:
-    """The plan file's text (``carryjax.analysis.plan`` reads it) from the power table."""
-    by_row = {r.claim: r for r in table}
-    ns = sorted({n for r in table for n in r.power})
-    lines = PLAN_HEADER.format(sweep=sweep, pilot=", ".join(pilot), pilot_seeds=pilot_seeds,
-                               n_max=max(ns), resamples=settings.resamples,
-                               inner=settings.inner).splitlines()  # fmt: skip
-    lines += [
-        "",
-        f"alpha = {alpha}",
-        f"target_power = {target_power}",
-        f"pilot = {_toml(list(pilot))}",
-        "",
-        "[confirmation]",
-        f"sweep = {_toml(sweep)}",
-        f"first_seed = {first_seed}",
-        f"seeds = {seeds}",
-        "",
-        "[judge]",
-        f"resamples = {settings.resamples}",
-        f"inner = {settings.inner}",
-        f"seed = {settings.seed}",
-        f"ns = {_toml(ns)}",
-    ]
-    for claim in family:
-        row = by_row.get(claim.id)
-        n = fixed.get(claim.id, seeds)
-        at_n = float("nan") if row is None else _power_at(row, n)
-        n_power = None if row is None else n_for(row, target_power)
-        entry = {
-            "metric": claim.metric,
-            "direction": claim.direction,
-            "margin": float(claim.margin),
-            "scale": plan.scale_of(claim),
-            "primary": claim.primary,
-            "test": plan.test_of(claim),
-            "family": "primary" if claim.primary else "secondary",
-            "target": "reproduced" if row is None else row.target,
-            "n": n,
-            "power_at_n": 0.0 if not np.isfinite(at_n) else at_n,
-            "underpowered": not (np.isfinite(at_n) and at_n >= target_power),
-            "pilot_effect": 0.0 if row is None or not np.isfinite(row.point) else row.point,
-            "power": [] if row is None else [row.power[k] for k in ns],
-        }
-        if n_power is not None:
-            entry["n_for_power"] = n_power
-        lines += ["", f'[claim."{claim.id}"]']
-        lines += [f"{key} = {_toml(value)}" for key, value in entry.items()]
-    return "\n".join(lines) + "\n"
-
-
-def _power_at(row: PowerRow, n: int) -> float:
-    """The row's power at ``n``: its value there, else linear between its two nearest ns
-    (the last one's beyond them)."""
-    ns = sorted(row.power)
-    if n in row.power:
-        return row.power[n]
-    return float(np.interp(n, ns, [row.power[k] for k in ns]))
 
 
 def main(argv: Sequence[str] | None = None, prog: str = "python -m carryjax plan") -> int:
@@ -494,14 +350,18 @@ def main(argv: Sequence[str] | None = None, prog: str = "python -m carryjax plan
         return 2
     family = claims.CLAIMS
     rows = rows_of(grids, family)
-    repeats = {c.id: len(rows[c.id]) for c in family if pairs_on(c) == REPEATS and c.id in rows}
+    repeats = {
+        c.id: len(rows[c.id])
+        for c in family
+        if claims.pairs_on(c) == claims.REPEATS and c.id in rows
+    }
     settings = Judge(args.resamples, args.inner)
-    families = {c.id: "primary" if c.primary else "secondary" for c in family}
+    families = {c.id: plan.family_name(c) for c in family}
     table = power_table(rows, family, families, fixed=repeats, settings=settings)
     for row in table:
         cells = " ".join(f"{n}:{row.power[n]:.2f}" for n in sorted(row.power))
         print(f"{row.claim:24s} {row.target:22s} {cells}")
-    text = plan_text(table, family, pilot=[r.summary["name"] for r, _ in grids],
+    text = plan.plan_text(table, family, pilot=[r.summary["name"] for r, _ in grids],
                      pilot_seeds=f"{used[0]}-{used[-1]}", sweep=args.confirmation.name,
                      first_seed=conf_seeds[0], seeds=len(conf_seeds), fixed=repeats,
                      settings=settings)  # fmt: skip
@@ -642,7 +502,7 @@ def confirm(res, ctx: claims.Context, the_plan, *, reps: int = 200) -> Confirmat
     verdicts = {r.claim.id: final_verdict(r, entries[r.claim.id].underpowered) for r in rows}
     grid_rows = rows_of([(res, ctx)], family)
     repeats = {c.id: len(grid_rows[c.id]) for c in family
-               if pairs_on(c) == REPEATS and c.id in grid_rows}  # fmt: skip
+               if claims.pairs_on(c) == claims.REPEATS and c.id in grid_rows}  # fmt: skip
     settings = Judge(**{k: v for k, v in the_plan.judge.items() if k != "ns"})
     seeds = [len(x) for c, x in grid_rows.items() if c not in repeats]
     stable = {}  # subsets of the pilot's size need more seeds than it had

@@ -749,16 +749,13 @@ def _context(res: results.Results, timing: dict | None) -> claims.Context:
     return claims.Context(paths.compute_paths(res), paths.constraint_counts(res), timing)
 
 
-def confirm(directory: Path | str, plan_path: Path | str, out: Path, timing_path: Path):
-    """Judge a confirmation sweep under its plan (``plan.PlanMismatch`` if it ran under
-    another), draw its Kaplan-Meier and profile figures; returns the ``Confirmation`` and
-    the figures drawn."""
-    the_plan = plan_file.load(plan_path)
-    res = results.load_results(directory)
-    plan_file.check_run(the_plan, res.summary, directory)
+def confirm(res: results.Results, the_plan: plan_file.Plan, out: Path, timing_path: Path):
+    """Judge a confirmation sweep's results under its plan (checked by the caller:
+    ``plan.check_run``) and draw its Kaplan-Meier and profile figures; returns the
+    ``Confirmation`` and the figures drawn."""
     conf = decide.confirm(res, _context(res, claims.step_timing(res, timing_path)), the_plan)
     drawn = [f.__name__ for f in (fig_km, fig_profiles) if f(conf, out)]
-    return res, conf, drawn
+    return conf, drawn
 
 
 def make_figures(
@@ -790,8 +787,9 @@ def make_figures(
     if (confirmation is None) != (plan is None):
         raise plan_file.PlanError("--confirmation and --plan go together")
     the_plan = None if plan is None else plan_file.load(plan)
+    conf_res = None if confirmation is None else results.load_results(confirmation)
     if the_plan is not None:  # refuse a run of another plan before anything is written
-        plan_file.check_run(the_plan, results.load_results(confirmation).summary, confirmation)
+        plan_file.check_run(the_plan, conf_res.summary, confirmation)
     out.mkdir(parents=True, exist_ok=True)
     drawn = []
     timing = claims.step_timing(res, out / "step_timing.json")
@@ -822,7 +820,7 @@ def make_figures(
         grid = paper.Grid(second, rows2)
     confirmed = None
     if the_plan is not None:
-        conf_res, conf, conf_drawn = confirm(confirmation, plan, out, out / "step_timing.json")
+        conf, conf_drawn = confirm(conf_res, the_plan, out, out / "step_timing.json")
         drawn += conf_drawn
         confirmed = verdicts.section(conf, conf_res, drawn)
     section = None if agents is None else write_agents(agents, out)

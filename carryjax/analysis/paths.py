@@ -181,8 +181,14 @@ def first_drop(cells: np.ndarray, env_params) -> int:
     that is a drop does not end the path)."""
     if env_params is None or not env_params.fail or len(cells) < 2:
         return -1
-    drops = np.asarray(_flags(jax.numpy.asarray(cells), env_params)[2])[1:]
-    return int(np.argmax(drops)) + 1 if drops.any() else -1
+    return _first_drop(np.asarray(_flags(jax.numpy.asarray(cells), env_params)[2]), env_params)
+
+
+def _first_drop(drops: np.ndarray, env_params) -> int:
+    """``first_drop`` from the path's drop flags `[T + 1]` (``_flags``)."""
+    if env_params is None or not env_params.fail or len(drops) < 2:
+        return -1
+    return int(np.argmax(drops[1:])) + 1 if drops[1:].any() else -1
 
 
 def path_length(cells: np.ndarray, steps: int, env_params=None) -> int:
@@ -192,8 +198,11 @@ def path_length(cells: np.ndarray, steps: int, env_params=None) -> int:
     else all ``T``."""
     if steps >= 0:
         return int(steps)
-    cells = np.asarray(cells)
-    drop = first_drop(cells, env_params)
+    return _length(np.asarray(cells), first_drop(cells, env_params))
+
+
+def _length(cells: np.ndarray, drop: int) -> int:
+    """``path_length`` of a path that did not succeed, its first drop given."""
     seen: set[bytes] = set()
     for t, c in enumerate(cells):
         if t == drop or c.tobytes() in seen:
@@ -204,10 +213,11 @@ def path_length(cells: np.ndarray, steps: int, env_params=None) -> int:
 
 def count_constraints(cells: np.ndarray, steps: int, env_params) -> tuple[int, int, int]:
     """(steps beyond the separation limit, steps on an obstacle, steps counted) of one
-    rollout's path `[T + 1, 2, 2]` (the start state not counted; a drop state once)."""
+    rollout's path `[T + 1, 2, 2]` (the start state not counted; a drop state once); the
+    path's flags computed once (``_flags``)."""
     cells = np.asarray(cells)
-    length = path_length(cells, int(steps), env_params)
-    beyond, touch, _ = (np.asarray(x) for x in _flags(jax.numpy.asarray(cells), env_params))
+    beyond, touch, drops = (np.asarray(x) for x in _flags(jax.numpy.asarray(cells), env_params))
+    length = int(steps) if steps >= 0 else _length(cells, _first_drop(drops, env_params))
     return int(np.sum(beyond[1 : length + 1])), int(np.sum(touch[1 : length + 1])), length
 
 

@@ -1,7 +1,8 @@
 """The frozen analysis plan: per claim, what is tested, how, and on how many seeds.
 
-A plan file (``sweeps/plan.toml``) is written from the pilot (``python -m carryjax plan``)
-and committed *before* the confirmation grid runs. It fixes, for every claim of
+A plan file (``sweeps/plan.toml``) is written from the pilot (``python -m carryjax plan``:
+``decide.power_table``, then ``plan_text``, which writes what ``load`` reads) and
+committed *before* the confirmation grid runs. It fixes, for every claim of
 ``claims.CLAIMS``: the metric, the paper's direction, the margin and its scale
 (a difference, a relative difference, or a log ratio), primary or secondary, the test,
 the family it is Holm-corrected in, the outcome it is powered for, the seeds per arm
@@ -22,16 +23,20 @@ differs from the code's (the plan was written for other code).
 
 from __future__ import annotations
 
-import hashlib
+import json
 import math
 import tomllib
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
 
-from carryjax.analysis import claims
+import numpy as np
+
+from carryjax.analysis import claims, power, stats
+from carryjax.run import io
 
 SCALES = ("difference", "relative", "log-ratio")
-OUTCOMES = ("reproduced", "no meaningful effect", "opposite")
+OUTCOMES = claims.VERDICTS[:-1]  # the decisive ones: a claim is powered for one
 FAMILIES = ("primary", "secondary")
 PLAN_KEYS = ("alpha", "target_power", "pilot", "confirmation", "judge", "claim")
 CONFIRMATION_KEYS = ("sweep", "first_seed", "seeds")
@@ -89,8 +94,8 @@ class Plan(NamedTuple):
 
 
 def sha256(path: Path | str) -> str:
-    """The SHA-256 of a file's bytes, hex."""
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    """The SHA-256 of a plan file's bytes, hex (``io.file_sha256``, as the sweep records it)."""
+    return io.file_sha256(path)
 
 
 def scale_of(claim: claims.Claim) -> str:
@@ -100,13 +105,18 @@ def scale_of(claim: claims.Claim) -> str:
 
 def test_of(claim: claims.Claim) -> str:
     """The test the code runs for a claim, in words (a plan's ``test``)."""
-    if claim.id.startswith("actions-step-cost"):
+    if claims.pairs_on(claim) == claims.REPEATS:
         return "paired bootstrap of the IQM difference over timing repeats"
     if claim.id == "actions-time":
         return "bootstrap of the relative compute-time difference over seeds and timing repeats"
     if claim.id.startswith("paths-") and claim.id != "paths-reach":
         return "one-sample bootstrap of the IQM against the optimal path's count"
     return "paired bootstrap of the IQM difference over seeds"
+
+
+def family_name(claim: claims.Claim) -> str:
+    """The family a new plan corrects a claim in: its role, primary or secondary."""
+    return "primary" if claim.primary else "secondary"
 
 
 def _fail(path: Path, where: str, what: str) -> PlanError:
@@ -252,3 +262,125 @@ def check_run(plan: Plan, summary: dict, directory: Path | str = "the run") -> N
             f"{directory} ran under plan {ran[:12]}, but {plan.path} is {plan.sha256[:12]}: "
             "judge it against the plan it ran under"
         )
+
+
+# ------------------------------------------------------------------------ the plan file
+
+PLAN_HEADER = """\
+# The frozen analysis plan of the confirmation grid ({sweep}), written by
+# `python -m carryjax plan` from the pilot ({pilot}: seeds {pilot_seeds}, exploratory)
+# and committed before the confirmation grid ran. The confirmation's sweep.json records
+# this file's SHA-256; the report judges the run only against a plan of that hash.
+#
+# Per claim: the metric (as the code computes it), the paper's direction (+1: A > B,
+# -1: A < B, 0: A and B differ little), the margin (the smallest difference that
+# matters, in the claim's units; a log ratio on the "log-ratio" scale), primary or
+# secondary, the test, the family Holm's correction runs within, the outcome the claim
+# is powered for (where the pilot's point estimate lies), n (seeds per arm; timing
+# repeats for a step's cost), the smallest n of the power table reaching the target
+# power (absent: none up to {n_max}), the pilot's power at n, and whether the claim is
+# underpowered at n (declared here, in advance), and its power at each n of [judge].ns.
+#
+# The power analysis: {resamples} resamples of the pilot's per-seed rows at each n (with
+# replacement), each judged by the bootstrap-normal test (the statistic, its standard
+# error from {inner} inner paired resamples, normal tails), Holm within the family;
+# the power is the share of resamples whose adjusted p of the target is below alpha.
+#
+# The verdicts: each claim's test on the confirmation grid's seeds, Holm within its
+# family; an inconclusive claim declared underpowered here reads "underpowered". Beside
+# them, without verdicts of their own: P(A > B) with its paired bootstrap interval; each
+# ablation's success rate (final greedy return >= 0.9 V*) with its Clopper-Pearson
+# interval and McNemar's exact test (paired by seed); each time to the threshold as
+# censored data (Kaplan-Meier curves, the two-sided log-rank test); performance profiles
+# of the final greedy return / V*; each verdict's stability (how often 200 random subsets
+# of the pilot's size, 10 seeds, of the confirmation's give its adjusted verdict, by the
+# test above) and its sensitivity (the full procedure with every margin x0.5 and x2, and
+# with the convergence threshold at 0.85 and 0.95).
+"""
+
+
+def _toml(value) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return json.dumps(value, ensure_ascii=False)
+    if isinstance(value, float):
+        return repr(round(value, 6))
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_toml(v) for v in value) + "]"
+    return str(value)
+
+
+def plan_text(
+    table: Sequence,
+    family: tuple[claims.Claim, ...],
+    *,
+    pilot: Sequence[str],
+    pilot_seeds: str,
+    sweep: str,
+    first_seed: int,
+    seeds: int,
+    fixed: Mapping[str, int],
+    settings: Any,
+    alpha: float = stats.ALPHA,
+    target_power: float = 0.8,
+) -> str:
+    """The plan file's text (``load`` reads it) from the power table: rows of
+    ``decide.power_table`` (``claim``, ``target``, ``point``, ``power`` as ``{n: power}``);
+    a claim of ``family`` without a row has no pilot values (underpowered)."""
+    by_row = {r.claim: r for r in table}
+    ns = sorted({n for r in table for n in r.power})
+    lines = PLAN_HEADER.format(sweep=sweep, pilot=", ".join(pilot), pilot_seeds=pilot_seeds,
+                               n_max=max(ns), resamples=settings.resamples,
+                               inner=settings.inner).splitlines()  # fmt: skip
+    lines += [
+        "",
+        f"alpha = {alpha}",
+        f"target_power = {target_power}",
+        f"pilot = {_toml(list(pilot))}",
+        "",
+        "[confirmation]",
+        f"sweep = {_toml(sweep)}",
+        f"first_seed = {first_seed}",
+        f"seeds = {seeds}",
+        "",
+        "[judge]",
+        f"resamples = {settings.resamples}",
+        f"inner = {settings.inner}",
+        f"seed = {settings.seed}",
+        f"ns = {_toml(ns)}",
+    ]
+    for claim in family:
+        row = by_row.get(claim.id)
+        n = fixed.get(claim.id, seeds)
+        at_n = float("nan") if row is None else _power_at(row, n)
+        n_power = None if row is None else power.smallest_n(row.power, target_power)
+        entry = {
+            "metric": claim.metric,
+            "direction": claim.direction,
+            "margin": float(claim.margin),
+            "scale": scale_of(claim),
+            "primary": claim.primary,
+            "test": test_of(claim),
+            "family": family_name(claim),
+            "target": "reproduced" if row is None else row.target,
+            "n": n,
+            "power_at_n": 0.0 if not np.isfinite(at_n) else at_n,
+            "underpowered": not (np.isfinite(at_n) and at_n >= target_power),
+            "pilot_effect": 0.0 if row is None or not np.isfinite(row.point) else row.point,
+            "power": [] if row is None else [row.power[k] for k in ns],
+        }
+        if n_power is not None:
+            entry["n_for_power"] = n_power
+        lines += ["", f'[claim."{claim.id}"]']
+        lines += [f"{key} = {_toml(value)}" for key, value in entry.items()]
+    return "\n".join(lines) + "\n"
+
+
+def _power_at(row, n: int) -> float:
+    """The row's power at ``n``: its value there, else linear between its two nearest ns
+    (the last one's beyond them)."""
+    ns = sorted(row.power)
+    if n in row.power:
+        return row.power[n]
+    return float(np.interp(n, ns, [row.power[k] for k in ns]))

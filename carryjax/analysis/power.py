@@ -15,7 +15,8 @@ outside Holm's family (``stats.holm``).
 
 * ``power_at``: draw ``n`` rows with replacement from each claim's pilot rows, judge,
   apply Holm across the family, and count how often each claim's adjusted p is below
-  ``alpha``; ``n_for_power``: the smallest ``n`` of a grid reaching a target power.
+  ``alpha``; ``power_curve``: ``power_at`` over a grid of ``n``; ``smallest_n`` and
+  ``n_for_power``: the smallest ``n`` of a grid reaching a target power.
 * ``stability``: draw seed subsets of size ``n_subset`` without replacement from the
   full sample and count how often each claim's adjusted verdict (rejected or not)
   matches the full sample's.
@@ -156,14 +157,24 @@ def _rejected(
 ) -> np.ndarray:
     """`[reps, m]` bool: (Holm-adjusted within each row and family, if ``holm``) p <
     ``alpha``; ``families`` maps a claim to its family (None: one family)."""
-    adjusted = p.copy()
-    if holm:
-        names = [None if families is None else families[c] for c in order]
-        for name in dict.fromkeys(names):
-            cols = [j for j, x in enumerate(names) if x == name]
-            adjusted[:, cols] = np.stack([stats.holm(row) for row in p[:, cols]])
+    names = None if families is None else [families[c] for c in order]
+    adjusted = stats.holm_within(p, names) if holm else p
     with np.errstate(invalid="ignore"):
         return adjusted < alpha  # NaN: not rejected
+
+
+def _resampled_rejections(
+    claims, judge: Judge, target, sizes: dict[str, int], reps: int, seed: int, draw: dict, *,
+    alpha: float, holm: bool, batched: bool, families: Mapping[str, str] | None,
+) -> np.ndarray:  # fmt: skip
+    """`[reps, m]` bool, claims in order: each resample's rows drawn (``draw``: ``replace``
+    and ``shared`` of ``_indices``) with the generator of ``seed``, judged, and
+    (Holm-adjusted) below ``alpha``."""
+    rng = np.random.default_rng(seed)
+    idx = _indices(claims, sizes, int(reps), rng, **draw)
+    order = list(claims)
+    p = _p_values(judge, _resampled(claims, idx), target, order, int(reps), batched)
+    return _rejected(p, alpha, holm, order, families)
 
 
 def power_at(
@@ -208,12 +219,60 @@ def power_at(
     claims = _claims(pilot)
     sizes = _sizes(claims, n, "n")
     _check(reps, alpha)
-    rng = np.random.default_rng(seed)
-    idx = _indices(claims, sizes, int(reps), rng, replace=True, shared=shared_seeds)
-    order = list(claims)
-    p = _p_values(judge, _resampled(claims, idx), target, order, int(reps), batched)
-    power = _rejected(p, alpha, holm, order, families).mean(axis=0)
-    return {claim: float(power[j]) for j, claim in enumerate(order)}
+    draw = dict(replace=True, shared=shared_seeds)
+    rejected = _resampled_rejections(claims, judge, target, sizes, reps, seed, draw,
+                                     alpha=alpha, holm=holm, batched=batched,
+                                     families=families)  # fmt: skip
+    return dict(zip(claims, map(float, rejected.mean(axis=0)), strict=True))
+
+
+def power_curve(
+    pilot: Mapping[str, Any],
+    judge: Judge,
+    target: Any,
+    ns: Sequence[int],
+    *,
+    fixed: Mapping[str, int] | None = None,
+    until: float | None = None,
+    reps: int = 1_000,
+    seed: int = 0,
+    alpha: float = stats.ALPHA,
+    holm: bool = True,
+    shared_seeds: bool = False,
+    batched: bool = False,
+    families: Mapping[str, str] | None = None,
+) -> dict[str, dict[int, float]]:
+    """``power_at`` at each ``n`` of ``ns`` in ascending order, with the same ``seed``
+    (common random numbers, so the powers at different ``n`` differ by ``n``, less by
+    chance): ``{claim_id: {n: power}}``.
+
+    Args:
+      pilot, judge, target, reps, seed, alpha, holm, shared_seeds, batched, families: as
+        in ``power_at``.
+      ns: the candidate seeds per arm, each >= 1.
+      fixed: claims whose n does not grow with the seeds (timing repeats, say) and their n
+        at every candidate.
+      until: stop after the first ``n`` at which every claim's power reaches this.
+    """
+    if len(ns) == 0:
+        raise ValueError("ns is empty")
+    fixed = dict(fixed or {})
+    curve: dict[str, dict[int, float]] = {claim: {} for claim in _claims(pilot)}
+    kw = dict(reps=reps, seed=seed, alpha=alpha, holm=holm, shared_seeds=shared_seeds,
+              batched=batched, families=families)  # fmt: skip
+    for n in sorted(set(ns)):
+        sizes = {claim: fixed.get(claim, n) for claim in curve}
+        for claim, value in power_at(pilot, judge, target, sizes, **kw).items():
+            curve[claim][int(n)] = value
+        if until is not None and all(smallest_n(c, until) is not None for c in curve.values()):
+            break
+    return curve
+
+
+def smallest_n(curve: Mapping[int, float], target_power: float) -> int | None:
+    """The smallest ``n`` of a claim's ``{n: power}`` reaching ``target_power``; None if
+    none does."""
+    return next((n for n in sorted(curve) if curve[n] >= target_power), None)
 
 
 def n_for_power(
@@ -230,10 +289,8 @@ def n_for_power(
     shared_seeds: bool = False,
     batched: bool = False,
 ) -> dict[str, int | None]:
-    """The smallest ``n`` of ``ns`` at which each claim's power reaches ``target_power``.
-
-    ``power_at`` at every ``n`` with the same ``seed`` (common random numbers, so the
-    powers at different ``n`` differ by ``n``, less by chance).
+    """The smallest ``n`` of ``ns`` at which each claim's power reaches ``target_power``
+    (``power_curve`` up to the first ``n`` where every claim does).
 
     Args:
       pilot, judge, reps, seed, alpha, holm, shared_seeds, batched: as in ``power_at``.
@@ -248,16 +305,9 @@ def n_for_power(
         raise ValueError("ns is empty")
     if not 0.0 < target_power <= 1.0:
         raise ValueError(f"target_power={target_power} must be in (0, 1]")
-    found: dict[str, int | None] = {claim: None for claim in _claims(pilot)}
     kw = dict(reps=reps, seed=seed, alpha=alpha, holm=holm, shared_seeds=shared_seeds)
-    for n in sorted(set(ns)):
-        power = power_at(pilot, judge, target, n, batched=batched, **kw)
-        for claim, value in power.items():
-            if found[claim] is None and value >= target_power:
-                found[claim] = int(n)
-        if all(v is not None for v in found.values()):
-            break
-    return found
+    curve = power_curve(pilot, judge, target, ns, until=target_power, batched=batched, **kw)
+    return {claim: smallest_n(c, target_power) for claim, c in curve.items()}
 
 
 def stability(
@@ -297,8 +347,9 @@ def stability(
     full = {c: tuple(x[None] for x in a) if arms else a[0][None] for c, (a, arms) in claims.items()}
     p_full = _p_values(judge, full, target, order, 1, batched)
     full_verdict = _rejected(p_full, alpha, holm, order, families)
-    rng = np.random.default_rng(seed)
-    idx = _indices(claims, sizes, int(reps), rng, replace=False, shared=shared_seeds)
-    p = _p_values(judge, _resampled(claims, idx), target, order, int(reps), batched)
-    agree = (_rejected(p, alpha, holm, order, families) == full_verdict).mean(axis=0)
-    return {claim: float(agree[j]) for j, claim in enumerate(order)}
+    draw = dict(replace=False, shared=shared_seeds)
+    rejected = _resampled_rejections(claims, judge, target, sizes, reps, seed, draw,
+                                     alpha=alpha, holm=holm, batched=batched,
+                                     families=families)  # fmt: skip
+    agree = (rejected == full_verdict).mean(axis=0)
+    return dict(zip(order, map(float, agree), strict=True))

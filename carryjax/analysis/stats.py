@@ -82,6 +82,21 @@ def stratified_indices(
     return [rng.integers(0, n, size=(reps, n)) for n in sizes]
 
 
+def arm_indices(
+    rng: np.random.Generator, n_a: int, n_b: int, reps: int, *, paired: bool, unit: str = "runs"
+) -> tuple[np.ndarray, np.ndarray]:
+    """Resampling indices `[reps, n_a]`, `[reps, n_b]` of two arms: one draw for both when
+    ``paired`` (row ``i`` of each arm is the same seed; ``n_a = n_b``, else ValueError
+    naming the ``unit``), else each arm's own (``stratified_indices``)."""
+    if not paired:
+        ia, ib = stratified_indices(rng, [n_a, n_b], reps)
+        return ia, ib
+    if n_a != n_b:
+        raise ValueError(f"paired arms need the same {unit}, got {n_a} and {n_b}")
+    (ia,) = stratified_indices(rng, [n_a], reps)
+    return ia, ia
+
+
 def bootstrap_ci(
     strata: Sequence[np.ndarray],
     statistic: Callable[[list[np.ndarray]], np.ndarray],
@@ -268,9 +283,8 @@ def paired_difference(
         same ``n`` for both.
     """
     a, b = as_runs(a), as_runs(b)
-    if a.shape[0] != b.shape[0]:
-        raise ValueError(f"paired arms need the same runs, got {a.shape[0]} and {b.shape[0]}")
-    idx = stratified_indices(np.random.default_rng(seed), [a.shape[0]], reps)[0]
+    rng = np.random.default_rng(seed)
+    idx, _ = arm_indices(rng, a.shape[0], b.shape[0], reps, paired=True)
     point = _pooled_difference(a[None], b[None], 0.0, relative)[0]
     values = _pooled_difference(a[idx], b[idx], 0.0, relative)
     return Bootstrap(percentile_interval(point, values, alpha), values)
@@ -300,7 +314,7 @@ def independent_difference(
         values = _pooled_difference(a[ia], None, reference, relative)
     else:
         b = as_runs(b)
-        ia, ib = stratified_indices(rng, [a.shape[0], b.shape[0]], reps)
+        ia, ib = arm_indices(rng, a.shape[0], b.shape[0], reps, paired=False)
         point = _pooled_difference(a[None], b[None], 0.0, relative)[0]
         values = _pooled_difference(a[ia], b[ib], 0.0, relative)
     return Bootstrap(percentile_interval(point, values, alpha), values)
@@ -340,6 +354,24 @@ def holm(p_values: Sequence[float]) -> np.ndarray:
         running = max(running, min(1.0, (m - rank) * p[i]))
         out[i] = running
     return out
+
+
+def holm_within(p_values: np.ndarray, families: Sequence | None = None) -> np.ndarray:
+    """``holm`` within each family, over the last axis: `[..., m]` p-values (a family
+    of ``m`` tests in each row), ``families[j]`` the family of test ``j`` (any hashable;
+    None: one family). NaN stays NaN and is counted in no family."""
+    p = np.asarray(p_values, np.float64)
+    m = p.shape[-1]
+    names = [None] * m if families is None else list(families)
+    if len(names) != m:
+        raise ValueError(f"families names {len(names)} tests, the p-values hold {m}")
+    out = np.full(p.shape, np.nan)
+    rows = p.reshape(-1, m)
+    flat = out.reshape(-1, m)
+    for name in dict.fromkeys(names):
+        cols = [j for j, x in enumerate(names) if x == name]
+        flat[:, cols] = np.stack([holm(row) for row in rows[:, cols]])
+    return flat.reshape(p.shape)
 
 
 def centred_average(x: np.ndarray, window: int) -> np.ndarray:
@@ -437,13 +469,7 @@ def probability_of_improvement(
     if not 0.0 < alpha < 1.0:
         raise ValueError(f"alpha={alpha} must be in (0, 1)")
     rng = np.random.default_rng(seed)
-    if paired:
-        if a.shape[0] != b.shape[0]:
-            raise ValueError(f"paired arms need the same runs, got {a.shape[0]} and {b.shape[0]}")
-        (ia,) = stratified_indices(rng, [a.shape[0]], reps)
-        ib = ia
-    else:
-        ia, ib = stratified_indices(rng, [a.shape[0], b.shape[0]], reps)
+    ia, ib = arm_indices(rng, a.shape[0], b.shape[0], reps, paired=paired)
     point = _improvement(a[None], b[None])[0]
     return percentile_interval(point, _improvement(a[ia], b[ib]), alpha)
 

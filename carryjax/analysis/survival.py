@@ -213,13 +213,7 @@ def rmst_difference(
     if not 0.0 < alpha < 1.0:
         raise ValueError(f"alpha={alpha} must be in (0, 1)")
     rng = np.random.default_rng(seed)
-    if paired:
-        if len(ta) != len(tb):
-            raise ValueError(f"paired arms need the same seeds, got {len(ta)} and {len(tb)}")
-        (ia,) = stats.stratified_indices(rng, [len(ta)], reps)
-        ib = ia
-    else:
-        ia, ib = stats.stratified_indices(rng, [len(ta), len(tb)], reps)
+    ia, ib = stats.arm_indices(rng, len(ta), len(tb), reps, paired=paired, unit="seeds")
     point = rmst(ta, oa, tau) - rmst(tb, ob, tau)
     values = _rmst_rows(ta[ia], oa[ia], tau) - _rmst_rows(tb[ib], ob[ib], tau)
     return stats.percentile_interval(point, values, alpha)

@@ -8,6 +8,7 @@ that is truncated or corrupt anyway (a copy cut short, a full disk) is named in 
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import tempfile
@@ -97,6 +98,11 @@ def load_npz(path: Path | str) -> dict[str, np.ndarray]:
         if isinstance(err, FileNotFoundError):
             raise
         raise CorruptFileError(f"{path}: truncated or corrupt ({err})") from None
+
+
+def file_sha256(path: Path | str) -> str:
+    """The SHA-256 of a file's bytes, hex (a plan file's, which a sweep records)."""
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
 def load_json(path: Path | str) -> Any:

@@ -420,15 +420,14 @@ _PARAM_SHAPES: dict[runspec.Static, dict[str, tuple[int, ...]]] = {}
 
 
 def param_shapes(cfg: config.TrainConfig) -> dict[str, tuple[int, ...]]:
-    """The weights of the network ``cfg`` trains (``train.make_train(cfg).network``), one
+    """The weights of the network ``cfg`` trains (``train.init``'s ``params``), one
     run's, by their key in params.npz (``"params/Dense_0/kernel"``): shapes only, traced
     (``jax.eval_shape``), never computed; cached by the program's ``runspec.Static``."""
     static = runspec.static_of(cfg)
     if static not in _PARAM_SHAPES:
-        network = train.make_train(cfg).network
-        obs = jax.ShapeDtypeStruct((2 * (3 + static.n_obstacles),), jnp.float32)  # as train
+        trainer, spec = train.make_train(cfg), runspec.make_spec(cfg)
         key = jax.ShapeDtypeStruct((2,), jnp.uint32)
-        tree = jax.eval_shape(network.init, key, obs)
+        tree = jax.eval_shape(lambda k: trainer.init(k, spec).params, key)  # train.init's own
         flat = traverse_util.flatten_dict(tree, sep="/")
         _PARAM_SHAPES[static] = {k: tuple(v.shape) for k, v in flat.items()}
     return _PARAM_SHAPES[static]

@@ -128,7 +128,7 @@ def parse_sweep(text: str, source: str = "<sweep>") -> Sweep:
         plan = Path(source).parent / plan
         if not plan.is_file():
             raise config.ConfigError(f"plan: {plan}: no such plan file")
-        plan_sha = hashlib.sha256(plan.read_bytes()).hexdigest()
+        plan_sha = io.file_sha256(plan)
     base = raw.get("base", {})
     if not isinstance(base, dict):
         raise config.ConfigError("base: must be a table of overrides")

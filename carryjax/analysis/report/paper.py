@@ -40,11 +40,6 @@ def _ci(ci: stats.Interval | None, pct: bool = False) -> str:
     return f"{_fmt(ci.point)} [{_fmt(ci.lo)}, {_fmt(ci.hi)}]"
 
 
-def _cell(value: str) -> str:
-    """Text for a markdown table cell: a bare "|" would end the cell."""
-    return value.replace("|", "\\|")
-
-
 # The paper reproduced, as the report's header cites it.
 PAPER = "Reinforcement Learning for multi-mobile manipulators cooperation with obstacle avoidance"
 PAPER_AUTHOR = "Hotae Lee"
@@ -193,8 +188,8 @@ def _claim_line(row: claims.Row, drawn: list[str]) -> str:
     b_iqm = _ci(row.b_iqm) if row.b_iqm is not None else (
         _fmt(row.b.reference) if row.b is not None else "n/a")  # fmt: skip
     return (
-        f"| {c.id} | {c.section} | {_cell(c.paper)} | {_cell(c.metric)} | {_side(row, 'a')} "
-        f"| {_side(row, 'b')} | {_ci(row.a_iqm)} | {b_iqm} | {_diff(row)} | "
+        f"| {c.id} | {c.section} | {text.cell(c.paper)} | {text.cell(c.metric)} | "
+        f"{_side(row, 'a')} | {_side(row, 'b')} | {_ci(row.a_iqm)} | {b_iqm} | {_diff(row)} | "
         f"{text.DIRECTION[c.direction]} | {text.margin_text(c)} ({c.units}) | "
         f"{text.rho_text(row)} | {_censored(row)} | **{row.verdict}** | **{row.adjusted}** "
         f"({text.p_text(row.p_adjusted)}) | {figure} |"

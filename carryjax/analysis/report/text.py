@@ -16,6 +16,11 @@ from carryjax.analysis import claims
 DIRECTION = {+1: "A > B", -1: "A < B", 0: "A ≈ B"}  # a claim's direction, as stated
 
 
+def cell(value: str) -> str:
+    """Text for a markdown table cell: a bare "|" would end the cell."""
+    return value.replace("|", "\\|")
+
+
 def p_text(p: float) -> str:
     """A p-value as the report's tables print it."""
     return "n/a" if not np.isfinite(p) else ("<1e-4" if p < 1e-4 else f"{p:.2g}")

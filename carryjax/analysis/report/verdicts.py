@@ -16,10 +16,6 @@ HEADER = [
 ]
 
 
-def _cell(value: str) -> str:
-    return value.replace("|", "\\|")
-
-
 def _p_improvement(iv) -> str:
     return "—" if iv is None else f"{iv.point:.2f} [{iv.lo:.2f}, {iv.hi:.2f}]"
 
@@ -27,7 +23,7 @@ def _p_improvement(iv) -> str:
 def _n(row: claims.Row) -> str:
     if row.a is None:
         return "—"
-    unit = " repeats" if decide.pairs_on(row.claim) == decide.REPEATS else ""
+    unit = " repeats" if claims.pairs_on(row.claim) == claims.REPEATS else ""
     return f"{row.n[0]}{unit}"
 
 
@@ -37,7 +33,7 @@ def _line(conf: decide.Confirmation, row: claims.Row) -> str:
     stable = conf.stability.get(c.id)
     power = f"{e.power_at_n:.2f}" + (" (underpowered)" if e.underpowered else "")
     return (
-        f"| {c.id} | {text.role_text(c)} | {_cell(c.paper)} | {_n(row)} | "
+        f"| {c.id} | {text.role_text(c)} | {text.cell(c.paper)} | {_n(row)} | "
         f"{text.interval_text(row)} | {_p_improvement(conf.improvement.get(c.id))} | "
         f"{text.DIRECTION[c.direction]}, {text.margin_text(c)} | {text.p_text(row.p)} | "
         f"{text.p_text(row.p_adjusted)} | **{verdict}** | "
