@@ -7,7 +7,7 @@ BENCH_STAMP := $(VENV)/.bench-installed
 EXTRAS_STAMP := $(VENV)/.extras-installed
 ADAPTER_TESTS := tests/test_compat.py tests/test_compat_pettingzoo.py tests/test_compat_jaxmarl.py
 
-.PHONY: install test test-all lint sweep quick figures bench clean difficulty regime
+.PHONY: install test test-all lint sweep quick figures bench clean difficulty study study-pilot
 .PHONY: bench-install extras test-adapters
 
 install: $(STAMP)
@@ -85,7 +85,8 @@ figures: $(STAMP)
 		$(if $(wildcard runs/replication/sweep.json),--replication runs/replication) \
 		$(if $(wildcard runs/confirmation/sweep.json),--confirmation runs/confirmation --plan sweeps/plan.toml) \
 		$(if $(wildcard runs/agents/sweep.json),--agents runs/agents) \
-		$(if $(wildcard runs/difficulty/sweep.json),--difficulty runs/difficulty)
+		$(if $(wildcard runs/difficulty/sweep.json),--difficulty runs/difficulty) \
+		$(if $(wildcard runs/study/sweep.json),--study runs/study --study-plan sweeps/study_plan.toml)
 
 # The difficulty study (sweeps/difficulty.toml, at most 30 minutes on 2 cores; not part of
 # `make sweep`), then its page and figures in figures/ (DIFFICULTY.md, fig_difficulty_*),
@@ -95,10 +96,21 @@ difficulty: $(STAMP)
 	$(BIN)/python -m carryjax report difficulty runs/difficulty \
 		$(if $(wildcard figures/REPORT.md),--report figures/REPORT.md)
 
-# The Sec. V-C regime on 20 more seeds (random sampling against the automatic curriculum).
-regime: $(STAMP)
-	$(BIN)/python -m carryjax sweep sweeps/regime.toml
-	$(BIN)/python -m carryjax report difficulty runs/regime --out figures/regime
+# The studies (not part of `make sweep`; at most 30 minutes on 2 cores): difficulty x
+# method, the Sec. V-C regime and the agents, on the confirmation's 50 fresh seeds
+# (sweeps/study.toml) under the frozen plan (sweeps/study_plan.toml, committed before it
+# ran), then figures/STUDY.md with fig_dose_response and fig_regime_km, and the studies'
+# primary tables put into figures/REPORT.md in place (`make figures` writes them there too).
+study: $(STAMP)
+	$(BIN)/python -m carryjax sweep sweeps/study.toml
+	$(BIN)/python -m carryjax report study runs/study --plan sweeps/study_plan.toml \
+		$(if $(wildcard figures/REPORT.md),--report figures/REPORT.md)
+
+# The studies' pilot (seeds 0-9, exploratory) and the plan written from it: rerunning it
+# rewrites sweeps/study_plan.toml byte for byte (on the CPU model it was recorded on).
+study-pilot: $(STAMP)
+	$(BIN)/python -m carryjax sweep sweeps/study_pilot.toml
+	$(BIN)/python -m carryjax plan-study runs/study_pilot --max-n 50
 
 # The peers of the benchmark (rejax, gymnax, gymnasium, Stable-Baselines3, CPU torch) go
 # into the same .venv: they pin nothing that conflicts with requirements.lock.

@@ -5,6 +5,7 @@
     python -m carryjax figures runs/paper               # figures/ and REPORT.md
     python -m carryjax report difficulty runs/difficulty  # a study's page
     python -m carryjax plan runs/paper runs/replication  # power table -> sweeps/plan.toml
+    python -m carryjax plan-study runs/study_pilot      # -> sweeps/study_plan.toml
     python -m carryjax tasks                            # the named tasks, solved exactly
     python -m carryjax bench                            # speed against the peers
     python -m carryjax digests runs/paper --check sweeps/paper.sha256  # the same bits?
@@ -32,6 +33,7 @@ COMMANDS = {
         "write a study's page (agents, difficulty)",
     ),
     "plan": ("carryjax.analysis.decide", "the pilot's power table and the frozen plan file"),
+    "plan-study": ("carryjax.analysis.study_plan", "the studies' frozen plan, from their pilot"),
     "tasks": ("carryjax.env.catalogue", "list the named tasks, each solved exactly"),
     "bench": ("carryjax.bench.__main__", "measure carryjax's speed against its peers"),
     "digests": ("carryjax.run.digests", "record or check a sweep's arrays' SHA-256 digests"),

@@ -254,17 +254,6 @@ def test_difficulty_toml__levels_x_the_six_methods_x_ten_seeds_at_equal_step_bud
     assert tasks[0] == "hard"  # the paper's hard task first
 
 
-def test_regime_toml__random_and_auto_as_in_the_study_on_other_seeds():
-    study = sweep.load_sweep(ROOT / "sweeps" / "difficulty.toml")
-    regime = sweep.load_sweep(ROOT / "sweeps" / "regime.toml")
-    assert not set(study.seeds) & set(regime.seeds) and len(regime.seeds) >= 20
-    levels = {a.name: a for a in study.ablations}
-    for ablation in regime.ablations:
-        assert tuple(ablation.arms) == ("random", "auto"), ablation.name
-        for m, key in ablation.arms.items():
-            assert key == levels[ablation.name].arms[m], (ablation.name, m)  # the same config
-
-
 def _tiny_level(name: str, task: str) -> str:
     common = f'"hard.task" = "{task}", "hard.env_steps" = 1500, "hard.episodes" = 200'
     auto = (f'schedule = "auto", "hard.task" = "{task}", "auto.env_steps" = 500, '

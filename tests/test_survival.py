@@ -66,10 +66,10 @@ def test_rmst_rows__numpy_product_limit_equals_the_scipy_curve():
     rng = np.random.default_rng(1)
     times = rng.integers(0, 8, size=(50, 12)).astype(float)  # many ties
     observed = rng.random((50, 12)) < 0.6
-    rows = survival._rmst_rows(times, observed, 6.5)
+    rows = survival.rmst_rows(times, observed, 6.5)
     expected = [survival.rmst(t, o, 6.5) for t, o in zip(times, observed, strict=True)]
     np.testing.assert_allclose(rows, expected, rtol=1e-12)
-    np.testing.assert_allclose(survival._rmst_rows(TIMES[None], OBSERVED[None], 4.0), [2.7])
+    np.testing.assert_allclose(survival.rmst_rows(TIMES[None], OBSERVED[None], 4.0), [2.7])
 
 
 def test_logrank__matches_scipy_on_the_glioma_example():

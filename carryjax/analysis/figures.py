@@ -52,9 +52,11 @@ import numpy as np
 from matplotlib import animation
 from matplotlib.patches import Circle, Rectangle
 
-from carryjax.analysis import claims, decide, paths, report, stats
+from carryjax.analysis import claims, decide, paths, rates, report, stats, survival
 from carryjax.analysis import plan as plan_file
+from carryjax.analysis import study as study_lib
 from carryjax.analysis.report import agents, difficulty, paper, text, verdicts
+from carryjax.analysis.report import study as study_report
 from carryjax.learn import config
 from carryjax.run import io, results
 
@@ -766,6 +768,8 @@ def make_figures(
     difficulty: Path | str | None = None,
     confirmation: Path | str | None = None,
     plan: Path | str | None = None,
+    studies: Path | str | None = None,
+    study_plan: Path | str | None = None,
 ) -> list[claims.Row]:
     """Draw every figure and write REPORT.md; returns the claims' rows (the
     confirmation's, judged under ``plan``, when given; else the paper grid's).
@@ -779,7 +783,9 @@ def make_figures(
     With ``replication`` (a second sweep of the same arms on other seeds), REPORT.md sets
     each claim's verdicts in both grids side by side; with ``agents`` (a sweep of
     ``sweeps/agents.toml``) it includes the agents section, with ``difficulty`` (a sweep of
-    ``sweeps/difficulty.toml``) the difficulty study's. The actions arms' step timings
+    ``sweeps/difficulty.toml``) the difficulty study's, with ``studies`` (a sweep of
+    ``sweeps/study.toml``) and ``study_plan`` (its plan) the studies' primary tables
+    (``write_study``: STUDY.md and its figures). The actions arms' step timings
     are read from ``out/step_timing.json`` or measured once and written there."""
     res = results.load_results(directory)
     second = None if replication is None else results.load_results(replication)
@@ -790,6 +796,10 @@ def make_figures(
     conf_res = None if confirmation is None else results.load_results(confirmation)
     if the_plan is not None:  # refuse a run of another plan before anything is written
         plan_file.check_run(the_plan, conf_res.summary, confirmation)
+    if (studies is None) != (study_plan is None):
+        raise plan_file.PlanError("--study and --study-plan go together")
+    if studies is not None:
+        study_report.judge(studies, study_plan)  # a mismatched plan stops here
     out.mkdir(parents=True, exist_ok=True)
     drawn = []
     timing = claims.step_timing(res, out / "step_timing.json")
@@ -825,12 +835,88 @@ def make_figures(
         confirmed = verdicts.section(conf, conf_res, drawn)
     section = None if agents is None else write_agents(agents, out)
     study = None if difficulty is None else write_difficulty(difficulty, out)
+    studied = None if studies is None else write_study(studies, study_plan, out)
     paper.write_report(res, rows, drawn, out, path_set, replication=grid,
                        constraints=constraints, timing=timing, agents=section,
                        agents_dir=agents, difficulty=study,
                        difficulty_dir=difficulty, confirmation=confirmed,
-                       confirmation_dir=confirmation, plan=plan)  # fmt: skip
+                       confirmation_dir=confirmation, plan=plan, studies=studied,
+                       studies_dir=studies, study_plan=study_plan)  # fmt: skip
     return rows if the_plan is None else conf.rows
+
+
+def fig_dose_response(page: study_report.Page, out: Path, name: str = "fig_dose_response") -> None:
+    """The difficulty study's dose-response: x the level (easiest first), y each method's
+    success rate (final greedy return >= 0.9 V*(start)) with its Clopper-Pearson 95%
+    interval, one line per method."""
+    levels = list(page.plan.levels)
+    methods = [m for m in (study_lib.BASELINE, *study_lib.REMEDIES, "curriculum")
+               if any((lv, m) in page.data for lv in levels)]  # fmt: skip
+    fig, ax = plt.subplots(figsize=(1.8 * len(levels) + 3.8, 4.2))
+    shift = _difficulty_offsets(methods)
+    colors = {**DIFFICULTY_COLORS, "curriculum": "tab:brown"}
+    markers = {**DIFFICULTY_MARKERS, "curriculum": "X"}
+    for m in methods:
+        xs, ys, lo, hi = [], [], [], []
+        for i, lv in enumerate(levels):
+            o = page.data.get((lv, m))
+            if o is not None:
+                iv = rates.clopper_pearson(int(o.success.sum()), len(o.success))
+                xs.append(i + shift[m]), ys.append(iv.point)
+                lo.append(iv.point - iv.lo), hi.append(iv.hi - iv.point)
+        n = len(next(page.data[lv, m] for lv in levels if (lv, m) in page.data).seeds)
+        ax.errorbar(xs, ys, yerr=[lo, hi], color=colors[m], marker=markers[m], ms=5,
+                    capsize=3, lw=1.4, label=f"{study_report.ARM_NAMES[m]} (n={n})")  # fmt: skip
+    budgets = [max(o.budget for (lv2, _), o in page.data.items() if lv2 == lv) for lv in levels]
+    ticks = [f"{lv}\n({text.steps_text(b)} steps)" for lv, b in zip(levels, budgets, strict=True)]
+    ax.set_xticks(range(len(levels)), ticks)
+    ax.set_xlabel("difficulty level (budget in environment steps)")
+    ax.set_ylabel("success rate: final greedy return\n>= 0.9 V*(start) (95% exact interval)")
+    ax.set_ylim(-0.03, 1.03)
+    ax.grid(axis="y", alpha=0.3)
+    ax.set_title(f"Success by difficulty (confirmation, seeds {page.plan.first_seed}-"
+                 f"{page.plan.first_seed + page.plan.seeds - 1})")  # fmt: skip
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
+    _save(fig, out, name, say=False)
+
+
+def fig_regime_km(page: study_report.Page, out: Path, name: str = "fig_regime_km") -> None:
+    """Kaplan-Meier curves of the regime's arms: the share of runs that do not yet hold
+    0.9 V* against the environment steps, censored runs ticked."""
+    lv = page.plan.regime
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    colors = {"random": "tab:gray", "curriculum": "tab:brown", "auto": "tab:green"}
+    for m in study_lib.REGIME_ARMS:
+        o = page.data.get((lv, m))
+        if o is None:
+            continue
+        curve = survival.kaplan_meier(o.time, o.observed)
+        t = np.concatenate([[0.0], curve.t]) / 1e3
+        surv = np.concatenate([[1.0], curve.survival])
+        ax.step(t, surv, where="post", color=colors[m],
+                label=f"{study_report.ARM_NAMES[m]} (n={len(o.seeds)})")  # fmt: skip
+        cens = o.time[~o.observed] / 1e3
+        if len(cens):
+            ax.plot(cens, np.interp(cens, t, surv), "|", color=colors[m], ms=8)
+    ax.set(xlabel="environment steps (k), every stage counted",
+           ylabel="runs not yet holding 0.9 V*", ylim=(-0.02, 1.02))  # fmt: skip
+    ax.set_title(f"The Sec. V-C regime on {lv}: time to 0.9 V*")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, frameon=False)
+    _save(fig, out, name, say=False)
+
+
+def write_study(directory: Path | str, plan: Path | str, out: Path | str) -> list[str]:
+    """Judge the studies' confirmation in ``directory`` under ``plan``, write
+    ``out/STUDY.md`` (``study_report.write``) and its two figures; returns REPORT.md's
+    section (``study_report.summary_lines``)."""
+    page = study_report.write(directory, plan, out)
+    out = Path(out)
+    fig_dose_response(page, out)
+    fig_regime_km(page, out)
+    print(f"wrote {out / 'STUDY.md'}, fig_dose_response and fig_regime_km (.png/.pdf)",
+          file=sys.stderr)  # fmt: skip
+    return study_report.summary_lines(page)
 
 
 def write_agents(directory: Path | str, out: Path | str) -> list[str]:
@@ -872,6 +958,8 @@ def main(argv: Sequence[str] | None = None, prog: str = "python -m carryjax figu
         "--confirmation", type=Path, help="a confirmation grid: its verdicts under --plan"
     )
     parser.add_argument("--plan", type=Path, help="the plan file the confirmation ran under")
+    parser.add_argument("--study", type=Path, help="the studies' confirmation (sweeps/study.toml)")
+    parser.add_argument("--study-plan", type=Path, help="the study plan it ran under")
     parser.add_argument("--bench", type=Path, help="draw the bench chart from this bench.json")
     parser.add_argument("--png", type=Path, help="the bench chart's file; default: beside --bench")
     args = parser.parse_args(argv)
@@ -885,7 +973,8 @@ def main(argv: Sequence[str] | None = None, prog: str = "python -m carryjax figu
         parser.error("--replication goes with a results directory")
     try:
         rows = make_figures(args.results, args.out, args.replication, args.agents,
-                            args.difficulty, args.confirmation, args.plan)  # fmt: skip
+                            args.difficulty, args.confirmation, args.plan, args.study,
+                            args.study_plan)  # fmt: skip
     except (results.MissingResults, plan_file.PlanError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
@@ -912,7 +1001,9 @@ def report_main(argv: Sequence[str] | None = None, prog: str = "python -m carryj
     parser = argparse.ArgumentParser(prog=prog, description="Write a study's page and figures.")
     parser.add_argument("study", choices=report.STUDIES, help="which study's page")
     args, rest = parser.parse_known_args(argv)
-    command = {"agents": agents_main, "difficulty": difficulty_main}[args.study]
+    command = {"agents": agents_main, "difficulty": difficulty_main, "study": study_main}[
+        args.study
+    ]
     return command(rest, prog=f"{prog} {args.study}")
 
 
@@ -929,6 +1020,30 @@ def agents_main(
     except results.MissingResults as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    return 0
+
+
+def study_main(argv: list[str] | None = None, prog: str = "python -m carryjax report study") -> int:
+    """``report study RUNS --plan PLAN [--out DIR] [--report REPORT.md]``: the studies'
+    page and figures under their plan, and their section put into an existing REPORT.md."""
+    parser = argparse.ArgumentParser(prog=prog, description=study_report.__doc__.splitlines()[0])
+    parser.add_argument("runs", type=Path, help="a sweep of sweeps/study.toml")
+    parser.add_argument("--plan", type=Path, default=Path("sweeps/study_plan.toml"),
+                        help="the plan it ran under (default: sweeps/study_plan.toml)")  # fmt: skip
+    parser.add_argument("--out", type=Path, default=Path("figures"))
+    parser.add_argument("--report", type=Path, help="an existing REPORT.md to put the section in")
+    args = parser.parse_args(argv)
+    if args.report is not None and not args.report.is_file():
+        print(f"error: {args.report}: no such report", file=sys.stderr)
+        return 2
+    try:
+        lines = write_study(args.runs, args.plan, args.out)
+    except (results.MissingResults, plan_file.PlanError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    if args.report is not None:
+        text.splice(args.report, lines)
+        print(f"wrote its section into {args.report}", file=sys.stderr)
     return 0
 
 

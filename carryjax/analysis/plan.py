@@ -119,69 +119,69 @@ def family_name(claim: claims.Claim) -> str:
     return "primary" if claim.primary else "secondary"
 
 
-def _fail(path: Path, where: str, what: str) -> PlanError:
+def fail(path: Path, where: str, what: str) -> PlanError:
     return PlanError(f"{path}: {where}: {what}")
 
 
-def _keys(path: Path, table: Any, allowed: tuple[str, ...], where: str) -> dict:
+def keys_of(path: Path, table: Any, allowed: tuple[str, ...], where: str) -> dict:
     if not isinstance(table, dict):
-        raise _fail(path, where, "must be a table")
+        raise fail(path, where, "must be a table")
     for key in table:
         if key not in allowed:
-            raise _fail(path, f"{where}.{key}" if where else key, "unknown key")
+            raise fail(path, f"{where}.{key}" if where else key, "unknown key")
     return table
 
 
-def _number(path, where, value, *, lo=-math.inf, hi=math.inf, integer=False) -> Any:
+def number(path, where, value, *, lo=-math.inf, hi=math.inf, integer=False) -> Any:
     kind = int if integer else (int, float)
     if isinstance(value, bool) or not isinstance(value, kind) or not lo <= value <= hi:
         want = "an integer" if integer else "a number"
-        raise _fail(path, where, f"must be {want} in [{lo}, {hi}], got {value!r}")
+        raise fail(path, where, f"must be {want} in [{lo}, {hi}], got {value!r}")
     return value
 
 
 def _entry(path: Path, cid: str, raw: dict, claim: claims.Claim, ns: list) -> Entry:
     where = f"claim.{cid}"
-    _keys(path, raw, ENTRY_KEYS, where)
+    keys_of(path, raw, ENTRY_KEYS, where)
     missing = [k for k in ENTRY_KEYS if k not in raw and k != "n_for_power"]
     if missing:
-        raise _fail(path, where, f"missing {', '.join(missing)}")
+        raise fail(path, where, f"missing {', '.join(missing)}")
 
     def choice(key: str, allowed: tuple[str, ...]) -> str:
         if raw[key] not in allowed:
-            raise _fail(path, f"{where}.{key}", f"must be one of {allowed}, got {raw[key]!r}")
+            raise fail(path, f"{where}.{key}", f"must be one of {allowed}, got {raw[key]!r}")
         return raw[key]
 
     if raw["metric"] != claim.metric:
-        raise _fail(
+        raise fail(
             path, f"{where}.metric", "differs from the code's metric (a plan for other code)"
         )
     if raw["test"] != test_of(claim):
-        raise _fail(path, f"{where}.test", f"the code runs {test_of(claim)!r}")
+        raise fail(path, f"{where}.test", f"the code runs {test_of(claim)!r}")
     if not isinstance(raw["primary"], bool) or not isinstance(raw["underpowered"], bool):
-        raise _fail(path, where, "primary and underpowered must be true or false")
+        raise fail(path, where, "primary and underpowered must be true or false")
     n_for = raw.get("n_for_power")
     curve = raw["power"]
     if not isinstance(curve, list) or len(curve) not in (0, len(ns)):
-        raise _fail(path, f"{where}.power", f"must list a power for each of judge.ns ({len(ns)})")
+        raise fail(path, f"{where}.power", f"must list a power for each of judge.ns ({len(ns)})")
     return Entry(
         id=cid,
         metric=raw["metric"],
-        direction=_number(path, f"{where}.direction", raw["direction"], lo=-1, hi=1, integer=True),
-        margin=float(_number(path, f"{where}.margin", raw["margin"], lo=1e-12)),
+        direction=number(path, f"{where}.direction", raw["direction"], lo=-1, hi=1, integer=True),
+        margin=float(number(path, f"{where}.margin", raw["margin"], lo=1e-12)),
         scale=choice("scale", SCALES),
         primary=raw["primary"],
         test=raw["test"],
         family=choice("family", FAMILIES),
         target=choice("target", OUTCOMES),
-        n=_number(path, f"{where}.n", raw["n"], lo=1, integer=True),
+        n=number(path, f"{where}.n", raw["n"], lo=1, integer=True),
         n_for_power=None
         if n_for is None
-        else _number(path, f"{where}.n_for_power", n_for, lo=1, integer=True),  # fmt: skip
-        power_at_n=float(_number(path, f"{where}.power_at_n", raw["power_at_n"], lo=0, hi=1)),
+        else number(path, f"{where}.n_for_power", n_for, lo=1, integer=True),  # fmt: skip
+        power_at_n=float(number(path, f"{where}.power_at_n", raw["power_at_n"], lo=0, hi=1)),
         underpowered=raw["underpowered"],
-        pilot_effect=float(_number(path, f"{where}.pilot_effect", raw["pilot_effect"])),
-        power=tuple(float(_number(path, f"{where}.power", x, lo=0, hi=1)) for x in curve),
+        pilot_effect=float(number(path, f"{where}.pilot_effect", raw["pilot_effect"])),
+        power=tuple(float(number(path, f"{where}.power", x, lo=0, hi=1)) for x in curve),
     )
 
 
@@ -200,39 +200,39 @@ def load(path: Path | str, family: tuple[claims.Claim, ...] = claims.CLAIMS) -> 
         raw = tomllib.loads(path.read_text())
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
         raise PlanError(f"{path}: not valid TOML ({err})") from None
-    _keys(path, raw, PLAN_KEYS, "")
+    keys_of(path, raw, PLAN_KEYS, "")
     for key in PLAN_KEYS:
         if key not in raw:
-            raise _fail(path, key, "missing")
-    conf = _keys(path, raw["confirmation"], CONFIRMATION_KEYS, "confirmation")
-    judge = _keys(path, raw["judge"], JUDGE_KEYS, "judge")
-    table = _keys(path, raw["claim"], tuple(raw["claim"]), "claim")
+            raise fail(path, key, "missing")
+    conf = keys_of(path, raw["confirmation"], CONFIRMATION_KEYS, "confirmation")
+    judge = keys_of(path, raw["judge"], JUDGE_KEYS, "judge")
+    table = keys_of(path, raw["claim"], tuple(raw["claim"]), "claim")
     by_id = {c.id: c for c in family}
     unknown = [cid for cid in table if cid not in by_id]
     if unknown:
-        raise _fail(path, f"claim.{unknown[0]}", "no such claim in carryjax.analysis.claims")
+        raise fail(path, f"claim.{unknown[0]}", "no such claim in carryjax.analysis.claims")
     absent = [cid for cid in by_id if cid not in table]
     if absent:
-        raise _fail(path, f"claim.{absent[0]}", "missing (every claim needs its line)")
+        raise fail(path, f"claim.{absent[0]}", "missing (every claim needs its line)")
     pilot = raw["pilot"]
     if not isinstance(pilot, list) or not all(isinstance(x, str) for x in pilot):
-        raise _fail(path, "pilot", "must be a list of sweep names")
+        raise fail(path, "pilot", "must be a list of sweep names")
     ns = judge.get("ns")
     if not isinstance(ns, list) or not all(isinstance(n, int) and n >= 1 for n in ns):
-        raise _fail(path, "judge.ns", "must be a list of integers >= 1")
+        raise fail(path, "judge.ns", "must be a list of integers >= 1")
     if not isinstance(conf.get("sweep"), str):
-        raise _fail(path, "confirmation.sweep", "must be a sweep file's name")
+        raise fail(path, "confirmation.sweep", "must be a sweep file's name")
     return Plan(
         path=path,
         sha256=sha256(path),
-        alpha=float(_number(path, "alpha", raw["alpha"], lo=1e-6, hi=0.5)),
-        target_power=float(_number(path, "target_power", raw["target_power"], lo=0.01, hi=1)),
+        alpha=float(number(path, "alpha", raw["alpha"], lo=1e-6, hi=0.5)),
+        target_power=float(number(path, "target_power", raw["target_power"], lo=0.01, hi=1)),
         pilot=tuple(pilot),
         sweep=conf["sweep"],
-        first_seed=_number(
+        first_seed=number(
             path, "confirmation.first_seed", conf.get("first_seed"), lo=0, integer=True
         ),  # fmt: skip
-        seeds=_number(path, "confirmation.seeds", conf.get("seeds"), lo=1, integer=True),
+        seeds=number(path, "confirmation.seeds", conf.get("seeds"), lo=1, integer=True),
         judge=dict(judge),
         entries={c.id: _entry(path, c.id, table[c.id], c, ns) for c in family},
     )
@@ -299,7 +299,7 @@ PLAN_HEADER = """\
 """
 
 
-def _toml(value) -> str:
+def toml_value(value) -> str:
     if isinstance(value, bool):
         return "true" if value else "false"
     if isinstance(value, str):
@@ -307,7 +307,7 @@ def _toml(value) -> str:
     if isinstance(value, float):
         return repr(round(value, 6))
     if isinstance(value, (list, tuple)):
-        return "[" + ", ".join(_toml(v) for v in value) + "]"
+        return "[" + ", ".join(toml_value(v) for v in value) + "]"
     return str(value)
 
 
@@ -337,10 +337,10 @@ def plan_text(
         "",
         f"alpha = {alpha}",
         f"target_power = {target_power}",
-        f"pilot = {_toml(list(pilot))}",
+        f"pilot = {toml_value(list(pilot))}",
         "",
         "[confirmation]",
-        f"sweep = {_toml(sweep)}",
+        f"sweep = {toml_value(sweep)}",
         f"first_seed = {first_seed}",
         f"seeds = {seeds}",
         "",
@@ -348,7 +348,7 @@ def plan_text(
         f"resamples = {settings.resamples}",
         f"inner = {settings.inner}",
         f"seed = {settings.seed}",
-        f"ns = {_toml(ns)}",
+        f"ns = {toml_value(ns)}",
     ]
     for claim in family:
         row = by_row.get(claim.id)
@@ -373,7 +373,7 @@ def plan_text(
         if n_power is not None:
             entry["n_for_power"] = n_power
         lines += ["", f'[claim."{claim.id}"]']
-        lines += [f"{key} = {_toml(value)}" for key, value in entry.items()]
+        lines += [f"{key} = {toml_value(value)}" for key, value in entry.items()]
     return "\n".join(lines) + "\n"
 
 

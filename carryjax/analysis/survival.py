@@ -12,7 +12,7 @@ many such runs; these estimators use the censoring.
 * ``rmst``: the restricted mean time, ``∫_0^tau S(t) dt``, the mean of ``min(time,
   tau)``, well defined under censoring at or beyond ``tau`` (e.g. ``tau`` = the budget);
   from the scipy curve. ``rmst_difference`` bootstraps ``RMST(A) - RMST(B)``; its
-  resamples use a vectorised numpy product-limit (``_rmst_rows``; scipy's ``ecdf`` takes
+  resamples use a vectorised numpy product-limit (``rmst_rows``; scipy's ``ecdf`` takes
   one sample at a time), which equals the scipy curve's area.
 
 Beyond the largest time of a sample the curve is held at its last value (0 if the
@@ -154,7 +154,7 @@ def rmst(times: np.ndarray, observed: np.ndarray, tau: float) -> float:
     return area_under(kaplan_meier(times, observed), tau)
 
 
-def _rmst_rows(times: np.ndarray, observed: np.ndarray, tau: float) -> np.ndarray:
+def rmst_rows(times: np.ndarray, observed: np.ndarray, tau: float) -> np.ndarray:
     """RMST of each row's sample, numpy product-limit: `[r, n]`, `[r, n]` -> `[r]`.
 
     Rows are sorted by time with events before censorings at a tie; the ``i``-th sorted
@@ -215,5 +215,5 @@ def rmst_difference(
     rng = np.random.default_rng(seed)
     ia, ib = stats.arm_indices(rng, len(ta), len(tb), reps, paired=paired, unit="seeds")
     point = rmst(ta, oa, tau) - rmst(tb, ob, tau)
-    values = _rmst_rows(ta[ia], oa[ia], tau) - _rmst_rows(tb[ib], ob[ib], tau)
+    values = rmst_rows(ta[ia], oa[ia], tau) - rmst_rows(tb[ib], ob[ib], tau)
     return stats.percentile_interval(point, values, alpha)

@@ -9,4 +9,4 @@ way) and so runs the ``report`` command too (``figures.report_main``).
     python -m carryjax report difficulty runs/difficulty [--out figures] [--report REPORT.md]
 """
 
-STUDIES = ("agents", "difficulty")
+STUDIES = ("agents", "difficulty", "study")

@@ -138,6 +138,14 @@ def q_tables(arm: results.ArmData, directory: Path | str) -> np.ndarray:
     return np.asarray(q).reshape(len(arm.seeds), *env_params.lattice_shape, q.shape[-1])
 
 
+def valid_states(env_params: env.EnvParams) -> np.ndarray:
+    """`[nx, ny, nx, ny]` bool: the lattice states a run may start in (``env.valid_start``),
+    those the value and Q errors average over."""
+    cells = optimal.all_cells(env_params)
+    valid = jax.vmap(env.valid_start, (0, None))(cells, env_params)
+    return np.asarray(valid).reshape(env_params.lattice_shape)
+
+
 def q_errors(learner: str, q: np.ndarray, solution: optimal.Solution, valid: np.ndarray):
     """Per seed: the value error and the Q error (module docstring) over ``valid`` states.
 
@@ -189,10 +197,7 @@ def arm_metrics(
     env_steps = r["env_steps"].astype(np.float64)
     steps = np.where(reached, curve_steps[np.arange(len(first)), first], env_steps)
     cfg = arm.config
-    env_params = config.env_params(cfg.env, cfg.hard)
-    valid = np.asarray(
-        jax.vmap(env.valid_start, (0, None))(optimal.all_cells(env_params), env_params)
-    ).reshape(env_params.lattice_shape)
+    valid = valid_states(config.env_params(cfg.env, cfg.hard))
     q = q_tables(arm, res.directory)
     value_err, q_err = q_errors(cfg.dqn.learner, q, results.exact_solution(cfg), valid)
     return ArmMetrics(

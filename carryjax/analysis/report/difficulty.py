@@ -420,21 +420,8 @@ HEADING = "## Where the paper's methods matter"
 
 
 def splice(report: Path, lines: list[str]) -> None:
-    """Put the section into an existing REPORT.md: in place of a section of the same
-    heading, else before its "## Caveats", else at its end."""
-    text = report.read_text().split("\n")
-    body = list(lines)
-    if HEADING in text:
-        start = text.index(HEADING)
-        end = next((i for i in range(start + 1, len(text)) if text[i].startswith("## ")),
-                   len(text))  # fmt: skip
-        text[start:end] = body
-    elif "## Caveats" in text:
-        at = text.index("## Caveats")
-        text[at:at] = body
-    else:
-        text += [""] + body
-    io.atomic_write_bytes(report, "\n".join(text).encode())
+    """Put the section into an existing REPORT.md (``text.splice``)."""
+    text.splice(report, lines)
 
 
 class Page(NamedTuple):

@@ -69,6 +69,9 @@ def write_report(
     confirmation: list[str] | None = None,
     confirmation_dir: Path | str | None = None,
     plan: Path | str | None = None,
+    studies: list[str] | None = None,
+    studies_dir: Path | str | None = None,
+    study_plan: Path | str | None = None,
 ) -> Path:
     """Write ``out/REPORT.md`` from the claims' rows, the figures drawn and the paths.
 
@@ -89,6 +92,9 @@ def write_report(
         it opens the report, and the paper and replication grids follow as the pilot.
       confirmation_dir, plan: the confirmation sweep's folder and its plan, named in the
         command.
+      studies: the studies' section (``report.study.summary_lines``), or None: it
+        follows the confirmation's.
+      studies_dir, study_plan: the studies' sweep folder and plan, named in the command.
 
     Returns:
       The path of the report written.
@@ -99,18 +105,26 @@ def write_report(
     options += "" if difficulty_dir is None else f" --difficulty {difficulty_dir}"
     if confirmation is not None:
         options += f" --confirmation {confirmation_dir} --plan {plan}"
+    if studies is not None:
+        options += f" --study {studies_dir} --study-plan {study_plan}"
     lines[2] = lines[2].replace(f"{res.directory}`", f"{res.directory}{options}`")
     if replication is not None:
         lines = lines[:-1] + _header(replication.res, "replication grid")[4:]
     if confirmation is not None:
-        lines += confirmation + [
-            "# The pilot (exploratory)",
-            "",
-            "The paper grid (seeds 0-9) and the replication grid (10-19), from which the "
-            "plan's power table came: judged by the same claims, margins and families, but "
-            "exploratory (the plan was written after them).",
-            "",
-        ]
+        lines += (
+            confirmation
+            + ([""] + studies if studies else [])
+            + [
+                "# The pilot (exploratory)",
+                "",
+                "The paper grid (seeds 0-9) and the replication grid (10-19), from which the "
+                "plan's power table came: judged by the same claims, margins and families, but "
+                "exploratory (the plan was written after them).",
+                "",
+            ]
+        )
+    elif studies:
+        lines += studies + [""]
     lines += _claims_section(rows, drawn)
     lines += _grids_section(rows, replication) + _constraints_section(res, constraints, paths)
     lines += _timing_section(timing) + _policies_section(res)

@@ -8,10 +8,12 @@ imports none of them.
 from __future__ import annotations
 
 from collections.abc import Iterable
+from pathlib import Path
 
 import numpy as np
 
 from carryjax.analysis import claims
+from carryjax.run import io
 
 DIRECTION = {+1: "A > B", -1: "A < B", 0: "A ≈ B"}  # a claim's direction, as stated
 
@@ -89,3 +91,21 @@ def machine_text(summary: dict) -> str:
     cpu = summary.get("machine", {}).get("cpu", "unknown CPU")
     devices = summary.get("devices", [])
     return f"{cpu}, {len(devices)} JAX device{'' if len(devices) == 1 else 's'}"
+
+
+def splice(report: Path, lines: list[str]) -> None:
+    """Put a section (``lines``, its heading first) into an existing REPORT.md: in place of
+    a section of the same heading, else before its "## Caveats", else at its end."""
+    text = report.read_text().split("\n")
+    heading, body = lines[0], list(lines)
+    if heading in text:
+        start = text.index(heading)
+        end = next((i for i in range(start + 1, len(text)) if text[i].startswith("## ")),
+                   len(text))  # fmt: skip
+        text[start:end] = body
+    elif "## Caveats" in text:
+        at = text.index("## Caveats")
+        text[at:at] = body
+    else:
+        text += [""] + body
+    io.atomic_write_bytes(report, "\n".join(text).encode())
