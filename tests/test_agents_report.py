@@ -4,6 +4,8 @@ written from a tiny sweep of the agents arms."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import numpy as np
 import pytest
@@ -17,7 +19,7 @@ from carryjax.run import sweep
 # --------------------------------------------------------------------- verdicts
 
 
-def _metrics(rng, steps, greedy, starts, value, reached=None) -> agents.ArmMetrics:
+def _metrics(rng, steps, greedy, starts, value, reached=None, v_own=951.5) -> agents.ArmMetrics:
     n = len(steps)
     return agents.ArmMetrics(
         seeds=np.arange(n), greedy_fraction=np.asarray(greedy, float),
@@ -25,6 +27,7 @@ def _metrics(rng, steps, greedy, starts, value, reached=None) -> agents.ArmMetri
         q_error=np.zeros(n), steps_to_joint=np.asarray(steps, float),
         reached=np.ones(n, bool) if reached is None else np.asarray(reached),
         env_steps=np.full(n, 2e5), curve_steps=np.zeros((n, 2)), curve_fraction=np.zeros((n, 2)),
+        v_own=v_own,
     )  # fmt: skip
 
 
@@ -57,6 +60,24 @@ def test_family__every_hypothesis_on_every_task_as_a_claim(two_tasks):
     np.testing.assert_array_equal(b.censored, np.arange(10) >= 3)
     assert family[0].time_to_threshold and family[0].relative
     assert family[3].direction == 0 and family[3].margin == 0.02  # vdn-joint-greedy
+
+
+def test_family__what_the_action_sets_decide_is_shown_not_tested(two_tasks):
+    # The reduced set's own optimum (798.07, 0.839 of the joint V*) lies below the joint
+    # arm's final return (900): reaching that return, or a greedy / joint V* above 0.839,
+    # is out of its reach whatever it learns.
+    arms = dict(two_tasks[0].metrics)
+    arms["reduced"] = dataclasses.replace(arms["reduced"], v_own=798.07)
+    tasks = [agents.Task("agents", arms, 951.5, 900.0)]
+    ids = [c.id for c in agents.family(tasks)]
+    decided = {cid for cid, _, _ in agents.built_ins(tasks)}
+    assert decided == {"hard: vdn-reduced-steps", "hard: iql-reduced-steps",
+                       "hard: vdn-reduced-greedy"}  # fmt: skip
+    assert not decided & set(ids) and len(ids) == len(agents.HYPOTHESES) - 3
+    why = dict((cid, w) for cid, _, w in agents.built_ins(tasks))["hard: vdn-reduced-steps"]
+    assert "798.07" in why and "900.00" in why
+    lines = agents.section_built_ins(tasks)
+    assert lines[0].startswith("Built in, not tested") and len(lines) == 2 + 3 + 1  # head, 3, gap
 
 
 def test_judge__the_claims_rule_paired_and_holm_across_the_family(two_tasks):

@@ -20,8 +20,10 @@ _TINY = ('"hard.env_steps" = 400, "hard.episodes" = 400, "dqn.capacity" = 500, '
 _AUTO = ('schedule = "auto", "auto.stages" = 2, "auto.env_steps" = 100, "auto.episodes" = 100, '
          '"hard.env_steps" = 200, "hard.episodes" = 200, "dqn.capacity" = 500, '
          '"dqn.learning_starts" = 20, chunk_steps = 100, eval_horizon = 30')  # fmt: skip
-_CURRICULUM = ('schedule = "curriculum", "env.shaping_scale" = 0.0, "easy.env_steps" = 100, '
-               '"easy.episodes" = 100, ' + _TINY.replace("400", "300", 2))  # fmt: skip
+# the sparse rewards on the run's env: a run's stages share one env (sparse's task sets them)
+_CURRICULUM = ('schedule = "curriculum", "env.shaping_scale" = 0.0, "env.separation_scale" = 0.0, '
+               '"env.obstacle_penalty" = 0.0, "easy.env_steps" = 100, "easy.episodes" = 100, '
+               + _TINY.replace("400", "300", 2))  # fmt: skip
 _AGENT = ('"hard.episodes" = 3, "hard.max_steps" = 60, "dqn.capacity" = 500, '
           '"dqn.learning_starts" = 20, chunk_steps = 100, eval_horizon = 30')  # fmt: skip
 

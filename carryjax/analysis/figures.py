@@ -846,10 +846,11 @@ def make_figures(
 
 
 def fig_dose_response(page: study_report.Page, out: Path, name: str = "fig_dose_response") -> None:
-    """The difficulty study's dose-response: x the level (easiest first), y each method's
-    success rate (final greedy return >= 0.9 V*(start)) with its Clopper-Pearson 95%
-    interval, one line per method."""
-    levels = list(page.plan.levels)
+    """The difficulty study's dose-response: x the level, ordered by random sampling's
+    success rate (easiest left), y each method's success rate (final greedy return >=
+    0.9 V*(start)) with its Clopper-Pearson 95% interval, one line per method."""
+    base = {lv: page.data[lv, study_lib.BASELINE].success.mean() for lv in page.plan.levels}
+    levels = sorted(page.plan.levels, key=lambda lv: -base[lv])
     methods = [m for m in (study_lib.BASELINE, *study_lib.REMEDIES, "curriculum")
                if any((lv, m) in page.data for lv in levels)]  # fmt: skip
     fig, ax = plt.subplots(figsize=(1.8 * len(levels) + 3.8, 4.2))
@@ -870,7 +871,7 @@ def fig_dose_response(page: study_report.Page, out: Path, name: str = "fig_dose_
     budgets = [max(o.budget for (lv2, _), o in page.data.items() if lv2 == lv) for lv in levels]
     ticks = [f"{lv}\n({text.steps_text(b)} steps)" for lv, b in zip(levels, budgets, strict=True)]
     ax.set_xticks(range(len(levels)), ticks)
-    ax.set_xlabel("difficulty level (budget in environment steps)")
+    ax.set_xlabel("difficulty level, by random sampling's success (budget in environment steps)")
     ax.set_ylabel("success rate: final greedy return\n>= 0.9 V*(start) (95% exact interval)")
     ax.set_ylim(-0.03, 1.03)
     ax.grid(axis="y", alpha=0.3)

@@ -283,11 +283,11 @@ def agent_endpoints(directions: Mapping[str, int]) -> list[Endpoint]:
     return out
 
 
-def built_in(a: Outcome, b: Outcome) -> str:
+def built_in(a: Outcome, b: Outcome, names: tuple[str, str] = ("A", "B")) -> str:
     """Why a success comparison *against the joint V** follows from the action sets
     alone ("" if it does not): one arm's own optimum lies below the threshold of the
-    joint V*, so it can never succeed against it."""
-    for name, o in (("A", a), ("B", b)):
+    joint V*, so it can never succeed against it (``names``: how to call A and B)."""
+    for name, o in zip(names, (a, b), strict=True):
         if o.v_own < THRESHOLD * o.v_joint:
             return (
                 f"{name}'s own optimum is {o.v_own / o.v_joint:.3f} of the joint V*, below "

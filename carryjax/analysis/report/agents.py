@@ -76,6 +76,7 @@ class ArmMetrics:
     env_steps: np.ndarray  # the run's environment steps in all
     curve_steps: np.ndarray  # [S, chunk] env steps at each evaluation
     curve_fraction: np.ndarray  # [S, chunk] hard-start greedy return / joint V*
+    v_own: float  # the exact V*(start) of the arm's own action set
 
 
 class Hypothesis(NamedTuple):
@@ -211,6 +212,7 @@ def arm_metrics(
         env_steps=env_steps,
         curve_steps=curve_steps,
         curve_fraction=curve / v_joint,
+        v_own=float(arm.v_start[hard]),
     )
 
 
@@ -261,12 +263,48 @@ def _measure(task: Task, h: Hypothesis) -> claims.Measure:
     return lambda res, ctx: (side(h.a), side(h.b))
 
 
+# The metrics measured against the joint arm's final return or the joint V*.
+JOINT_REFERENCED = ("steps_to_joint", "greedy_fraction")
+
+
+def built_in(task: Task, h: Hypothesis) -> str:
+    """Why a hypothesis's answer on ``task`` follows from the action sets alone ("" if it
+    does not): one of its arms has an own optimum below the joint arm's final return, so
+    it can never reach that return, nor a greedy / joint V* above its own optimum's."""
+    if h.metric not in JOINT_REFERENCED:
+        return ""
+    for label in (h.a, h.b):
+        v_own = task.metrics[label].v_own
+        if v_own < task.joint_return:
+            return (f"{LABELS[label]}'s own optimum, {v_own:.2f}, lies below the joint arm's "
+                    f"final return, {task.joint_return:.2f}")  # fmt: skip
+    return ""
+
+
+def built_ins(tasks: list[Task]) -> list[tuple[str, str, str]]:
+    """(claim id, statement, why) of every hypothesis the action sets decide."""
+    return [(f"{ABLATIONS[t.ablation][0]}: {h.id}", h.text, why) for t in tasks
+            for h in HYPOTHESES if (why := built_in(t, h))]  # fmt: skip
+
+
+def section_built_ins(tasks: list[Task]) -> list[str]:
+    """The section's list of the hypotheses the action sets decide ([] if none)."""
+    decided = built_ins(tasks)
+    if not decided:
+        return []
+    lines = ["Built in, not tested (the action sets decide them):", ""]
+    return lines + [f"- {cid}: {statement}: {why}." for cid, statement, why in decided] + [""]
+
+
 def family(tasks: list[Task]) -> tuple[claims.Claim, ...]:
-    """Every hypothesis on every task measured, as ``claims.Claim``s: one family."""
+    """Every hypothesis on every task measured, as ``claims.Claim``s (one family), but
+    those the action sets decide (``built_in``): they are shown, not tested."""
     out = []
     for task in tasks:
         name, _ = ABLATIONS[task.ablation]
         for h in HYPOTHESES:
+            if built_in(task, h):
+                continue
             out.append(claims.Claim(
                 f"{name}: {h.id}", task.ablation, h.text, h.metric, h.direction, h.margin,
                 h.units, h.relative, "fig_agents", _measure(task, h),
@@ -368,6 +406,7 @@ def section(res: results.Results, tasks: list[Task], rows: list[claims.Row]) -> 
         )
     counts = text.verdict_counts(r.adjusted for r in rows)
     lines += ["", f"- Holm-adjusted verdicts of the {len(rows)} claims: {counts}.", ""]
+    lines += section_built_ins(tasks)
     lines += ["Margins:", ""] + [f"- {m}: {why}" for m, why in MARGINS.items()]
     return lines + ["", "![agents](fig_agents.png)", ""]
 

@@ -1,12 +1,14 @@
-"""The difficulty study: where the paper's two remedies for rare success (revised
-sampling, a curriculum) matter, against random sampling and prioritised replay, over
-tasks of rising difficulty, at equal environment-step budgets.
+"""The difficulty survey (exploratory): where the paper's two remedies for rare success
+(revised sampling, a curriculum) matter, against random sampling and prioritised replay,
+over tasks of rising difficulty, at equal environment-step budgets. Its decisive
+counterpart, success rates tested exactly on fresh seeds under a frozen plan, is the
+studies' (``carryjax.analysis.study``, ``report.study``).
 
     python -m carryjax report difficulty runs/difficulty --out figures [--report figures/REPORT.md]
     # -> figures/DIFFICULTY.md, fig_difficulty_greedy.{png,pdf}, fig_difficulty_steps.{png,pdf}
 
 From a sweep of ``sweeps/difficulty.toml`` (or of a subset of its levels and methods,
-as ``sweeps/regime.toml``): one ablation per difficulty level, in the
+as the studies' sweeps): one ablation per difficulty level, in the
 file's order (the paper's hard task first), each with arms named by ``METHODS``:
 ``random`` (k = 0 success rows per minibatch), ``revised`` (the paper's k = 1), ``dose``
 (a larger k), ``per`` (proportional prioritised replay), ``auto`` (the automatic

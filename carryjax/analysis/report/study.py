@@ -159,7 +159,7 @@ def _agents_views(res: results.Results, data) -> list[str]:
                 f"{rate_text(o)} | {k_joint}/{len(o.seeds)} | {np.median(o.fraction):.3f} |"
             )
             if arm != "joint":
-                why = study.built_in(o, data[ablation, "joint"])
+                why = study.built_in(o, data[ablation, "joint"], (ARM_NAMES[arm], "joint 25"))
                 if why:
                     built.append(f"- {task}: {ARM_NAMES[arm]} against joint 25, success "
                                  f"against the joint V*: built in, not tested: {why}.")  # fmt: skip
