@@ -214,3 +214,12 @@ def test_power_table__the_target_is_the_likeliest_decided_outcome():
     assert curves[SUCCESS.id][20] < curves[SUCCESS.id][80] < 1.0
     worse = {("lvl", "m"): _outcome(_flags(2, 10)), ("lvl", "random"): _outcome(_flags(8, 10))}
     assert study.power_table([SUCCESS], worse, (40,), reps=100)[0] == {SUCCESS.id: "opposite"}
+
+
+def test_simulated__a_pilots_zero_or_all_is_not_taken_for_certain():
+    rng = np.random.default_rng(0)
+    none = study._simulated(_outcome(_flags(0, 10)), 4000, rng)
+    every = study._simulated(_outcome(_flags(10, 10)), 4000, rng)
+    assert none.success.mean() == pytest.approx(0.5 / 11, abs=0.01)  # (k + 1/2) / (n + 1)
+    assert every.success.mean() == pytest.approx(10.5 / 11, abs=0.01)
+    assert len(none.time) == 4000  # the runs themselves resampled, with their times

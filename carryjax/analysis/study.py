@@ -362,8 +362,9 @@ def test(
         return Test(newcombe(k_a, n_a, k_b, n_b, alpha), rates.fisher_exact(k_a, n_a, k_b, n_b))
     if endpoint.kind == "time":
         tau = min(a.budget, b.budget)
-        p = survival.logrank(np.minimum(a.time, tau), a.observed & (a.time <= tau),
-                             np.minimum(b.time, tau), b.observed & (b.time <= tau))  # fmt: skip
+        with np.errstate(invalid="ignore", divide="ignore"):  # no variance: p is NaN, then 1
+            p = survival.logrank(np.minimum(a.time, tau), a.observed & (a.time <= tau),
+                                 np.minimum(b.time, tau), b.observed & (b.time <= tau))  # fmt: skip
         effect = rmst_ratio(a, b, reps=reps, seed=seed, alpha=alpha)
         return Test(effect, 1.0 if not np.isfinite(p) else p)
     if endpoint.kind == "value":
