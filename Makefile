@@ -101,10 +101,12 @@ difficulty: $(STAMP)
 # (sweeps/study.toml) under the frozen plan (sweeps/study_plan.toml, committed before it
 # ran), then figures/STUDY.md with fig_dose_response and fig_regime_km, and the studies'
 # primary tables put into figures/REPORT.md in place (`make figures` writes them there too).
+# The last line says how many of its arrays match sweeps/study.sha256 (the AVX-512 EPYC's).
 study: $(STAMP)
 	$(BIN)/python -m carryjax sweep sweeps/study.toml
 	$(BIN)/python -m carryjax report study runs/study --plan sweeps/study_plan.toml \
 		$(if $(wildcard figures/REPORT.md),--report figures/REPORT.md)
+	@$(BIN)/python -m carryjax digests runs/study --check sweeps/study.sha256
 
 # The studies' pilot (seeds 0-9, exploratory) and the plan written from it: rerunning it
 # rewrites sweeps/study_plan.toml byte for byte (on the CPU model it was recorded on).

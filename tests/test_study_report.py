@@ -78,7 +78,8 @@ def test_plan__written_from_the_pilot_and_rewritten_byte_for_byte(studied, tmp_p
 def test_report__study_md_figures_and_the_report_section(studied, tmp_path):
     _, _, p, runs = studied
     report = tmp_path / "REPORT.md"
-    report.write_text("# Report\n\n## Caveats\n\n- none\n")
+    report.write_text("# Report\n\n## Verdicts\n\n# The pilot (exploratory)\n\n## Verdict rule\n"
+                      "\n## Caveats\n\n- none\n")  # fmt: skip
     out = tmp_path / "figures"
     assert figures.study_main([str(runs), "--plan", str(p.path), "--out", str(out),
                                "--report", str(report)]) == 0  # fmt: skip
@@ -95,10 +96,13 @@ def test_report__study_md_figures_and_the_report_section(studied, tmp_path):
     for fig in ("fig_dose_response", "fig_regime_km"):
         assert (out / f"{fig}.png").stat().st_size > 1000
     text = report.read_text()
-    assert study_report.HEADING in text and text.index(study_report.HEADING) < text.index(
-        "## Caveats"
-    )
+    assert "## Verdicts" in text and "## Verdict rule" in text  # nothing else lost
+    at = text.index(study_report.HEADING)
+    assert text.index("## Verdicts") < at < text.index("# The pilot (exploratory)")
     assert "[STUDY.md](STUDY.md)" in text
+    assert figures.study_main([str(runs), "--plan", str(p.path), "--out", str(out),
+                               "--report", str(report)]) == 0  # fmt: skip
+    assert report.read_text() == text  # in place, once
 
 
 def test_report__refuses_a_run_of_another_plan_or_other_seeds(studied, tmp_path, capsys):

@@ -1042,8 +1042,8 @@ def study_main(argv: list[str] | None = None, prog: str = "python -m carryjax re
     except (results.MissingResults, plan_file.PlanError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    if args.report is not None:
-        text.splice(args.report, lines)
+    if args.report is not None:  # where `make figures` puts it: after the confirmation
+        text.splice(args.report, lines, before=("# The pilot (exploratory)", "## Caveats"))
         print(f"wrote its section into {args.report}", file=sys.stderr)
     return 0
 

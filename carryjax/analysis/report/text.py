@@ -93,18 +93,20 @@ def machine_text(summary: dict) -> str:
     return f"{cpu}, {len(devices)} JAX device{'' if len(devices) == 1 else 's'}"
 
 
-def splice(report: Path, lines: list[str]) -> None:
+def splice(report: Path, lines: list[str], before: tuple[str, ...] = ("## Caveats",)) -> None:
     """Put a section (``lines``, its heading first) into an existing REPORT.md: in place of
-    a section of the same heading, else before its "## Caveats", else at its end."""
+    a section of the same heading, else before the first of the ``before`` headings it
+    has, else at its end."""
     text = report.read_text().split("\n")
     heading, body = lines[0], list(lines)
+    ahead = [h for h in before if h in text]
     if heading in text:
         start = text.index(heading)
-        end = next((i for i in range(start + 1, len(text)) if text[i].startswith("## ")),
+        end = next((i for i in range(start + 1, len(text)) if text[i].startswith(("## ", "# "))),
                    len(text))  # fmt: skip
         text[start:end] = body
-    elif "## Caveats" in text:
-        at = text.index("## Caveats")
+    elif ahead:
+        at = text.index(ahead[0])
         text[at:at] = body
     else:
         text += [""] + body
