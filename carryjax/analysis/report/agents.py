@@ -4,7 +4,7 @@
     python -m carryjax report agents runs/agents --out figures
     # -> figures/AGENTS.md and figures/fig_agents.png
 
-From a sweep of ``sweeps/agents.toml`` (arms named ``joint``, ``reduced``, ``iql``, ``vdn``
+From a sweep of ``sweeps/agents.toml`` or the studies' pilot (arms named ``joint``, ``reduced``, ``iql``, ``vdn``
 in an ablation ``agents``). Per seed it measures, on the final task (hard):
 
 - ``greedy / V*``: the final greedy return from the hard start over the exact *joint*
@@ -359,12 +359,15 @@ def _arm_table(res: results.Results, task: Task) -> list[str]:
 def section(res: results.Results, tasks: list[Task], rows: list[claims.Row]) -> list[str]:
     """The section's markdown lines: what ran, a table per task, the family's verdicts."""
     summary = res.summary
+    steps = int(sum(m.env_steps.sum() for t in tasks for m in t.metrics.values()))
+    whole = "" if steps == summary["env_steps"] else f" of its {summary['env_steps']:,}"
     lines = [
         "## The robots as two agents: IQL and VDN beside joint and reduced actions",
         "",
-        f"`sweeps/agents.toml` (results `{res.directory}`): {len(ARMS)} arms x "
+        f"`sweeps/{summary.get('name', 'agents')}.toml` (results `{res.directory}`): "
+        f"{len(ARMS)} arms x "
         f"{len(summary['seeds'])} seeds on {len(tasks)} task{'s' * (len(tasks) > 1)}, "
-        f"{summary['env_steps']:,} environment steps in {summary['wall_seconds']:.0f} s "
+        f"{steps:,} environment steps{whole} in the sweep's {summary['wall_seconds']:.0f} s "
         f"wall ({text.machine_text(summary)}). IQL and VDN: the "
         "paper's torso (MLP 16 -> 32) with a head of 5 moves per robot (10 outputs, the "
         "reduced arm's size), both robots epsilon-greedy on their own head and moving at "
