@@ -30,7 +30,7 @@ COMMANDS = {
     "figures": ("carryjax.analysis.figures", "draw figures/ and REPORT.md from a sweep's results"),
     "report": (
         "carryjax.analysis.figures:report_main",
-        "write a study's page (agents, difficulty)",
+        "write a study's page (study, agents, difficulty)",
     ),
     "plan": ("carryjax.analysis.decide", "the pilot's power table and the frozen plan file"),
     "plan-study": ("carryjax.analysis.study_plan", "the studies' frozen plan, from their pilot"),

@@ -5,6 +5,7 @@ command or exits 2 with one line naming it."""
 
 from __future__ import annotations
 
+import re
 import shutil
 import subprocess
 import sys
@@ -63,8 +64,8 @@ def test_lint_imports__an_upward_import_breaks_a_contract(tmp_path, module, line
 def test_cli__help_lists_every_command():
     done = _python("-m", "carryjax", "--help")
     assert done.returncode == 0, done.stderr
-    for command in cli.COMMANDS:
-        assert f"    {command} " in done.stdout, done.stdout
+    for command in cli.COMMANDS:  # a long name's help goes on the next line
+        assert re.search(rf"^    {re.escape(command)}\s", done.stdout, re.M), done.stdout
 
 
 def test_cli__an_unknown_command_exits_2_naming_it():
