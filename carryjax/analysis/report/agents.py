@@ -5,7 +5,8 @@
     # -> figures/AGENTS.md and figures/fig_agents.png
 
 From a sweep of ``sweeps/agents.toml`` or the studies' pilot (arms named ``joint``,
-``reduced``, ``iql``, ``vdn`` in an ablation ``agents``). Per seed it measures, on the final task (hard):
+``reduced``, ``iql``, ``vdn`` in an ablation ``agents``). Per seed it measures, on the
+final task (hard):
 
 - ``greedy / V*``: the final greedy return from the hard start over the exact *joint*
   V* (the reduced arm's own optimum is lower: one robot moves a step);
