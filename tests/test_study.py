@@ -22,7 +22,6 @@ def _outcome(success, time=None, observed=None, *, budget=50_000.0, v_own=1.0, v
         seeds=np.arange(n),
         success=success,
         fraction=np.where(success, 0.95, 0.5),
-        joint_fraction=np.where(success, 0.95, 0.5) * v_own / v_joint,
         time=time,
         observed=observed,
         env_steps=np.full(n, budget),

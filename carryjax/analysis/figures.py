@@ -74,6 +74,7 @@ DIFFICULTY_COLORS = {
     "auto": "tab:green",
     "combo": "tab:red",
 }
+STUDY_COLORS = {**DIFFICULTY_COLORS, "curriculum": "tab:brown"}  # the paper's curriculum added
 DIFFICULTY_MARKERS = {
     "random": "o", "revised": "s", "dose": "D", "per": "^", "auto": "v", "combo": "P"
 }  # fmt: skip
@@ -798,8 +799,8 @@ def make_figures(
         plan_file.check_run(the_plan, conf_res.summary, confirmation)
     if (studies is None) != (study_plan is None):
         raise plan_file.PlanError("--study and --study-plan go together")
-    if studies is not None:
-        study_report.judge(studies, study_plan)  # a mismatched plan stops here
+    # judged before anything is written: a mismatched plan stops here
+    studied = None if studies is None else study_report.judge(studies, study_plan)
     out.mkdir(parents=True, exist_ok=True)
     drawn = []
     timing = claims.step_timing(res, out / "step_timing.json")
@@ -835,12 +836,12 @@ def make_figures(
         confirmed = verdicts.section(conf, conf_res, drawn)
     section = None if agents is None else write_agents(agents, out)
     study = None if difficulty is None else write_difficulty(difficulty, out)
-    studied = None if studies is None else write_study(studies, study_plan, out)
+    study_lines = None if studied is None else write_study(studied, out)
     paper.write_report(res, rows, drawn, out, path_set, replication=grid,
                        constraints=constraints, timing=timing, agents=section,
                        agents_dir=agents, difficulty=study,
                        difficulty_dir=difficulty, confirmation=confirmed,
-                       confirmation_dir=confirmation, plan=plan, studies=studied,
+                       confirmation_dir=confirmation, plan=plan, studies=study_lines,
                        studies_dir=studies, study_plan=study_plan)  # fmt: skip
     return rows if the_plan is None else conf.rows
 
@@ -855,7 +856,6 @@ def fig_dose_response(page: study_report.Page, out: Path, name: str = "fig_dose_
                if any((lv, m) in page.data for lv in levels)]  # fmt: skip
     fig, ax = plt.subplots(figsize=(1.8 * len(levels) + 3.8, 4.2))
     shift = _difficulty_offsets(methods)
-    colors = {**DIFFICULTY_COLORS, "curriculum": "tab:brown"}
     markers = {**DIFFICULTY_MARKERS, "curriculum": "X"}
     for m in methods:
         xs, ys, lo, hi = [], [], [], []
@@ -866,7 +866,7 @@ def fig_dose_response(page: study_report.Page, out: Path, name: str = "fig_dose_
                 xs.append(i + shift[m]), ys.append(iv.point)
                 lo.append(iv.point - iv.lo), hi.append(iv.hi - iv.point)
         n = len(next(page.data[lv, m] for lv in levels if (lv, m) in page.data).seeds)
-        ax.errorbar(xs, ys, yerr=[lo, hi], color=colors[m], marker=markers[m], ms=5,
+        ax.errorbar(xs, ys, yerr=[lo, hi], color=STUDY_COLORS[m], marker=markers[m], ms=5,
                     capsize=3, lw=1.4, label=f"{study_report.ARM_NAMES[m]} (n={n})")  # fmt: skip
     budgets = [max(o.budget for (lv2, _), o in page.data.items() if lv2 == lv) for lv in levels]
     ticks = [f"{lv}\n({text.steps_text(b)} steps)" for lv, b in zip(levels, budgets, strict=True)]
@@ -886,7 +886,6 @@ def fig_regime_km(page: study_report.Page, out: Path, name: str = "fig_regime_km
     0.9 V* against the environment steps, censored runs ticked."""
     lv = page.plan.regime
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
-    colors = {"random": "tab:gray", "curriculum": "tab:brown", "auto": "tab:green"}
     for m in study_lib.REGIME_ARMS:
         o = page.data.get((lv, m))
         if o is None:
@@ -894,11 +893,11 @@ def fig_regime_km(page: study_report.Page, out: Path, name: str = "fig_regime_km
         curve = survival.kaplan_meier(o.time, o.observed)
         t = np.concatenate([[0.0], curve.t]) / 1e3
         surv = np.concatenate([[1.0], curve.survival])
-        ax.step(t, surv, where="post", color=colors[m],
+        ax.step(t, surv, where="post", color=STUDY_COLORS[m],
                 label=f"{study_report.ARM_NAMES[m]} (n={len(o.seeds)})")  # fmt: skip
         cens = o.time[~o.observed] / 1e3
         if len(cens):
-            ax.plot(cens, np.interp(cens, t, surv), "|", color=colors[m], ms=8)
+            ax.plot(cens, np.interp(cens, t, surv), "|", color=STUDY_COLORS[m], ms=8)
     ax.set(xlabel="environment steps (k), every stage counted",
            ylabel="runs not yet holding 0.9 V*", ylim=(-0.02, 1.02))  # fmt: skip
     ax.set_title(f"The Sec. V-C regime on {lv}: time to 0.9 V*")
@@ -907,11 +906,10 @@ def fig_regime_km(page: study_report.Page, out: Path, name: str = "fig_regime_km
     _save(fig, out, name, say=False)
 
 
-def write_study(directory: Path | str, plan: Path | str, out: Path | str) -> list[str]:
-    """Judge the studies' confirmation in ``directory`` under ``plan``, write
-    ``out/STUDY.md`` (``study_report.write``) and its two figures; returns REPORT.md's
-    section (``study_report.summary_lines``)."""
-    page = study_report.write(directory, plan, out)
+def write_study(page: study_report.Page, out: Path | str) -> list[str]:
+    """Write the judged studies' ``out/STUDY.md`` (``study_report.write``) and its two
+    figures; returns REPORT.md's section (``study_report.summary_lines``)."""
+    study_report.write(page, out)
     out = Path(out)
     fig_dose_response(page, out)
     fig_regime_km(page, out)
@@ -1038,7 +1036,7 @@ def study_main(argv: list[str] | None = None, prog: str = "python -m carryjax re
         print(f"error: {args.report}: no such report", file=sys.stderr)
         return 2
     try:
-        lines = write_study(args.runs, args.plan, args.out)
+        lines = write_study(study_report.judge(args.runs, args.plan), args.out)
     except (results.MissingResults, plan_file.PlanError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

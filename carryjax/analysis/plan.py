@@ -132,6 +132,23 @@ def keys_of(path: Path, table: Any, allowed: tuple[str, ...], where: str) -> dic
     return table
 
 
+def required(path: Path, table: Any, keys: tuple[str, ...], where: str,
+             optional: tuple[str, ...] = ()) -> dict:  # fmt: skip
+    """``table`` (``keys_of``), with every key of ``keys`` but the ``optional`` present."""
+    keys_of(path, table, keys, where)
+    missing = [k for k in keys if k not in table and k not in optional]
+    if missing:
+        raise fail(path, where, f"missing {', '.join(missing)}")
+    return table
+
+
+def choice(path: Path, where: str, value: Any, allowed: Sequence[str]) -> Any:
+    """``value`` if it is one of ``allowed``, else ``PlanError`` naming ``where``."""
+    if value not in allowed:
+        raise fail(path, where, f"must be one of {tuple(allowed)}, got {value!r}")
+    return value
+
+
 def number(path, where, value, *, lo=-math.inf, hi=math.inf, integer=False) -> Any:
     kind = int if integer else (int, float)
     if isinstance(value, bool) or not isinstance(value, kind) or not lo <= value <= hi:
@@ -142,15 +159,10 @@ def number(path, where, value, *, lo=-math.inf, hi=math.inf, integer=False) -> A
 
 def _entry(path: Path, cid: str, raw: dict, claim: claims.Claim, ns: list) -> Entry:
     where = f"claim.{cid}"
-    keys_of(path, raw, ENTRY_KEYS, where)
-    missing = [k for k in ENTRY_KEYS if k not in raw and k != "n_for_power"]
-    if missing:
-        raise fail(path, where, f"missing {', '.join(missing)}")
+    required(path, raw, ENTRY_KEYS, where, optional=("n_for_power",))
 
-    def choice(key: str, allowed: tuple[str, ...]) -> str:
-        if raw[key] not in allowed:
-            raise fail(path, f"{where}.{key}", f"must be one of {allowed}, got {raw[key]!r}")
-        return raw[key]
+    def pick(key: str, allowed: tuple[str, ...]) -> str:
+        return choice(path, f"{where}.{key}", raw[key], allowed)
 
     if raw["metric"] != claim.metric:
         raise fail(
@@ -169,11 +181,11 @@ def _entry(path: Path, cid: str, raw: dict, claim: claims.Claim, ns: list) -> En
         metric=raw["metric"],
         direction=number(path, f"{where}.direction", raw["direction"], lo=-1, hi=1, integer=True),
         margin=float(number(path, f"{where}.margin", raw["margin"], lo=1e-12)),
-        scale=choice("scale", SCALES),
+        scale=pick("scale", SCALES),
         primary=raw["primary"],
         test=raw["test"],
-        family=choice("family", FAMILIES),
-        target=choice("target", OUTCOMES),
+        family=pick("family", FAMILIES),
+        target=pick("target", OUTCOMES),
         n=number(path, f"{where}.n", raw["n"], lo=1, integer=True),
         n_for_power=None
         if n_for is None
@@ -353,7 +365,7 @@ def plan_text(
     for claim in family:
         row = by_row.get(claim.id)
         n = fixed.get(claim.id, seeds)
-        at_n = float("nan") if row is None else _power_at(row, n)
+        at_n = float("nan") if row is None else interpolated(row.power, n)
         n_power = None if row is None else power.smallest_n(row.power, target_power)
         entry = {
             "metric": claim.metric,
@@ -377,10 +389,10 @@ def plan_text(
     return "\n".join(lines) + "\n"
 
 
-def _power_at(row, n: int) -> float:
-    """The row's power at ``n``: its value there, else linear between its two nearest ns
-    (the last one's beyond them)."""
-    ns = sorted(row.power)
-    if n in row.power:
-        return row.power[n]
-    return float(np.interp(n, ns, [row.power[k] for k in ns]))
+def interpolated(curve: Mapping[int, float], n: int) -> float:
+    """A power curve's value at ``n``: its own there, else linear between its two nearest
+    ns (the end one's beyond them)."""
+    ns = sorted(curve)
+    if n in curve:
+        return curve[n]
+    return float(np.interp(n, ns, [curve[k] for k in ns]))

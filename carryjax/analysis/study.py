@@ -117,13 +117,17 @@ class Outcome:
     seeds: np.ndarray
     success: np.ndarray  # bool: final greedy return >= THRESHOLD of the arm's own V*
     fraction: np.ndarray  # final greedy return / the arm's own V*(start)
-    joint_fraction: np.ndarray  # final greedy return / the joint action set's V*(start)
     time: np.ndarray  # env steps, every stage, until the greedy return holds THRESHOLD
     observed: np.ndarray  # bool: it did (else ``time`` is the run's last step, censored)
     env_steps: np.ndarray  # the run's environment steps in all
     v_own: float  # the arm's own exact V*(start)
     v_joint: float  # the joint action set's exact V*(start)
     value_error: np.ndarray | None = None  # mean |V - V*| over valid states (agents)
+
+    @property
+    def joint_fraction(self) -> np.ndarray:
+        """Final greedy return / the joint action set's V*(start)."""
+        return self.fraction * self.v_own / self.v_joint
 
     @property
     def budget(self) -> float:
@@ -190,7 +194,6 @@ def outcome(res: results.Results, ablation: str, label: str, values: bool = Fals
         seeds=np.asarray(arm.seeds),
         success=fraction >= THRESHOLD,
         fraction=fraction,
-        joint_fraction=fraction * v_own / v_joint,
         time=np.asarray(time, np.float64),
         observed=~np.asarray(censored, bool),
         env_steps=arm.results["env_steps"].astype(np.float64),
@@ -261,7 +264,6 @@ AGENT_COMPARISONS = (
     ("agents_far", "vdn", "iql", "value", "secondary"),
     *((abl, a, "joint", "time", "secondary") for abl in AGENT_TASKS for a in AGENT_ARMS[1:]),
 )
-_AGENT_NAMES = {"joint": "joint 25", "reduced": "reduced 5+5", "iql": "IQL", "vdn": "VDN"}
 
 
 def agent_endpoints(directions: Mapping[str, int]) -> list[Endpoint]:
@@ -276,7 +278,7 @@ def agent_endpoints(directions: Mapping[str, int]) -> list[Endpoint]:
             "time": ("takes longer than", "holds 0.9 of its optimum sooner than"),
             "value": ("has a larger value error than", "has a smaller value error than"),
         }[kind][0 if d > 0 else 1]
-        text = f"{_AGENT_NAMES[a]} {word} {_AGENT_NAMES[b]}"
+        text = f"{agents.LABELS[a]} {word} {agents.LABELS[b]}"
         if kind != "value":
             text += " (each against its own optimum)"
         out.append(Endpoint(eid, "agents", ablation, a, b, kind, d, MARGINS[kind], role, text))
@@ -320,16 +322,22 @@ def _ratio_interval(point: float, values: np.ndarray, alpha: float) -> stats.Int
     return stats.percentile_interval(point, values, alpha)
 
 
+def up_to(o: Outcome, tau: float) -> tuple[np.ndarray, np.ndarray]:
+    """An arm's times and event flags censored at ``tau`` (the shorter arm's budget): a run
+    that reached the threshold after ``tau`` counts as censored there."""
+    return np.minimum(o.time, tau), o.observed & (o.time <= tau)
+
+
 def rmst_ratio(a: Outcome, b: Outcome, *, reps: int, seed: int, alpha: float) -> stats.Interval:
     """``RMST(A) / RMST(B) - 1`` up to the shorter budget, bootstrap interval (each arm's
     runs resampled on their own)."""
     tau = min(a.budget, b.budget)
-    ta, tb = np.minimum(a.time, tau), np.minimum(b.time, tau)
-    point = survival.rmst(ta, a.observed, tau) / survival.rmst(tb, b.observed, tau) - 1
+    (ta, oa), (tb, ob) = up_to(a, tau), up_to(b, tau)
+    point = survival.rmst(ta, oa, tau) / survival.rmst(tb, ob, tau) - 1
     rng = np.random.default_rng(seed)
     ia, ib = stats.arm_indices(rng, len(ta), len(tb), reps, paired=False, unit="seeds")
-    ra = survival.rmst_rows(ta[ia], a.observed[ia], tau)
-    rb = survival.rmst_rows(tb[ib], b.observed[ib], tau)
+    ra = survival.rmst_rows(ta[ia], oa[ia], tau)
+    rb = survival.rmst_rows(tb[ib], ob[ib], tau)
     return _ratio_interval(point, ra / rb - 1, alpha)
 
 
@@ -353,18 +361,13 @@ def test(
 ) -> Test:
     """The endpoint's test on arms A and B (``TESTS``)."""
     if endpoint.kind == "success":
-        k_a, n_a, k_b, n_b = (
-            int(a.success.sum()),
-            len(a.success),
-            int(b.success.sum()),
-            len(b.success),
-        )
+        k_a, k_b = int(a.success.sum()), int(b.success.sum())
+        n_a, n_b = len(a.success), len(b.success)
         return Test(newcombe(k_a, n_a, k_b, n_b, alpha), rates.fisher_exact(k_a, n_a, k_b, n_b))
     if endpoint.kind == "time":
         tau = min(a.budget, b.budget)
         with np.errstate(invalid="ignore", divide="ignore"):  # no variance: p is NaN, then 1
-            p = survival.logrank(np.minimum(a.time, tau), a.observed & (a.time <= tau),
-                                 np.minimum(b.time, tau), b.observed & (b.time <= tau))  # fmt: skip
+            p = survival.logrank(*up_to(a, tau), *up_to(b, tau))
         effect = rmst_ratio(a, b, reps=reps, seed=seed, alpha=alpha)
         return Test(effect, 1.0 if not np.isfinite(p) else p)
     if endpoint.kind == "value":

@@ -27,8 +27,6 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
 
-import numpy as np
-
 from carryjax.analysis import plan, power, stats, study
 from carryjax.run import io, results
 
@@ -89,17 +87,10 @@ class Plan(NamedTuple):
 
 def _entry(path: Path, eid: str, raw: Any, ns: tuple[int, ...]) -> Entry:
     where = f"endpoint.{eid}"
-    plan.keys_of(path, raw, ENTRY_KEYS, where)
-    missing = [k for k in ENTRY_KEYS if k not in raw and k != "n_for_power"]
-    if missing:
-        raise plan.fail(path, where, f"missing {', '.join(missing)}")
+    plan.required(path, raw, ENTRY_KEYS, where, optional=("n_for_power",))
 
     def choice(key: str, allowed: Sequence[str]) -> str:
-        if raw[key] not in allowed:
-            raise plan.fail(
-                path, f"{where}.{key}", f"must be one of {tuple(allowed)}, got {raw[key]!r}"
-            )
-        return raw[key]
+        return plan.choice(path, f"{where}.{key}", raw[key], allowed)
 
     kind = choice("kind", study.KINDS)
     if raw["test"] != study.TESTS[kind]:
@@ -152,12 +143,8 @@ def load(path: Path | str) -> Plan:
     missing = [k for k in PLAN_KEYS if k not in raw]
     if missing:
         raise plan.fail(path, "plan", f"missing {', '.join(missing)}")
-    conf = plan.keys_of(path, raw["confirmation"], CONFIRMATION_KEYS, "confirmation")
-    pw = plan.keys_of(path, raw["power"], POWER_KEYS, "power")
-    for table, keys, name in ((conf, CONFIRMATION_KEYS, "confirmation"), (pw, POWER_KEYS, "power")):
-        gone = [k for k in keys if k not in table]
-        if gone:
-            raise plan.fail(path, name, f"missing {', '.join(gone)}")
+    conf = plan.required(path, raw["confirmation"], CONFIRMATION_KEYS, "confirmation")
+    pw = plan.required(path, raw["power"], POWER_KEYS, "power")
     ns = pw["ns"]
     if (
         not isinstance(ns, list)
@@ -232,12 +219,12 @@ def endpoints_for(levels: Sequence[str], regime: str, directions: Mapping[str, i
             *study.agent_endpoints(directions)]  # fmt: skip
 
 
-def agent_directions(pilot: Mapping[tuple[str, str], study.Outcome]) -> dict[str, int]:
-    """Each agents endpoint's direction: the sign of the pilot's point effect (+1 at 0)."""
+def agent_directions(points: Mapping[str, float]) -> dict[str, int]:
+    """Each agents endpoint's direction: the sign of its pilot point effect (``points``:
+    endpoint id -> effect; +1 at 0)."""
     out = {}
     for e in study.agent_endpoints({}):
-        t = study.test(e, pilot[e.ablation, e.a], pilot[e.ablation, e.b], reps=200)
-        out[e.id] = -1 if float(t.effect.point) < 0 else +1
+        out[e.id] = -1 if points[e.id] < 0 else +1
     return out
 
 
@@ -341,9 +328,11 @@ def write_plan(pilot_dir: Path | str, out: Path | str, *, max_n: int, sweep: str
     base = {lv: study.outcome(res, lv, study.BASELINE) for lv in present}
     levels = choose_levels({lv: float(o.success.mean()) for lv, o in base.items()})
     regime = min(levels, key=lambda lv: (float(base[lv].success.mean()), levels.index(lv)))
-    everything = endpoints_for(present, regime, {})
-    pilot = study.outcomes(res, everything)
-    endpoints = endpoints_for(levels, regime, agent_directions(pilot))
+    provisional = endpoints_for(levels, regime, {})  # the ids and arms; directions below
+    pilot = study.outcomes(res, provisional)
+    points = {e.id: float(study.test(e, pilot[e.ablation, e.a], pilot[e.ablation, e.b])
+                          .effect.point) for e in provisional}  # fmt: skip
+    endpoints = endpoints_for(levels, regime, agent_directions(points))
     ns = sorted({*ns, max_n})
     entries = []
     by_study = {s: [e for e in endpoints if e.study == s] for s in study.STUDIES}
@@ -357,11 +346,9 @@ def write_plan(pilot_dir: Path | str, out: Path | str, *, max_n: int, sweep: str
     primary = [e.id for e in endpoints if e.role == "primary"]
     n = seeds_for(curves, primary, max_n)
     for e in endpoints:
-        t = study.test(e, pilot[e.ablation, e.a], pilot[e.ablation, e.b])
         curve = curves[e.id]
-        at_n = float(np.interp(n, sorted(curve), [curve[k] for k in sorted(curve)]))
-        entries.append(Entry(e, targets[e.id],
-                             float(t.effect.point), at_n,
+        at_n = plan.interpolated(curve, n)
+        entries.append(Entry(e, targets[e.id], points[e.id], at_n,
                              power.smallest_n(curve, TARGET_POWER),
                              at_n < TARGET_POWER, tuple(curve[k] for k in ns)))  # fmt: skip
     seeds = res.summary["seeds"]

@@ -23,14 +23,13 @@ from typing import NamedTuple
 import numpy as np
 
 from carryjax.analysis import rates, study, study_plan, survival
-from carryjax.analysis.report import text
+from carryjax.analysis.report import agents, text
 from carryjax.run import io, results
 
 HEADING = "## The studies: difficulty x method, the Sec. V-C regime, the agents"
 ARM_NAMES = {
     "random": "random (k = 0)", "revised": "revised (k = 1)", "auto": "auto curriculum",
-    "curriculum": "paper's curriculum", "joint": "joint 25", "reduced": "reduced 5+5",
-    "iql": "IQL", "vdn": "VDN",
+    "curriculum": "paper's curriculum", **agents.LABELS,
 }  # fmt: skip
 TITLES = {
     "difficulty": "Difficulty x method: where revised sampling and the curriculum help",
@@ -137,7 +136,7 @@ def _rates_matrix(plan: study_plan.Plan, data) -> list[str]:
     return lines
 
 
-def _agents_views(res: results.Results, data) -> list[str]:
+def _agents_views(data) -> list[str]:
     """Each agents arm's success against its own optimum and against the joint V*, and the
     comparisons against the joint V* that the action sets decide."""
     lines = [
@@ -166,7 +165,7 @@ def _agents_views(res: results.Results, data) -> list[str]:
     return lines + ([""] + built if built else [])
 
 
-def _study_lines(plan, res, data, rows, name: str) -> list[str]:
+def _study_lines(plan, data, rows, name: str) -> list[str]:
     mine = [r for r in rows if r.endpoint.study == name]
     primary = [r for r in mine if r.endpoint.role == "primary"]
     secondary = [r for r in mine if r.endpoint.role == "secondary"]
@@ -194,7 +193,7 @@ def _study_lines(plan, res, data, rows, name: str) -> list[str]:
     if name == "regime":
         lines += ["", "![Kaplan-Meier, the regime](fig_regime_km.png)"]
     if name == "agents":
-        lines += ["", *_agents_views(res, data)]
+        lines += ["", *_agents_views(data)]
     if secondary:
         lead = (f"Secondary endpoints, exploratory (Holm within these {len(secondary)}, "
                 f"apart): {counts(secondary)}.")  # fmt: skip
@@ -229,11 +228,11 @@ RULE = (
 )
 
 
-def section(page_res: results.Results, plan: study_plan.Plan, data, rows) -> list[str]:
+def section(res: results.Results, plan: study_plan.Plan, data, rows) -> list[str]:
     """STUDY.md's lines."""
-    lines = [HEADING, "", _sweep_line(page_res, plan), "", RULE, ""]
+    lines = [HEADING, "", _sweep_line(res, plan), "", RULE, ""]
     for name in study.STUDIES:
-        lines += _study_lines(plan, page_res, data, rows, name) + [""]
+        lines += _study_lines(plan, data, rows, name) + [""]
     return lines
 
 
@@ -259,24 +258,14 @@ def judge(directory: Path | str, plan_path: Path | str) -> Page:
     plan = study_plan.load(plan_path)
     study_plan.check_run(plan, res.summary, directory)
     endpoints = plan.endpoints()
-    data = study.outcomes(res, endpoints)
-    for lv in plan.levels:  # every level's arms, for the rates and the figure
-        for m in (study.BASELINE, *study.REMEDIES):
-            if (lv, m) not in data and res.arm(lv, m) is not None:
-                data[lv, m] = study.outcome(res, lv, m)
-    for ablation in study.AGENT_TASKS:
-        for arm in study.AGENT_ARMS:
-            if (ablation, arm) not in data and res.arm(ablation, arm) is not None:
-                data[ablation, arm] = study.outcome(res, ablation, arm)
+    data = study.outcomes(res, endpoints)  # every arm an endpoint reads: the tables' too
     rows = study.judge(endpoints, data, underpowered=plan.underpowered(), alpha=plan.alpha)
     return Page(res, plan, data, rows, section(res, plan, data, rows))
 
 
-def write(directory: Path | str, plan_path: Path | str, out: Path | str) -> Page:
-    """Judge the confirmation and write ``out/STUDY.md``; returns the page
-    (``carryjax.analysis.figures.write_study`` draws its figures)."""
-    page = judge(directory, plan_path)
+def write(page: Page, out: Path | str) -> None:
+    """Write the judged page to ``out/STUDY.md`` (``carryjax.analysis.figures.write_study``
+    draws its figures)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     io.atomic_write_bytes(out / "STUDY.md", "\n".join(page.lines).encode())
-    return page
