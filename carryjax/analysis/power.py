@@ -234,35 +234,28 @@ def power_curve(
     *,
     fixed: Mapping[str, int] | None = None,
     until: float | None = None,
-    reps: int = 1_000,
-    seed: int = 0,
-    alpha: float = stats.ALPHA,
-    holm: bool = True,
-    shared_seeds: bool = False,
-    batched: bool = False,
-    families: Mapping[str, str] | None = None,
+    **resampling: Any,
 ) -> dict[str, dict[int, float]]:
     """``power_at`` at each ``n`` of ``ns`` in ascending order, with the same ``seed``
     (common random numbers, so the powers at different ``n`` differ by ``n``, less by
     chance): ``{claim_id: {n: power}}``.
 
     Args:
-      pilot, judge, target, reps, seed, alpha, holm, shared_seeds, batched, families: as
-        in ``power_at``.
+      pilot, judge, target: as in ``power_at``.
       ns: the candidate seeds per arm, each >= 1.
       fixed: claims whose n does not grow with the seeds (timing repeats, say) and their n
         at every candidate.
       until: stop after the first ``n`` at which every claim's power reaches this.
+      **resampling: ``power_at``'s keywords (reps, seed, alpha, holm, shared_seeds,
+        batched, families), the same at every ``n``.
     """
     if len(ns) == 0:
         raise ValueError("ns is empty")
     fixed = dict(fixed or {})
     curve: dict[str, dict[int, float]] = {claim: {} for claim in _claims(pilot)}
-    kw = dict(reps=reps, seed=seed, alpha=alpha, holm=holm, shared_seeds=shared_seeds,
-              batched=batched, families=families)  # fmt: skip
     for n in sorted(set(ns)):
         sizes = {claim: fixed.get(claim, n) for claim in curve}
-        for claim, value in power_at(pilot, judge, target, sizes, **kw).items():
+        for claim, value in power_at(pilot, judge, target, sizes, **resampling).items():
             curve[claim][int(n)] = value
         if until is not None and all(smallest_n(c, until) is not None for c in curve.values()):
             break
@@ -282,21 +275,18 @@ def n_for_power(
     *,
     target: Any = None,
     target_power: float = 0.8,
-    reps: int = 1_000,
-    seed: int = 0,
-    alpha: float = stats.ALPHA,
-    holm: bool = True,
-    shared_seeds: bool = False,
-    batched: bool = False,
+    **resampling: Any,
 ) -> dict[str, int | None]:
     """The smallest ``n`` of ``ns`` at which each claim's power reaches ``target_power``
     (``power_curve`` up to the first ``n`` where every claim does).
 
     Args:
-      pilot, judge, reps, seed, alpha, holm, shared_seeds, batched: as in ``power_at``.
+      pilot, judge: as in ``power_at``.
       ns: the candidate seeds per arm, each >= 1.
       target: passed to the judge.
       target_power: the power wanted, in (0, 1].
+      **resampling: ``power_at``'s keywords (reps, seed, alpha, holm, shared_seeds,
+        batched, families).
 
     Returns:
       ``{claim_id: smallest n with power >= target_power, or None if no n in ns reaches it}``.
@@ -305,8 +295,7 @@ def n_for_power(
         raise ValueError("ns is empty")
     if not 0.0 < target_power <= 1.0:
         raise ValueError(f"target_power={target_power} must be in (0, 1]")
-    kw = dict(reps=reps, seed=seed, alpha=alpha, holm=holm, shared_seeds=shared_seeds)
-    curve = power_curve(pilot, judge, target, ns, until=target_power, batched=batched, **kw)
+    curve = power_curve(pilot, judge, target, ns, until=target_power, **resampling)
     return {claim: smallest_n(c, target_power) for claim, c in curve.items()}
 
 
